@@ -1,0 +1,39 @@
+"""The drivers' one exception hierarchy. Every message names the device and the cause.
+
+``DeviceError`` is the base; the daemon maps any of them to a safe hold.
+"""
+
+from __future__ import annotations
+
+
+class DeviceError(Exception):
+    """Base of every driver error. ``device`` names the device (e.g. ``"suruga-ds102 /dev/ttyUSB0"``)."""
+
+    def __init__(self, device: str, message: str) -> None:
+        super().__init__(f"{device}: {message}")
+        self.device = device
+        self.cause = message
+
+
+class DeviceTimeoutError(DeviceError):
+    """The device did not answer (or did not finish) within the allowed time."""
+
+
+class ProtocolError(DeviceError):
+    """A reply that does not parse: garbled, truncated, unexpected, or an ``NG``/error code."""
+
+
+class LimitError(DeviceError):
+    """A move would leave the soft limits, or a hardware limit switch was hit."""
+
+
+class NotConfiguredError(DeviceError):
+    """An operation needs a lifecycle state (configured / active) the device is not in."""
+
+
+class WrongDeviceError(DeviceError):
+    """The device on the port (or bus, or network) is not the one configured."""
+
+
+class DisconnectedError(DeviceError):
+    """The port, bus or camera went away (unplugged, closed, link down)."""
