@@ -1,0 +1,496 @@
+"""The camera interface every camera driver implements (Aravis, replay, simulated).
+
+Lifecycle (same as the stage controllers)::
+
+    configure()   open the device, identify it (refuse a wrong one), apply the settings
+    activate()    start acquisition (the camera's own thread begins filling ``latest()``)
+    deactivate()  stop acquisition; settings are kept
+    close()       release the device
+
+``with camera:`` configures and activates, and closes on exit.
+
+Pixel conventions: a region of interest (:class:`Roi`) is always given in **full-sensor,
+unbinned pixels** (x = column rightward, y = row downward, origin at the sensor's top-left).
+With binning (h, v) the delivered image has ``height // v`` rows and ``width // h`` columns;
+image pixel (r, c) covers sensor pixels ``x in [ox + c*h, ox + (c+1)*h)``,
+``y in [oy + r*v, oy + (r+1)*v)``, where ``(ox, oy) = Frame.offset``. Drivers translate to
+whatever unit the device uses (GenICam counts Width/OffsetX in binned pixels).
+
+Times: exposure in seconds, frame rate in Hz, ``Frame.host_timestamp`` from
+``time.monotonic()`` (s), ``Frame.device_timestamp_ns`` from the camera's own clock (ns).
+
+Settings may be given before ``configure()``; they are stored and applied on configure
+(and re-applied by a driver that reconnects). While acquiring, a setting that the device only
+accepts when idle (ROI, binning) is applied by stopping and restarting acquisition.
+
+Threading: the base class runs one acquisition thread per camera. It calls the driver's
+:meth:`Camera._acquire`, keeps the newest frame for the non-blocking :meth:`latest`, wakes
+:meth:`grab`, and counts dropped frames (gaps in ``frame_id`` plus losses the driver reports,
+e.g. incomplete buffers or buffer underruns).
+"""
+
+from __future__ import annotations
+
+import enum
+import threading
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from drivers.errors import DeviceError, DeviceTimeoutError, LimitError, NotConfiguredError
+
+
+@dataclass(frozen=True)
+class Roi:
+    """A region of interest in full-sensor, unbinned pixels (see module docstring)."""
+
+    x: int
+    y: int
+    width: int
+    height: int
+
+    def __post_init__(self) -> None:
+        for name in ("x", "y", "width", "height"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+                raise TypeError(f"Roi.{name}: expected an integer pixel count, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        if self.x < 0 or self.y < 0:
+            raise ValueError(f"Roi: offsets must be >= 0, got x={self.x}, y={self.y}")
+        if self.width <= 0 or self.height <= 0:
+            raise ValueError(f"Roi: size must be > 0, got {self.width}x{self.height}")
+
+    def fits(self, sensor_width: int, sensor_height: int) -> bool:
+        return self.x + self.width <= sensor_width and self.y + self.height <= sensor_height
+
+
+class TriggerMode(enum.Enum):
+    """How frames are started. ``FREE_RUN``: at the configured frame rate. ``SOFTWARE``: one
+    frame per :meth:`Camera.trigger`. ``LINE0..LINE3``: on a rising edge of that input line."""
+
+    FREE_RUN = "free-run"
+    SOFTWARE = "software"
+    LINE0 = "line0"
+    LINE1 = "line1"
+    LINE2 = "line2"
+    LINE3 = "line3"
+
+    @classmethod
+    def parse(cls, value: TriggerMode | str) -> TriggerMode:
+        if isinstance(value, TriggerMode):
+            return value
+        text = str(value).strip().lower()
+        aliases = {"off": "free-run", "freerun": "free-run", "none": "free-run", "continuous": "free-run"}
+        text = aliases.get(text, text)
+        for mode in cls:
+            if mode.value == text:
+                return mode
+        expected = ", ".join(m.value for m in cls)
+        raise ValueError(f"trigger mode: expected one of {expected} (or 'off'), got {value!r}")
+
+
+@dataclass(frozen=True)
+class CameraSettings:
+    """What a camera was asked for. ``roi=None``: the full sensor. ``exposure`` in s,
+    ``gain`` in dB, ``frame_rate`` in Hz (free-run only)."""
+
+    roi: Roi | None = None
+    binning: tuple[int, int] = (1, 1)
+    exposure: float = 5e-3
+    gain: float = 0.0
+    trigger: TriggerMode = TriggerMode.FREE_RUN
+    frame_rate: float = 50.0
+
+
+@dataclass(frozen=True)
+class CameraInfo:
+    """Identity of a camera: as found by discovery or read from the device on configure.
+    ``protocol`` is e.g. ``"GigEVision"``, ``"USB3Vision"``, ``"replay"``, ``"sim"``;
+    ``address`` how to reach it (IP address, USB id, file path)."""
+
+    vendor: str
+    model: str
+    serial: str
+    protocol: str = ""
+    address: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One image from a camera.
+
+    Attributes:
+        image: (H, W) uint8 or uint16, row 0 at the top.
+        frame_id: the camera's frame counter (increasing; gaps are dropped frames).
+        device_timestamp_ns: the camera's clock at exposure, ns (0 if the device has none).
+        host_timestamp: ``time.monotonic()`` when the host received the frame, s.
+        offset: (x, y) of the ROI on the full sensor, unbinned pixels.
+        binning: (horizontal, vertical) binning factors.
+    """
+
+    image: np.ndarray
+    frame_id: int
+    device_timestamp_ns: int
+    host_timestamp: float
+    offset: tuple[int, int] = (0, 0)
+    binning: tuple[int, int] = (1, 1)
+
+    def __post_init__(self) -> None:
+        if self.image.ndim != 2 or self.image.dtype not in (np.uint8, np.uint16):
+            raise ValueError(
+                f"Frame.image: expected a 2-D uint8 or uint16 array, got {self.image.dtype} "
+                f"with shape {self.image.shape}"
+            )
+
+    @property
+    def roi(self) -> Roi:
+        """The sensor region this image covers, in full-sensor unbinned pixels."""
+        h, w = self.image.shape
+        return Roi(self.offset[0], self.offset[1], w * self.binning[0], h * self.binning[1])
+
+
+class CameraState(enum.Enum):
+    CLOSED = "closed"
+    CONFIGURED = "configured"
+    ACTIVE = "active"
+
+
+@dataclass
+class _Slot:
+    """The newest frame and a counter of frames received, shared with the acquisition thread."""
+
+    frame: Frame | None = None
+    received: int = 0
+    fault: DeviceError | None = None
+    dropped: int = 0
+    last_id: int | None = None
+
+
+class Camera(ABC):
+    """Base of every camera (see module docstring). Subclasses implement the ``_`` hooks."""
+
+    #: How long the acquisition thread blocks in one ``_acquire`` call (s); bounds stop latency.
+    poll_interval: float = 0.05
+
+    def __init__(self, name: str, settings: CameraSettings | None = None) -> None:
+        self.name = name
+        self._settings = settings or CameraSettings()
+        self._state = CameraState.CLOSED
+        self._acquiring = False
+        self._lock = threading.RLock()  # lifecycle and settings
+        self._cond = threading.Condition()  # frames
+        self._slot = _Slot()
+        self._grabbed = 0  # value of ``_slot.received`` at the last grab()
+        self._thread: threading.Thread | None = None
+        self._run = threading.Event()
+        self._info: CameraInfo | None = None
+        self._sensor: tuple[int, int] | None = None
+
+    # ----------------------------------------------------------------- driver hooks
+    @property
+    def device_label(self) -> str:
+        """How errors name this camera."""
+        return f"camera {self.name}"
+
+    @abstractmethod
+    def _open(self) -> tuple[CameraInfo, tuple[int, int]]:
+        """Open and identify the device (raise WrongDeviceError if it is not the configured
+        one). Return its identity and full sensor size (width, height) in pixels."""
+
+    @abstractmethod
+    def _close(self) -> None:
+        """Release the device. Called with acquisition stopped."""
+
+    @abstractmethod
+    def _apply(self, settings: CameraSettings, changed: frozenset[str]) -> None:
+        """Send the ``changed`` fields of ``settings`` to the device (acquisition stopped if
+        ``roi`` or ``binning`` are among them). Validated by the base class already."""
+
+    @abstractmethod
+    def _start_stream(self) -> None:
+        """Start acquisition on the device."""
+
+    @abstractmethod
+    def _stop_stream(self) -> None:
+        """Stop acquisition on the device (``_acquire`` is no longer being called)."""
+
+    @abstractmethod
+    def _acquire(self, timeout: float) -> Frame | None:
+        """Block up to ``timeout`` s for the next frame; None if none came. Runs in the
+        acquisition thread only. Report lost frames with :meth:`_report_lost`."""
+
+    def _software_trigger(self) -> None:
+        raise NotImplementedError(f"{type(self).__name__} has no software trigger")
+
+    # ----------------------------------------------------------------- lifecycle
+    @property
+    def state(self) -> CameraState:
+        return self._state
+
+    @property
+    def info(self) -> CameraInfo:
+        if self._info is None:
+            raise NotConfiguredError(self.device_label, "identity unknown before configure()")
+        return self._info
+
+    @property
+    def sensor_size(self) -> tuple[int, int]:
+        """Full sensor (width, height) in pixels; known after configure()."""
+        if self._sensor is None:
+            raise NotConfiguredError(self.device_label, "sensor size unknown before configure()")
+        return self._sensor
+
+    @property
+    def settings(self) -> CameraSettings:
+        return self._settings
+
+    @property
+    def acquiring(self) -> bool:
+        return self._acquiring
+
+    def configure(self) -> None:
+        with self._lock:
+            if self._state is not CameraState.CLOSED:
+                return
+            self._info, self._sensor = self._open()
+            try:
+                if self._settings.roi is not None:
+                    self._check_roi(self._settings.roi, self._settings.binning)
+                self._apply(self._settings, frozenset(CameraSettings.__dataclass_fields__))
+            except BaseException:
+                self._close()
+                raise
+            self._state = CameraState.CONFIGURED
+
+    def activate(self) -> None:
+        with self._lock:
+            self._require(CameraState.CONFIGURED, CameraState.ACTIVE)
+            self.start()
+            self._state = CameraState.ACTIVE
+
+    def deactivate(self) -> None:
+        with self._lock:
+            if self._state is CameraState.CLOSED:
+                return
+            self.stop()
+            self._state = CameraState.CONFIGURED
+
+    def close(self) -> None:
+        with self._lock:
+            if self._state is CameraState.CLOSED:
+                return
+            try:
+                self.stop()
+            finally:
+                self._close()
+                self._state = CameraState.CLOSED
+
+    def __enter__(self) -> Camera:
+        self.configure()
+        try:
+            self.activate()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ----------------------------------------------------------------- acquisition
+    def start(self) -> None:
+        """Start acquisition and the acquisition thread (idempotent)."""
+        with self._lock:
+            self._require(CameraState.CONFIGURED, CameraState.ACTIVE)
+            if self._acquiring:
+                return
+            with self._cond:
+                self._slot.fault = None
+                self._slot.last_id = None
+            self._start_stream()
+            self._run.set()
+            self._thread = threading.Thread(
+                target=self._acquisition_loop, name=f"camera-{self.name}", daemon=True
+            )
+            self._acquiring = True
+            self._thread.start()
+
+    def stop(self) -> None:
+        """Stop acquisition (idempotent). ``latest()`` keeps the last frame."""
+        with self._lock:
+            if not self._acquiring:
+                return
+            self._run.clear()
+            if self._thread is not None:
+                self._thread.join()
+                self._thread = None
+            self._acquiring = False
+            self._stop_stream()
+
+    def trigger(self) -> None:
+        """Fire one software trigger (trigger mode must be ``software``)."""
+        with self._lock:
+            self._require(CameraState.CONFIGURED, CameraState.ACTIVE)
+            if self._settings.trigger is not TriggerMode.SOFTWARE:
+                raise NotConfiguredError(
+                    self.device_label, f"software trigger needs trigger mode 'software', "
+                    f"not {self._settings.trigger.value!r}"
+                )
+            self._software_trigger()
+
+    def latest(self) -> Frame | None:
+        """The newest frame received, or None; never blocks on the device."""
+        with self._cond:
+            return self._slot.frame
+
+    def grab(self, timeout: float = 1.0) -> Frame:
+        """The next frame not yet returned by ``grab`` (the newest one if several arrived),
+        waiting up to ``timeout`` s. Raises DeviceTimeoutError, or the acquisition fault."""
+        if not self._acquiring:
+            raise NotConfiguredError(self.device_label, "grab() needs acquisition started")
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self._slot.received == self._grabbed:
+                if self._slot.fault is not None:
+                    raise self._slot.fault
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise DeviceTimeoutError(self.device_label, f"no frame within {timeout:g} s")
+                self._cond.wait(remaining)
+            self._grabbed = self._slot.received
+            assert self._slot.frame is not None
+            return self._slot.frame
+
+    @property
+    def dropped_frames(self) -> int:
+        """Frames lost since configure: frame-id gaps plus losses the driver reported."""
+        with self._cond:
+            return self._slot.dropped
+
+    @property
+    def frames_received(self) -> int:
+        with self._cond:
+            return self._slot.received
+
+    @property
+    def fault(self) -> DeviceError | None:
+        """The error that stopped the acquisition thread, if any."""
+        with self._cond:
+            return self._slot.fault
+
+    def _report_lost(self, count: int = 1, frame_id: int | None = None) -> None:
+        """For drivers: ``count`` frames were lost (incomplete buffer, underrun). Pass the
+        lost frame's id if known so that it is not counted again as a gap."""
+        with self._cond:
+            self._slot.dropped += count
+            if frame_id is not None and (self._slot.last_id is None or frame_id > self._slot.last_id):
+                self._slot.last_id = frame_id
+
+    def _acquisition_loop(self) -> None:
+        while self._run.is_set():
+            try:
+                frame = self._acquire(self.poll_interval)
+            except DeviceError as err:
+                with self._cond:
+                    self._slot.fault = err
+                    self._cond.notify_all()
+                return
+            if frame is None:
+                continue
+            self._deliver(frame)
+
+    def _deliver(self, frame: Frame) -> None:
+        with self._cond:
+            slot = self._slot
+            if slot.last_id is not None:
+                if frame.frame_id <= slot.last_id:
+                    return  # a repeated or stale buffer is not a new frame
+                slot.dropped += frame.frame_id - slot.last_id - 1
+            slot.last_id = frame.frame_id
+            slot.frame = frame
+            slot.received += 1
+            self._cond.notify_all()
+
+    # ----------------------------------------------------------------- settings
+    def set_roi(self, x: int, y: int, width: int, height: int) -> None:
+        """Region of interest in full-sensor unbinned pixels."""
+        self._change(roi=Roi(x, y, width, height))
+
+    def clear_roi(self) -> None:
+        """Use the full sensor."""
+        self._change(roi=None)
+
+    def set_binning(self, h: int, v: int) -> None:
+        for name, value in (("horizontal", h), ("vertical", v)):
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"binning {name}: expected an integer >= 1, got {value!r}")
+        self._change(binning=(int(h), int(v)))
+
+    def set_exposure(self, seconds: float) -> None:
+        seconds = float(seconds)
+        if not (seconds > 0.0) or seconds == float("inf"):
+            raise ValueError(f"exposure: expected a finite time > 0 s, got {seconds!r}")
+        self._change(exposure=seconds)
+
+    def set_gain(self, db: float) -> None:
+        db = float(db)
+        if db != db or abs(db) == float("inf"):
+            raise ValueError(f"gain: expected a finite value in dB, got {db!r}")
+        self._change(gain=db)
+
+    def set_trigger(self, mode: TriggerMode | str) -> None:
+        self._change(trigger=TriggerMode.parse(mode))
+
+    def set_frame_rate(self, hz: float) -> None:
+        hz = float(hz)
+        if not (hz > 0.0) or hz == float("inf"):
+            raise ValueError(f"frame rate: expected a finite rate > 0 Hz, got {hz!r}")
+        self._change(frame_rate=hz)
+
+    def _change(self, **fields: object) -> None:
+        with self._lock:
+            new = replace(self._settings, **fields)  # type: ignore[arg-type]
+            changed = frozenset(k for k in fields if getattr(new, k) != getattr(self._settings, k))
+            if not changed:
+                return
+            if self._state is CameraState.CLOSED:
+                self._settings = new
+                return
+            if new.roi is not None and changed & {"roi", "binning"}:
+                self._check_roi(new.roi, new.binning)
+            restart = self._acquiring and bool(changed & {"roi", "binning"})
+            if restart:
+                self.stop()
+            try:
+                self._apply(new, changed)
+                self._settings = new
+            finally:
+                if restart:
+                    self.start()
+
+    def _check_roi(self, roi: Roi, binning: tuple[int, int]) -> None:
+        width, height = self.sensor_size
+        if not roi.fits(width, height):
+            raise LimitError(
+                self.device_label,
+                f"ROI {roi.width}x{roi.height}+{roi.x}+{roi.y} leaves the {width}x{height} sensor",
+            )
+        if roi.width % binning[0] or roi.height % binning[1]:
+            raise LimitError(
+                self.device_label,
+                f"ROI {roi.width}x{roi.height} is not a multiple of binning {binning[0]}x{binning[1]}",
+            )
+
+    def effective_roi(self) -> Roi:
+        """The requested ROI, or the full sensor."""
+        if self._settings.roi is not None:
+            return self._settings.roi
+        width, height = self.sensor_size
+        return Roi(0, 0, width, height)
+
+    def _require(self, *states: CameraState) -> None:
+        if self._state not in states:
+            wanted = " or ".join(s.value for s in states)
+            raise NotConfiguredError(self.device_label, f"needs state {wanted}, is {self._state.value}")

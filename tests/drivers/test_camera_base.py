@@ -1,0 +1,203 @@
+"""The Camera base class: lifecycle, settings validation, grab/latest, drop counting."""
+
+from __future__ import annotations
+
+import queue
+import threading
+
+import numpy as np
+import pytest
+
+from drivers.camera import Camera, CameraInfo, CameraSettings, CameraState, Frame, Roi, TriggerMode
+from drivers.errors import DeviceError, DeviceTimeoutError, LimitError, NotConfiguredError
+
+
+class ScriptedCamera(Camera):
+    """A camera whose frames are pushed by the test (no timing involved)."""
+
+    def __init__(self, settings: CameraSettings | None = None) -> None:
+        super().__init__("scripted", settings)
+        self.feed: queue.Queue[Frame | DeviceError] = queue.Queue()
+        self.applied: list[tuple[CameraSettings, frozenset[str], bool]] = []
+        self.streaming = False
+        self.stream_starts = 0
+        self.triggers = 0
+        self.closed = 0
+
+    def _open(self):
+        return CameraInfo("Test", "Scripted", "S1", "test", "memory"), (640, 480)
+
+    def _close(self) -> None:
+        self.closed += 1
+
+    def _apply(self, settings, changed) -> None:
+        self.applied.append((settings, changed, self.streaming))
+
+    def _start_stream(self) -> None:
+        self.streaming = True
+        self.stream_starts += 1
+
+    def _stop_stream(self) -> None:
+        self.streaming = False
+
+    def _software_trigger(self) -> None:
+        self.triggers += 1
+
+    def _acquire(self, timeout: float):
+        try:
+            item = self.feed.get(timeout=timeout)
+        except queue.Empty:
+            return None
+        if isinstance(item, DeviceError):
+            raise item
+        return item
+
+
+def frame(frame_id: int, value: int = 0) -> Frame:
+    return Frame(np.full((4, 6), value, np.uint8), frame_id, frame_id * 1000, 0.0)
+
+
+def test_lifecycle_and_context_manager():
+    cam = ScriptedCamera()
+    assert cam.state is CameraState.CLOSED
+    with pytest.raises(NotConfiguredError):
+        cam.start()
+    with pytest.raises(NotConfiguredError):
+        _ = cam.info
+    with cam:
+        assert cam.state is CameraState.ACTIVE and cam.acquiring and cam.streaming
+        assert cam.info.serial == "S1" and cam.sensor_size == (640, 480)
+        cam.deactivate()
+        assert cam.state is CameraState.CONFIGURED and not cam.streaming
+        cam.activate()
+    assert cam.state is CameraState.CLOSED and cam.closed == 1 and not cam.streaming
+    with pytest.raises(NotConfiguredError):
+        cam.grab(0.01)
+
+
+def test_settings_before_configure_are_applied_on_configure():
+    cam = ScriptedCamera()
+    cam.set_roi(10, 20, 100, 50)
+    cam.set_exposure(2e-3)
+    cam.set_trigger("software")
+    assert cam.applied == []
+    cam.configure()
+    settings, changed, _ = cam.applied[-1]
+    assert settings.roi == Roi(10, 20, 100, 50) and settings.exposure == 2e-3
+    assert settings.trigger is TriggerMode.SOFTWARE and "roi" in changed
+    cam.close()
+
+
+def test_roi_change_while_acquiring_restarts_the_stream_and_other_settings_do_not():
+    cam = ScriptedCamera()
+    with cam:
+        cam.set_exposure(1e-3)
+        assert cam.applied[-1][1] == frozenset({"exposure"}) and cam.applied[-1][2] is True
+        cam.set_roi(0, 0, 320, 240)
+        assert cam.applied[-1][1] == frozenset({"roi"}) and cam.applied[-1][2] is False
+        assert cam.stream_starts == 2 and cam.acquiring
+        n = len(cam.applied)
+        cam.set_roi(0, 0, 320, 240)  # unchanged: nothing sent
+        assert len(cam.applied) == n
+
+
+@pytest.mark.parametrize(
+    "call, error",
+    [
+        (lambda c: c.set_roi(600, 0, 100, 10), LimitError),
+        (lambda c: c.set_roi(0, 0, 0, 10), ValueError),
+        (lambda c: c.set_roi(-1, 0, 10, 10), ValueError),
+        (lambda c: c.set_roi(0, 0, 10.5, 10), TypeError),
+        (lambda c: c.set_binning(0, 1), ValueError),
+        (lambda c: c.set_exposure(0.0), ValueError),
+        (lambda c: c.set_exposure(float("nan")), ValueError),
+        (lambda c: c.set_frame_rate(-5), ValueError),
+        (lambda c: c.set_gain(float("inf")), ValueError),
+        (lambda c: c.set_trigger("sometimes"), ValueError),
+    ],
+)
+def test_bad_settings_are_refused_and_not_applied(call, error):
+    cam = ScriptedCamera()
+    cam.configure()
+    n = len(cam.applied)
+    with pytest.raises(error):
+        call(cam)
+    assert len(cam.applied) == n
+    cam.close()
+
+
+def test_roi_must_be_a_multiple_of_binning():
+    cam = ScriptedCamera()
+    cam.configure()
+    cam.set_binning(2, 2)
+    with pytest.raises(LimitError, match="multiple of binning"):
+        cam.set_roi(0, 0, 101, 100)
+    cam.close()
+
+
+def test_grab_returns_each_frame_once_and_counts_id_gaps():
+    cam = ScriptedCamera()
+    with cam:
+        assert cam.latest() is None
+        cam.feed.put(frame(5, 1))
+        assert cam.grab(2.0).frame_id == 5
+        with pytest.raises(DeviceTimeoutError):
+            cam.grab(0.05)  # frame 5 was already taken
+        cam.feed.put(frame(9, 2))  # 6, 7, 8 lost
+        got = cam.grab(2.0)
+        assert got.frame_id == 9 and cam.latest() is got
+        assert cam.dropped_frames == 3
+        cam.feed.put(frame(9, 3))  # a repeated id is not a new frame
+        cam.feed.put(frame(10, 4))
+        assert cam.grab(2.0).frame_id == 10
+        assert cam.dropped_frames == 3 and cam.frames_received == 3
+
+
+def test_reported_losses_are_not_counted_twice():
+    cam = ScriptedCamera()
+    with cam:
+        cam.feed.put(frame(1))
+        cam.grab(2.0)
+        cam._report_lost(1, frame_id=2)  # driver saw frame 2 arrive incomplete
+        cam.feed.put(frame(3))
+        cam.grab(2.0)
+        assert cam.dropped_frames == 1
+
+
+def test_acquisition_fault_is_raised_by_grab_after_pending_frames():
+    cam = ScriptedCamera()
+    with cam:
+        cam.feed.put(frame(1))
+        cam.feed.put(DeviceError("scripted", "cable pulled"))
+        assert cam.grab(2.0).frame_id == 1
+        with pytest.raises(DeviceError, match="cable pulled"):
+            cam.grab(2.0)
+        assert cam.fault is not None
+
+
+def test_grab_waits_for_a_frame_from_another_thread():
+    cam = ScriptedCamera()
+    with cam:
+        timer = threading.Timer(0.05, lambda: cam.feed.put(frame(1)))
+        timer.start()
+        assert cam.grab(5.0).frame_id == 1
+        timer.join()
+
+
+def test_software_trigger_needs_software_mode():
+    cam = ScriptedCamera()
+    with cam:
+        with pytest.raises(NotConfiguredError, match="software"):
+            cam.trigger()
+        cam.set_trigger("software")
+        cam.trigger()
+        assert cam.triggers == 1
+
+
+def test_frame_roi_accounts_for_binning_and_rejects_bad_images():
+    f = Frame(np.zeros((10, 20), np.uint16), 1, 0, 0.0, offset=(8, 4), binning=(2, 3))
+    assert f.roi == Roi(8, 4, 40, 30)
+    with pytest.raises(ValueError, match="2-D uint8 or uint16"):
+        Frame(np.zeros((2, 2, 3), np.uint8), 1, 0, 0.0)
+    with pytest.raises(ValueError, match="2-D uint8 or uint16"):
+        Frame(np.zeros((2, 2), np.float32), 1, 0, 0.0)
