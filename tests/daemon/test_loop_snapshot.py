@@ -100,6 +100,7 @@ def test_inbox_refuses_unknown_objects_and_closes_cleanly() -> None:
 
 def test_inbox_from_many_threads_keeps_every_command() -> None:
     inbox = CommandInbox(capacity=10_000)
+
     def flood() -> None:
         for _ in range(200):
             inbox.submit(Status())

@@ -1,0 +1,505 @@
+"""The 50 Hz control loop: grab -> vision -> separations -> control -> stage commands.
+
+One cycle (:meth:`ControlLoop.cycle`) never blocks on device I/O: cameras are read with
+``latest()`` (their own acquisition threads), stages with ``state()`` and commanded with
+non-blocking ``command_velocity`` / ``stop`` (their own I/O workers), commands come from a
+:class:`CommandInbox` and snapshots leave through a :class:`SinkDispatcher`'s latest-wins
+slot. Nothing is logged per cycle.
+
+:meth:`ControlLoop.start` runs cycles in a dedicated thread on absolute deadlines of
+``time.monotonic()`` (``deadline += period``); a cycle that ends after its deadline counts the
+whole periods it missed as overruns and skips ahead (no burst of catch-up cycles). The
+thread asks for SCHED_FIFO (on its own native thread id only); when that is not permitted it
+runs at normal priority and says so in :attr:`ControlLoop.realtime`.
+
+Safety (see :mod:`daemon.runtime.modes`): any of a missing, stale (older than
+``stale_after_s``, two periods by default) or frozen frame, a stale or rejected pose, a pose
+jump, a body out of view, a device fault or limit switch, or a separation below the hard
+minimum puts a running rig in hold within the same cycle, with an event saying why.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from daemon.geometry.types import Body
+from daemon.runtime.actuation import RigAxes
+from daemon.runtime.modes import Hazard, Mode, ModeError, ModeMachine, Transition
+from daemon.runtime.ports import ControlLaw, FrameSource, Measurement, PoseEstimator, SeparationsFn
+from daemon.runtime.snapshot import (
+    ZERO5,
+    BodyPose,
+    CommandInbox,
+    CycleSnapshot,
+    CylinderPose,
+    EStop,
+    Goal,
+    LoopTiming,
+    ModeEvent,
+    PairSeparation,
+    Resume,
+    SetGoal,
+    Status,
+    Stop,
+    error_reply,
+    ok_reply,
+)
+
+_logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """Timing and safety thresholds of the loop (SI).
+
+    Attributes:
+        period_s: cycle period (0.02 s = 50 Hz).
+        hard_min_separation_m: below this distance between any two bodies the rig holds
+            (latched: needs an operator resume once they are apart again).
+        stale_after_s: a frame or pose older than this is stale (default: two periods).
+        max_pose_jump_m: a body moving more than this between two cycles is a pose jump.
+        auto_resume_s: a hold caused only by measurement problems ends by itself after the
+            rig has been healthy for this long.
+        realtime_priority: SCHED_FIFO priority asked for the loop thread; ``None``: don't ask.
+        controlled_body: the body the controller moves (b, on the upper arm).
+    """
+
+    period_s: float = 0.02
+    hard_min_separation_m: float = 50e-6
+    stale_after_s: float | None = None
+    max_pose_jump_m: float = 300e-6
+    auto_resume_s: float = 0.5
+    realtime_priority: int | None = 40
+    controlled_body: str = "b"
+
+    @property
+    def stale_limit_s(self) -> float:
+        return 2.0 * self.period_s if self.stale_after_s is None else self.stale_after_s
+
+
+@dataclass
+class LoopStats:
+    """Running figures for the summary and ``status`` (SI)."""
+
+    cycles: int = 0
+    overruns: int = 0
+    min_distance_m: float = math.inf
+    max_compute_s: float = 0.0
+    holds: int = 0
+    events: int = 0
+    compute_s: list[float] = field(default_factory=list)
+    period_s: list[float] = field(default_factory=list)
+
+    def to_json_dict(self) -> dict[str, Any]:
+        return {
+            "cycles": self.cycles,
+            "overruns": self.overruns,
+            "min_distance_m": self.min_distance_m if math.isfinite(self.min_distance_m) else None,
+            "max_compute_s": self.max_compute_s,
+            "holds": self.holds,
+        }
+
+
+class _Sink:
+    """What the loop hands its output to (a :class:`SinkDispatcher`, or a list in tests)."""
+
+    def offer(self, snapshot: CycleSnapshot) -> None: ...
+
+    def event(self, event: ModeEvent) -> None: ...
+
+
+class ControlLoop:
+    """The loop. Build it with the rig's parts, then either call :meth:`cycle` yourself (tests,
+    with a fake clock) or :meth:`start` / :meth:`request_stop` / :meth:`join` (the daemon).
+
+    Args:
+        cameras: camera name -> camera (``latest()``).
+        estimator: vision (frames -> measurement).
+        separations: the geometry's ``body_separations``.
+        control: the controller and kinematics.
+        axes: the rig's stage axes.
+        settings: thresholds.
+        inbox: commands in.
+        sink: snapshots and events out (never blocks).
+        clock: ``time.monotonic`` or a fake.
+        on_healthy_cycle: called after each cycle that had no hazard (the sd_notify watchdog).
+        stats_window: how many compute/period samples to keep for percentiles (ring).
+    """
+
+    def __init__(
+        self,
+        cameras: Mapping[str, FrameSource],
+        estimator: PoseEstimator,
+        separations: SeparationsFn,
+        control: ControlLaw,
+        axes: RigAxes,
+        settings: LoopSettings,
+        inbox: CommandInbox,
+        sink: _Sink,
+        clock: Callable[[], float] = time.monotonic,
+        wall_clock_ns: Callable[[], int] = time.time_ns,
+        on_healthy_cycle: Callable[[], None] | None = None,
+        stats_window: int = 60_000,
+    ) -> None:
+        self.cameras = dict(cameras)
+        self.estimator = estimator
+        self.separations_fn = separations
+        self.control = control
+        self.axes = axes
+        self.settings = settings
+        self.inbox = inbox
+        self.sink = sink
+        self.clock = clock
+        self.wall_clock_ns = wall_clock_ns
+        self.on_healthy_cycle = on_healthy_cycle
+        self.modes = ModeMachine(max(1, round(settings.auto_resume_s / settings.period_s)))
+        self.goal: Goal | None = None
+        self.stats = LoopStats()
+        self.realtime = "not started"
+        self.last_snapshot: CycleSnapshot | None = None
+        self._stats_window = stats_window
+        self._t0: float | None = None
+        self._last_start: float | None = None
+        self._last_frame_key: dict[str, tuple[int, int]] = {}
+        self._frame_first_seen: dict[str, float] = {}
+        self._prev_bases: dict[str, np.ndarray] = {}
+        self._bodies: Mapping[str, Body] = {}
+        self._hazard_kinds: frozenset[str] = frozenset()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._exit_error: BaseException | None = None
+
+    # --- one cycle -------------------------------------------------------------------------
+
+    def cycle(self) -> CycleSnapshot:
+        """Run one cycle now and return its snapshot (also handed to the sink)."""
+        start = self.clock()
+        if self._t0 is None:
+            self._t0 = start
+        period = self.settings.period_s if self._last_start is None else start - self._last_start
+        self._last_start = start
+
+        hazards: list[Hazard] = []
+        measurement = self._measure(start, hazards)
+        bodies = measurement.bodies if measurement is not None else {}
+        if measurement is not None:
+            self._bodies = bodies
+        pairs, min_distance = self._separations(bodies, hazards)
+        readout = self.axes.read(start)
+        hazards.extend(readout.hazards)
+
+        self._handle_commands(hazards)
+        transition = self.modes.on_cycle(hazards)
+        if transition is not None:
+            self._apply(transition, start)
+        elif self._hazard_set_changed(hazards):
+            reason = _join(hazards) if hazards else "faults cleared"
+            self._emit(self.modes.mode, self.modes.mode, reason, start)
+        self._hazard_kinds = frozenset(h.kind for h in hazards)
+
+        forces = (ZERO5, ZERO5, ZERO5, ZERO5, ZERO5)
+        samples = None
+        if self.modes.mode is Mode.RUNNING and self.goal is not None:
+            try:
+                step = self.control.step(bodies, pairs, self.goal, period, readout.positions)
+                samples = self.axes.command(step.axis_velocities)
+                forces = tuple(
+                    tuple(float(x) for x in f) for f in (step.u_a, step.u_r, step.u_s, step.u_d, step.u)
+                )
+            except Exception as err:  # a bug or a device refusing: stop everything, say why
+                _logger.exception("control step failed")
+                self._apply_fault(f"control step failed: {type(err).__name__}: {err}", start)
+        if samples is None:
+            samples = self.axes.idle_samples()
+
+        end = self.clock()
+        compute = end - start
+        self._account(compute, period, min_distance)
+        snapshot = CycleSnapshot(
+            t=start - self._t0,
+            wall_time_ns=self.wall_clock_ns(),
+            cycle=self.stats.cycles,
+            mode=self.modes.mode.value,
+            goal=self.goal,
+            bodies={name: _pose(body) for name, body in bodies.items()},
+            min_distance_m=min_distance,
+            separations=pairs,
+            u_a=forces[0],
+            u_r=forces[1],
+            u_s=forces[2],
+            u_d=forces[3],
+            u=forces[4],
+            loop=LoopTiming(period, compute, self.stats.overruns),
+            faults=tuple(h.message for h in hazards),
+            axes=samples,
+        )
+        self.last_snapshot = snapshot
+        self.sink.offer(snapshot)
+        if not hazards and self.modes.mode is not Mode.FAULT and self.on_healthy_cycle is not None:
+            self.on_healthy_cycle()
+        return snapshot
+
+    def _measure(self, now: float, hazards: list[Hazard]) -> Measurement | None:
+        stale = self.settings.stale_limit_s
+        frames: dict[str, Any] = {}
+        for name, cam in self.cameras.items():
+            frame = cam.latest()
+            if frame is None:
+                hazards.append(Hazard("no_frame", f"no frame from camera {name}"))
+                continue
+            age = now - float(frame.host_timestamp)
+            if age > stale:
+                hazards.append(
+                    Hazard("stale_frame", f"stale frame from camera {name} ({age * 1e3:.0f} ms old)")
+                )
+                continue
+            key = (int(frame.frame_id), int(frame.device_timestamp_ns))
+            if self._last_frame_key.get(name) != key:
+                self._last_frame_key[name] = key
+                self._frame_first_seen[name] = now
+            elif now - self._frame_first_seen[name] > stale:
+                repeated = now - self._frame_first_seen[name]
+                hazards.append(
+                    Hazard(
+                        "frozen_frame",
+                        f"frozen frame from camera {name} (frame {key[0]} for {repeated * 1e3:.0f} ms)",
+                    )
+                )
+                continue
+            frames[name] = frame
+        if len(frames) < len(self.cameras):
+            return None
+        try:
+            m = self.estimator.estimate(frames)
+        except Exception as err:
+            _logger.exception("vision failed")
+            hazards.append(Hazard("vision_error", f"vision failed: {type(err).__name__}: {err}"))
+            return None
+        for reason in m.rejected:
+            hazards.append(Hazard("rejected", f"rejected measurement: {reason}"))
+        age = now - m.timestamp
+        if age > stale:
+            hazards.append(Hazard("stale_pose", f"stale pose ({age * 1e3:.0f} ms old)"))
+        for name in self._prev_bases:
+            if name not in m.bodies:
+                hazards.append(Hazard("body_lost", f"body {name} not measured (out of view or occluded)"))
+        for name, body in m.bodies.items():
+            base = body.cylinders[0].base
+            prev = self._prev_bases.get(name)
+            if prev is not None:
+                jump = float(np.linalg.norm(base - prev))
+                if jump > self.settings.max_pose_jump_m:
+                    hazards.append(
+                        Hazard("pose_jump", f"pose jump of body {name}: {jump * 1e6:.0f} um in one cycle")
+                    )
+            self._prev_bases[name] = base
+        return m
+
+    def _separations(
+        self, bodies: Mapping[str, Body], hazards: list[Hazard]
+    ) -> tuple[tuple[PairSeparation, ...], float | None]:
+        if len(bodies) < 2:
+            return (), None
+        try:
+            result = self.separations_fn(list(bodies.values()))
+        except Exception as err:
+            _logger.exception("geometry failed")
+            hazards.append(
+                Hazard("geometry_error", f"geometry failed: {type(err).__name__}: {err}", latched=True)
+            )
+            return (), None
+        pairs = tuple(
+            PairSeparation(
+                p.body_a,
+                p.body_b,
+                float(p.separation.distance),
+                tuple(float(x) for x in p.separation.vector),
+                float(p.separation.penetration),
+                str(p.separation.case),
+            )
+            for p in result
+        )
+        closest = min(pairs, key=lambda p: p.distance_m - p.penetration_m)
+        min_distance = closest.distance_m
+        hard = self.settings.hard_min_separation_m
+        if min_distance < hard:
+            hazards.append(
+                Hazard(
+                    "too_close",
+                    f"separation {closest.body_a}-{closest.body_b} {min_distance * 1e6:.1f} um "
+                    f"below the hard minimum {hard * 1e6:.1f} um",
+                    latched=True,
+                )
+            )
+        return pairs, min_distance
+
+    # --- commands and modes ---------------------------------------------------------------
+
+    def _handle_commands(self, hazards: list[Hazard]) -> None:
+        for command, future in self.inbox.drain():
+            try:
+                reply = self._execute(command, hazards)
+            except ModeError as err:
+                reply = error_reply(str(err))
+            except Exception as err:  # a refused goal (GoalRejectedError, ValueError) or a bug
+                reply = error_reply(f"{type(err).__name__}: {err}")
+            _resolve(future, reply)
+
+    def _execute(self, command: object, hazards: list[Hazard]) -> dict[str, Any]:
+        now = self.clock()
+        if isinstance(command, EStop):
+            self._apply(self.modes.on_estop(), now)
+            return ok_reply(mode=self.modes.mode.value)
+        if isinstance(command, Stop):
+            self._apply(self.modes.on_stop(), now)
+            return ok_reply(mode=self.modes.mode.value)
+        if isinstance(command, Resume):
+            self._apply(self.modes.on_resume(hazards), now)
+            return ok_reply(mode=self.modes.mode.value)
+        if isinstance(command, SetGoal):
+            goal = command.goal()
+            if self.modes.mode in (Mode.ESTOP, Mode.FAULT):
+                raise ModeError(f"rig is in {self.modes.mode}: resume first")
+            if self.settings.controlled_body not in self._bodies:
+                raise ModeError(f"body {self.settings.controlled_body} not measured yet: goal refused")
+            self.control.check_goal(goal, self._bodies)
+            self.goal = goal
+            self.control.reset()
+            self._apply(self.modes.on_goal(hazards), now)
+            return ok_reply(mode=self.modes.mode.value, goal=goal.to_json_dict())
+        if isinstance(command, Status):
+            return ok_reply(**self.status())
+        return error_reply(f"unknown command {type(command).__name__}")
+
+    def status(self) -> dict[str, Any]:
+        snap = self.last_snapshot
+        return {
+            "mode": self.modes.mode.value,
+            "goal": None if self.goal is None else self.goal.to_json_dict(),
+            "faults": [] if snap is None else list(snap.faults),
+            "realtime": self.realtime,
+            "loop": self.stats.to_json_dict(),
+        }
+
+    def _apply(self, transition: Transition | None, now: float) -> None:
+        if transition is None:
+            return
+        if transition.new is Mode.ESTOP:
+            self.axes.emergency_stop()
+        elif transition.new in (Mode.HOLD, Mode.FAULT, Mode.IDLE):
+            self.axes.stop()
+        if transition.new is not Mode.RUNNING:
+            self.control.reset()
+        if transition.new is Mode.HOLD:
+            self.stats.holds += 1
+        self._emit(transition.old, transition.new, transition.reason, now)
+
+    def _apply_fault(self, reason: str, now: float) -> None:
+        self._apply(self.modes.on_fault(reason), now)
+
+    def _emit(self, old: Mode, new: Mode, reason: str, now: float) -> None:
+        self.stats.events += 1
+        t = 0.0 if self._t0 is None else now - self._t0
+        self.sink.event(ModeEvent(t, self.wall_clock_ns(), self.stats.cycles, old.value, new.value, reason))
+
+    def _hazard_set_changed(self, hazards: Sequence[Hazard]) -> bool:
+        return frozenset(h.kind for h in hazards) != self._hazard_kinds
+
+    def _account(self, compute: float, period: float, min_distance: float | None) -> None:
+        s = self.stats
+        s.cycles += 1
+        s.max_compute_s = max(s.max_compute_s, compute)
+        if min_distance is not None:
+            s.min_distance_m = min(s.min_distance_m, min_distance)
+        if len(s.compute_s) < self._stats_window:
+            s.compute_s.append(compute)
+            s.period_s.append(period)
+
+    # --- the thread --------------------------------------------------------------------------
+
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError("loop already started")
+        self._thread = threading.Thread(target=self._run, name="microrig-loop", daemon=True)
+        self._thread.start()
+
+    def request_stop(self) -> None:
+        """Ask the thread to stop after its current cycle (signal-handler safe)."""
+        self._stop.set()
+
+    def join(self, timeout: float | None = None) -> None:
+        if self._thread is not None:
+            self._thread.join(timeout)
+        if self._exit_error is not None:
+            raise RuntimeError(f"loop thread died: {self._exit_error}") from self._exit_error
+
+    def run_for(self, duration_s: float | None) -> None:
+        """Start, wait ``duration_s`` (or until :meth:`request_stop`), stop and join."""
+        self.start()
+        self._stop.wait(duration_s)
+        self.request_stop()
+        self.join()
+
+    def _run(self) -> None:
+        self.realtime = _try_realtime(self.settings.realtime_priority)
+        period = self.settings.period_s
+        deadline = self.clock()
+        try:
+            while not self._stop.is_set():
+                self.cycle()
+                deadline, missed = next_deadline(deadline, self.clock(), period)
+                self.stats.overruns += missed
+                time.sleep(max(0.0, deadline - self.clock()))
+        except BaseException as err:  # the loop must never die with the stages moving
+            self._exit_error = err
+            _logger.exception("loop thread died")
+        finally:
+            self.axes.stop()
+            self.inbox.close("daemon is stopping")
+
+
+def next_deadline(deadline: float, now: float, period: float) -> tuple[float, int]:
+    """The next absolute deadline after a cycle that was due at ``deadline`` and ended at
+    ``now``, and how many whole periods were missed (skipped, not caught up)."""
+    deadline += period
+    if now <= deadline:
+        return deadline, 0
+    missed = math.floor((now - deadline) / period) + 1
+    return deadline + missed * period, missed
+
+
+def _try_realtime(priority: int | None) -> str:
+    if priority is None:
+        return "normal priority (not requested)"
+    try:
+        os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as err:
+        return f"normal priority (SCHED_FIFO {priority} not permitted: {err.__class__.__name__})"
+    return f"SCHED_FIFO {priority}"
+
+
+def _pose(body: Body) -> BodyPose:
+    cyls = tuple(
+        CylinderPose(tuple(c.base.tolist()), tuple(c.axis.tolist()), c.diameter, c.length)
+        for c in body.cylinders
+    )
+    return BodyPose(cyls[0].base_m, cyls[0].axis, cyls)
+
+
+def _resolve(future: Future[dict[str, Any]], reply: dict[str, Any]) -> None:
+    if not future.done():
+        future.set_result(reply)
+
+
+def _join(hazards: Sequence[Hazard]) -> str:
+    return "; ".join(h.message for h in hazards)
