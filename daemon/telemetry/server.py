@@ -1,0 +1,288 @@
+"""The daemon side of zenoh: publishes state, events and images, and serves commands.
+
+:class:`TelemetryServer` is a :class:`daemon.runtime.snapshot.Sink`. ``publish`` and
+``on_event`` only store the item (latest-wins slot for snapshots, bounded deque for events) and
+return; a thread of its own serialises and puts them, with ``CongestionControl.DROP`` so a slow
+subscriber can neither block that thread nor, through it, the loop or the other sinks.
+
+Commands arrive on one queryable per name (``microrig/<rig>/cmd/<name>``; one per name so an
+ACL can grant ``status`` to viewers without granting the rest). The zenoh callback parses the
+payload (:func:`daemon.telemetry.commands.parse_command`), answers malformed ones at once and
+submits the others to the loop's :class:`~daemon.runtime.snapshot.CommandInbox`; a replier
+thread waits for the loop's reply and answers the query. A bounded pending queue answers
+``busy`` under a flood instead of growing.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from daemon.runtime.snapshot import Command, CycleSnapshot, ModeEvent, error_reply
+from daemon.telemetry.commands import CommandError, encode_reply, parse_command
+from daemon.telemetry.images import FrameSources, FrameThrottle, downsample
+from daemon.telemetry.keys import COMMAND_NAMES, RigKeys
+
+_logger = logging.getLogger(__name__)
+
+
+class Inbox:
+    """What the server needs of the loop: ``CommandInbox.submit``."""
+
+    def submit(self, command: Command) -> Future[dict[str, Any]]: ...  # pragma: no cover
+
+
+@dataclass(frozen=True)
+class TelemetryOptions:
+    """``reply_timeout_s``: how long a command waits for the loop's answer; ``max_pending``:
+    commands in flight before ``busy``; ``image_period_s`` / ``image_max_side``: live image
+    throttle (``None`` period: no images)."""
+
+    reply_timeout_s: float = 2.0
+    max_pending: int = 256
+    max_events: int = 1024
+    image_period_s: float | None = 0.5
+    image_max_side: int | None = 256
+
+
+@dataclass
+class TelemetryStats:
+    states_published: int = 0
+    states_skipped: int = 0  # replaced in the slot before the thread got to them
+    events_published: int = 0
+    events_dropped: int = 0
+    images_published: int = 0
+    commands: int = 0
+    commands_malformed: int = 0
+    commands_busy: int = 0
+    commands_timed_out: int = 0
+    publish_errors: int = 0
+
+
+class TelemetryServer:
+    """Owns one zenoh session. ``start()`` opens it and declares everything; ``close()``
+    (also the Sink's close) undeclares and closes it."""
+
+    def __init__(
+        self,
+        config: zenoh.Config,
+        rig: str,
+        inbox: Inbox,
+        frame_sources: FrameSources | None = None,
+        options: TelemetryOptions | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.keys = RigKeys(rig)
+        self.options = options or TelemetryOptions()
+        self.stats = TelemetryStats()
+        self._config = config
+        self._inbox = inbox
+        self._sources = dict(frame_sources or {})
+        self._clock = clock
+        self._throttle = (FrameThrottle(self.options.image_period_s)
+                          if self.options.image_period_s is not None else None)
+        self._cond = threading.Condition()
+        self._slot: CycleSnapshot | None = None
+        self._events: deque[ModeEvent] = deque()
+        self._pending: queue.Queue[tuple[zenoh.Query, Future[dict[str, Any]], float] | None] = queue.Queue(
+            self.options.max_pending)
+        self._stopping = False
+        self._session: zenoh.Session | None = None
+        self._declared: list[Any] = []
+        self._threads: list[threading.Thread] = []
+
+    # --- lifecycle ---------------------------------------------------------------------
+
+    def start(self) -> None:
+        if self._session is not None:
+            raise RuntimeError("TelemetryServer already started")
+        self._session = zenoh.open(self._config)
+        s = self._session
+        json_enc = zenoh.Encoding.APPLICATION_JSON
+        self._state_pub = s.declare_publisher(self.keys.state, encoding=json_enc,
+                                              congestion_control=zenoh.CongestionControl.DROP)
+        self._event_pub = s.declare_publisher(self.keys.event, encoding=json_enc,
+                                              congestion_control=zenoh.CongestionControl.DROP,
+                                              priority=zenoh.Priority.INTERACTIVE_HIGH)
+        self._image_pubs = {
+            name: s.declare_publisher(self.keys.image(name), encoding=json_enc,
+                                      congestion_control=zenoh.CongestionControl.DROP,
+                                      priority=zenoh.Priority.DATA_LOW)
+            for name in self._sources
+        }
+        self._declared = [self._state_pub, self._event_pub, *self._image_pubs.values()]
+        for name in COMMAND_NAMES:
+            self._declared.append(s.declare_queryable(self.keys.command(name), self._query_callback(name)))
+        for target, label in ((self._publish_loop, "pub"), (self._reply_loop, "reply")):
+            t = threading.Thread(target=target, name=f"microrig-zenoh-{label}", daemon=True)
+            t.start()
+            self._threads.append(t)
+        _logger.info("telemetry on %s (rig %s)", self._config.get_json("listen/endpoints"), self.keys.rig)
+
+    def close(self) -> None:
+        with self._cond:
+            self._stopping = True
+            self._cond.notify_all()
+        try:
+            self._pending.put_nowait(None)
+        except queue.Full:
+            pass
+        for t in self._threads:
+            t.join(5.0)
+        self._threads.clear()
+        # Queries still pending get a clear answer rather than a silent timeout.
+        while True:
+            try:
+                item = self._pending.get_nowait()
+            except queue.Empty:
+                break
+            if item is not None:
+                self._answer(item[0], error_reply("daemon is stopping"))
+        if self._session is not None:
+            for d in self._declared:
+                try:
+                    d.undeclare()
+                except Exception:  # already gone with a closing session
+                    pass
+            self._session.close()
+            self._session = None
+
+    def __enter__(self) -> TelemetryServer:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- Sink --------------------------------------------------------------------------
+
+    def publish(self, snapshot: CycleSnapshot) -> None:
+        with self._cond:
+            if self._slot is not None:
+                self.stats.states_skipped += 1
+            self._slot = snapshot
+            self._cond.notify()
+
+    def on_event(self, event: ModeEvent) -> None:
+        with self._cond:
+            if len(self._events) >= self.options.max_events:
+                self._events.popleft()
+                self.stats.events_dropped += 1
+            self._events.append(event)
+            self._cond.notify()
+
+    def _publish_loop(self) -> None:
+        wait = self.options.image_period_s if self._sources and self.options.image_period_s else None
+        while True:
+            with self._cond:
+                if self._slot is None and not self._events and not self._stopping:
+                    self._cond.wait(wait)
+                snapshot, self._slot = self._slot, None
+                events = list(self._events)
+                self._events.clear()
+                stopping = self._stopping
+            for event in events:
+                if self._put(self._event_pub, event.to_json_dict()):
+                    self.stats.events_published += 1
+            if snapshot is not None and self._put(self._state_pub, snapshot.to_json_dict()):
+                self.stats.states_published += 1
+            self._publish_images()
+            if stopping:
+                return
+
+    def _put(self, publisher: zenoh.Publisher, body: dict[str, Any] | bytes) -> bool:
+        try:
+            data = body if isinstance(body, bytes) else json.dumps(body, separators=(",", ":")).encode()
+            publisher.put(data)
+            return True
+        except Exception:
+            self.stats.publish_errors += 1
+            if self.stats.publish_errors == 1:
+                _logger.exception("telemetry put failed (further failures counted, not logged)")
+            return False
+
+    def _publish_images(self) -> None:
+        if self._throttle is None:
+            return
+        from drivers.image_channel import encode_frame  # numpy-heavy; only when images are on
+
+        now = self._clock()
+        for name, source in self._sources.items():
+            try:
+                frame = self._throttle.take(name, source, now)
+                if frame is None:
+                    continue
+                data = encode_frame(downsample(frame, self.options.image_max_side), name, time.time_ns())
+            except Exception:
+                self.stats.publish_errors += 1
+                _logger.exception("camera %s: live image not published", name)
+                continue
+            if self._put(self._image_pubs[name], data):
+                self.stats.images_published += 1
+
+    # --- commands ----------------------------------------------------------------------
+
+    def _query_callback(self, name: str) -> Callable[[zenoh.Query], None]:
+        def on_query(query: zenoh.Query) -> None:
+            # Runs on a zenoh thread: parse and submit only (both bounded and non-blocking).
+            self.stats.commands += 1
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            try:
+                command = parse_command(name, payload)
+            except CommandError as err:
+                self.stats.commands_malformed += 1
+                self._answer(query, error_reply(str(err)))
+                return
+            except Exception as err:  # a parser bug must not reach zenoh's thread
+                _logger.exception("command %s: parser failed", name)
+                self._answer(query, error_reply(f"internal: {err}"))
+                return
+            if self._stopping:
+                self._answer(query, error_reply("daemon is stopping"))
+                return
+            if self._pending.full():
+                self.stats.commands_busy += 1
+                self._answer(query, error_reply(f"busy: {self.options.max_pending} commands in flight"))
+                return
+            future = self._inbox.submit(command)
+            try:
+                self._pending.put_nowait((query, future, self._clock() + self.options.reply_timeout_s))
+            except queue.Full:
+                self.stats.commands_busy += 1
+                self._answer(query, error_reply("busy: too many commands in flight"))
+
+        return on_query
+
+    def _reply_loop(self) -> None:
+        while True:
+            item = self._pending.get()
+            if item is None:
+                return
+            query, future, deadline = item
+            try:
+                reply = future.result(timeout=max(0.0, deadline - self._clock()))
+            except FutureTimeout:
+                self.stats.commands_timed_out += 1
+                waited = self.options.reply_timeout_s
+                reply = error_reply(f"timeout: the loop did not answer within {waited} s")
+            except Exception as err:
+                reply = error_reply(f"internal: {err}")
+            self._answer(query, reply)
+
+    def _answer(self, query: zenoh.Query, reply: dict[str, Any]) -> None:
+        try:
+            with query:
+                query.reply(query.key_expr, encode_reply(reply), encoding=zenoh.Encoding.APPLICATION_JSON)
+        except Exception:
+            _logger.debug("reply to %s not sent (querier gone?)", query.key_expr, exc_info=True)
