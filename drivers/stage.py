@@ -141,6 +141,8 @@ class AxisReading:
     position_steps: int
     moving: bool
     at_limit: LimitSide | None = None
+    #: an error the controller reported during the poll (latched as the fault, reading kept).
+    error: DeviceError | None = None
 
 
 class Lifecycle(enum.Enum):
@@ -553,6 +555,8 @@ class StageController(abc.ABC):
                 timestamp=now,
             )
             target = self._target_steps[name]
+            if reading.error is not None:
+                self._latch(reading.error)
             configured = self._lifecycle is not Lifecycle.UNCONFIGURED
             if limit is not None and (prev is None or prev.at_limit != limit) and configured:
                 msg = f"axis {name}: {limit} limit switch active at {reading.position_steps} steps"
