@@ -33,6 +33,7 @@ from daemon.runtime.snapshot import Command, CycleSnapshot, ModeEvent, error_rep
 from daemon.telemetry.commands import CommandError, encode_reply, parse_command
 from daemon.telemetry.images import FrameSources, FrameThrottle, downsample
 from daemon.telemetry.keys import COMMAND_NAMES, RigKeys
+from daemon.telemetry.session import TelemetryConfigError
 
 _logger = logging.getLogger(__name__)
 
@@ -107,7 +108,11 @@ class TelemetryServer:
     def start(self) -> None:
         if self._session is not None:
             raise RuntimeError("TelemetryServer already started")
-        self._session = zenoh.open(self._config)
+        try:
+            self._session = zenoh.open(self._config)
+        except zenoh.ZError as err:
+            listen = self._config.get_json("listen/endpoints")
+            raise TelemetryConfigError(f"zenoh session on {listen} did not open: {err}") from err
         s = self._session
         json_enc = zenoh.Encoding.APPLICATION_JSON
         self._state_pub = s.declare_publisher(self.keys.state, encoding=json_enc,

@@ -1,0 +1,112 @@
+"""Security of the zenoh surface with the production security file (deploy/zenoh/daemon.json5):
+user/password authentication and the viewer/operator ACL, and where the daemon listens."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from daemon.runtime.snapshot import CommandInbox, SetGoal
+from daemon.telemetry.client import ClientError, RigClient
+from daemon.telemetry.netinspect import BoundSocket, bound_sockets
+from daemon.telemetry.server import TelemetryServer
+from daemon.telemetry.session import daemon_config, is_secured
+from tests.telemetry.fakes import AnsweringLoop, free_endpoint, make_snapshot
+
+REPO = Path(__file__).resolve().parents[2]
+SECURITY = REPO / "deploy" / "zenoh" / "daemon.json5"
+N_ATTEMPTS = 20
+
+
+@pytest.fixture
+def secured_rig(tmp_path):
+    creds = tmp_path / "credentials"
+    creds.write_text("viewer:view-pw\noperator:op-pw\n")
+    ep = free_endpoint()
+    conf = daemon_config([ep], SECURITY)
+    conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(creds)))
+    inbox = CommandInbox()
+    with TelemetryServer(conf, "rig1", inbox) as server, AnsweringLoop(inbox) as loop:
+        yield ep, server, loop
+
+
+def test_production_file_is_secured_and_allows_off_loopback():
+    conf = daemon_config(["tcp/192.0.2.10:7447"], SECURITY)  # parsed only, never opened
+    assert is_secured(conf)
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/192.0.2.10:7447"]
+
+
+def test_viewer_reads_and_asks_status_but_cannot_command(secured_rig):
+    ep, server, loop = secured_rig
+    states = []
+    with RigClient(ep, "rig1", "viewer", "view-pw") as viewer:
+        sub = viewer.subscribe(viewer.keys.state, states.append)
+        time.sleep(0.2)
+        for cycle in range(3):
+            server.publish(make_snapshot(cycle))
+            time.sleep(0.02)
+        assert viewer.command("status")["ok"] is True
+        for name, body in (("goal", {"position_m": [0, 0, 1e-3]}), ("estop", None), ("resume", None),
+                           ("stop", None)):
+            with pytest.raises(ClientError, match="not authorised"):
+                viewer.command(name, body, timeout_s=0.5)
+        deadline = time.monotonic() + 2
+        while not states and time.monotonic() < deadline:
+            time.sleep(0.01)
+        del sub
+    assert states and states[-1]["mode"] == "running"
+    assert [type(c).__name__ for c in loop.seen] == ["Status"]
+
+
+def test_operator_commands(secured_rig):
+    ep, _, loop = secured_rig
+    with RigClient(ep, "rig1", "operator", "op-pw") as operator:
+        assert operator.command("goal", {"position_m": [0, 0, 1e-3]}) == {"ok": True, "command": "SetGoal"}
+        assert operator.command("estop")["ok"]
+    assert loop.seen[0] == SetGoal((0.0, 0.0, 1e-3))
+
+
+def test_unauthenticated_sessions_never_command(secured_rig):
+    ep, server, loop = secured_rig
+    refused = 0
+    for attempt in range(N_ATTEMPTS):
+        user, password = [(None, None), ("operator", "wrong"), ("intruder", "op-pw")][attempt % 3]
+        try:
+            RigClient(ep, "rig1", user, password).close()
+        except ClientError as err:
+            assert "refused the session" in str(err)
+            refused += 1
+    assert refused == N_ATTEMPTS
+    # A raw peer (which zenoh lets "open" without a link) gets no replies either.
+    conf = zenoh.Config()
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps([ep]))
+    with zenoh.open(conf) as peer:
+        answered = sum(len(list(peer.get("microrig/rig1/cmd/estop", timeout=0.1))) for _ in range(N_ATTEMPTS))
+    assert answered == 0
+    assert loop.seen == [] and server.stats.commands == 0
+
+
+def test_daemon_listens_only_where_told(tmp_path):
+    ep = free_endpoint()
+    port = int(ep.rsplit(":", 1)[1])
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen([sys.executable, "-m", "tests.telemetry.serve", "--listen", ep, "--rig", "sim"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=REPO, env=env, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "READY"
+        with RigClient(ep, "sim") as client:  # a live session, so any extra sockets exist by now
+            assert client.command("status")["ok"]
+            sockets = bound_sockets(proc.pid)
+    finally:
+        proc.stdin.close()
+        proc.wait(10)
+    assert sockets == {BoundSocket("tcp", "127.0.0.1", port)}  # no UDP: multicast scouting is off
