@@ -108,13 +108,15 @@ class CameraSettings:
 class CameraInfo:
     """Identity of a camera: as found by discovery or read from the device on configure.
     ``protocol`` is e.g. ``"GigEVision"``, ``"USB3Vision"``, ``"replay"``, ``"sim"``;
-    ``address`` how to reach it (IP address, USB id, file path)."""
+    ``address`` how to reach it (IP address, USB id, file path); ``device_id`` the driver's
+    own name for it (Aravis: ``"<vendor>-<serial>"``)."""
 
     vendor: str
     model: str
     serial: str
     protocol: str = ""
     address: str = ""
+    device_id: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -309,6 +311,7 @@ class Camera(ABC):
             with self._cond:
                 self._slot.fault = None
                 self._slot.last_id = None
+                self._grabbed = self._slot.received  # grab() returns frames of this run only
             self._start_stream()
             self._run.set()
             self._thread = threading.Thread(
@@ -347,7 +350,8 @@ class Camera(ABC):
 
     def grab(self, timeout: float = 1.0) -> Frame:
         """The next frame not yet returned by ``grab`` (the newest one if several arrived),
-        waiting up to ``timeout`` s. Raises DeviceTimeoutError, or the acquisition fault."""
+        received since acquisition last started, waiting up to ``timeout`` s. Raises
+        DeviceTimeoutError, or the acquisition fault."""
         if not self._acquiring:
             raise NotConfiguredError(self.device_label, "grab() needs acquisition started")
         deadline = time.monotonic() + timeout
