@@ -15,6 +15,7 @@ import sys
 COMMAND_MODULES: tuple[str, ...] = (
     "daemon.cli.distance_cmd",
     "daemon.cli.config_cmd",
+    "daemon.cli.client_cmd",
 )
 
 
