@@ -44,7 +44,9 @@ class Cylinder:
     def __post_init__(self) -> None:
         base = _vector3(self.base, "base")
         axis = _vector3(self.axis, "axis")
-        norm = float(np.linalg.norm(axis))
+        # Same operation order as the batch path (daemon.geometry.separation) so that a
+        # Cylinder and an array row normalise to the same bits.
+        norm = math.sqrt((axis[0] * axis[0] + axis[1] * axis[1]) + axis[2] * axis[2])
         if norm == 0.0 or not math.isfinite(norm):
             raise ValueError(f"axis: must be a non-zero finite vector, got {axis.tolist()}")
         length = float(self.length)
@@ -60,6 +62,13 @@ class Cylinder:
         object.__setattr__(self, "axis", unit)
         object.__setattr__(self, "length", length)
         object.__setattr__(self, "diameter", diameter)
+        # Plain floats for the compiled kernel (base, axis, length, radius): the thin
+        # fast path of separation() skips re-validation and re-boxing.
+        object.__setattr__(
+            self,
+            "_packed",
+            (*base.tolist(), *unit.tolist(), length, 0.5 * diameter),
+        )
 
     @property
     def radius(self) -> float:

@@ -1,0 +1,692 @@
+"""The compiled kernel: distance, witness points, penetration depth and case of two solid
+cylinders, on plain floats (numba ``njit``), shared by the scalar and the batch entry points.
+
+Every vector is a 3-tuple of floats in one Cartesian frame; lengths in any consistent unit.
+A cylinder is ``(c, d, L, r)``: centre ``c`` of its first end disk, unit axis ``d`` into the
+body, length ``L`` (``inf`` = semi-infinite, the paper's body), radius ``r``.
+
+Method (see :mod:`daemon.geometry` for the case table):
+
+* separated pair: the distance is the minimum of the shell-shell candidate (``a``'s axis line
+  projected onto ``a``'s disk plane against ``b``'s projected axis: the projection method's
+  common-perpendicular, closed form, stable for nearly parallel axes) and, for every rim circle
+  of either body, the 1-D problem ``min_theta dist(rim(theta), other solid)`` (point to solid
+  cylinder is closed form). Each 1-D problem is bracketed by samples and its stationary point
+  converged with an Illinois/bisection root finder on the analytic derivative to ~1 ulp of the
+  angle. The answer is certified by the separating-axis lower bound ``-t(n)`` along the found
+  direction; a dense re-search runs when the certificate does not close.
+* overlap is proved by a witness point inside both solids (axis clipping, shell-shell, rims);
+  the penetration depth is ``min_n t(n)``, ``t(n) = h_a(n) + h_b(-n)`` (support functions,
+  closed form) over the candidate normals: +-d_a, +-d_b, +-d_a x d_b, the two great circles
+  n . d_a = 0 and n . d_b = 0 (1-D searches), then a projected-gradient polish on the sphere
+  (rim-rim family).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+INF = math.inf
+TWO_PI = 2.0 * math.pi
+
+# Layout of one result row (float64).
+OUT_DISTANCE = 0
+OUT_PA = 1
+OUT_PB = 4
+OUT_NORMAL = 7
+OUT_PENETRATION = 10
+OUT_CASE = 11
+OUT_SIZE = 12
+
+# Case ids; the labels are in daemon.geometry.cases.CASE_LABELS (same order).
+C_I1, C_I2, C_I3, C_I4 = 0, 1, 2, 3
+C_II1, C_II2, C_II3 = 4, 5, 6
+C_III1, C_III2 = 7, 8
+C_IV1, C_IV2 = 9, 10
+C_F_SHELL_SHELL = 11
+C_F_RIM_DISK = 12
+C_F_DISK_RIM = 13
+C_F_RIM_SHELL = 14
+C_F_SHELL_RIM = 15
+C_F_RIM_RIM = 16
+C_P_DISK_A = 17
+C_P_DISK_B = 18
+C_P_SHELL_SHELL = 19
+C_P_SHELL_RIM = 20
+C_P_RIM_SHELL = 21
+C_P_RIM_RIM = 22
+
+# Feature codes of the closest point on a solid (for the finite labels).
+FEAT_INSIDE = 0
+FEAT_DISK = 1
+FEAT_SHELL = 2
+FEAT_RIM = 3
+
+# Below this |d_a . d_b| the axes count as perpendicular for the paper's classification
+# (Delta_1 = 0); the computed distance does not depend on it.
+PERP_TOL = 1e-12
+
+# |n . d| below this counts as n . d = 0 for a semi-infinite body's support (rounding only).
+SNAP = 1e-13
+
+
+@njit(cache=True, fastmath=False)
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=True, fastmath=False)
+def _sub(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+@njit(cache=True, fastmath=False)
+def _add(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+@njit(cache=True, fastmath=False)
+def _scale(a, s):
+    return (a[0] * s, a[1] * s, a[2] * s)
+
+
+@njit(cache=True, fastmath=False)
+def _axpy(s, x, y):
+    """``y + s x``."""
+    return (y[0] + s * x[0], y[1] + s * x[1], y[2] + s * x[2])
+
+
+@njit(cache=True, fastmath=False)
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@njit(cache=True, fastmath=False)
+def _norm(a):
+    return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+
+
+@njit(cache=True, fastmath=False)
+def _unit(a):
+    n = _norm(a)
+    return (a[0] / n, a[1] / n, a[2] / n)
+
+
+@njit(cache=True, fastmath=False)
+def _perp(v, d):
+    """Component of ``v`` orthogonal to the unit vector ``d``."""
+    return _axpy(-_dot(v, d), d, v)
+
+
+@njit(cache=True, fastmath=False)
+def _basis(d):
+    """Two unit vectors (u, v) with (u, v, d) right-handed orthonormal."""
+    ax, ay, az = abs(d[0]), abs(d[1]), abs(d[2])
+    if ax <= ay and ax <= az:
+        e = (1.0, 0.0, 0.0)
+    elif ay <= az:
+        e = (0.0, 1.0, 0.0)
+    else:
+        e = (0.0, 0.0, 1.0)
+    u = _unit(_perp(e, d))
+    v = _cross(d, u)
+    return u, v
+
+
+@njit(cache=True, fastmath=False)
+def _closest_on_solid(p, c, d, length, r):
+    """Closest point of the solid cylinder to ``p``: (squared distance, point, feature)."""
+    rel = _sub(p, c)
+    t = _dot(rel, d)
+    w = _axpy(-t, d, rel)
+    rho = _norm(w)
+    tc = t
+    axial_in = True
+    if tc < 0.0:
+        tc = 0.0
+        axial_in = False
+    elif tc > length:
+        tc = length
+        axial_in = False
+    if rho <= r:
+        if axial_in:
+            return 0.0, p, FEAT_INSIDE
+        q = _axpy(tc, d, _axpy(1.0, w, c))
+        feat = FEAT_DISK
+    else:
+        q = _axpy(tc, d, _axpy(r / rho, w, c))
+        feat = FEAT_SHELL if axial_in else FEAT_RIM
+    e = _sub(p, q)
+    return _dot(e, e), q, feat
+
+
+@njit(cache=True, fastmath=False)
+def _support(n, c, d, length, r, tie_target):
+    """Support value ``h(n) = max n.x`` over the solid and a support point.
+
+    Ties (a disk face or a shell generator facing ``n``) resolve to the support point nearest
+    to ``tie_target`` so that overlap witnesses sit where the bodies meet.
+    """
+    nd = _dot(n, d)
+    w = _axpy(-nd, d, n)
+    wn = _norm(w)
+    if nd > 0.0:
+        if length == INF:
+            return INF, c
+        ax = length
+        h_ax = length * nd
+    else:
+        ax = 0.0
+        h_ax = 0.0
+    h = _dot(n, c) + h_ax + r * wn
+    if wn > 1e-12:
+        radial = _scale(w, r / wn)
+        if abs(nd) <= 1e-12:
+            # Shell generator: choose the axial position nearest to the target.
+            tt = _dot(_sub(tie_target, c), d)
+            if tt < 0.0:
+                tt = 0.0
+            elif tt > length:
+                tt = length
+            ax = tt
+        return h, _axpy(ax, d, _add(c, radial))
+    # Disk face: the point of the disk nearest to the target.
+    fc = _axpy(ax, d, c)
+    rel = _perp(_sub(tie_target, fc), d)
+    rn = _norm(rel)
+    if rn > r:
+        rel = _scale(rel, r / rn)
+    return h, _add(fc, rel)
+
+
+@njit(cache=True, fastmath=False)
+def _sep_value(n, ca, da, la, ra, cb, db, lb, rb):
+    """``t(n) = h_a(n) + h_b(-n)``: how far b must move along n to clear a (negative: gap)."""
+    # The radial term uses |n - (n.d) d|, not sqrt(1 - (n.d)^2), which loses half the digits
+    # near n = +-d. A semi-infinite body is unbounded along +d: directions within SNAP of
+    # n.d = 0 count as on the shell (the optimum sits exactly there; rounding must not make
+    # it infinite).
+    nd = _dot(n, da)
+    ha = _dot(n, ca) + ra * _norm(_axpy(-nd, da, n))
+    if nd > 0.0:
+        if la == INF:
+            if nd > SNAP:
+                return INF
+        else:
+            ha += la * nd
+    md = -_dot(n, db)
+    hb = -_dot(n, cb) + rb * _norm(_axpy(md, db, n))
+    if md > 0.0:
+        if lb == INF:
+            if md > SNAP:
+                return INF
+        else:
+            hb += lb * md
+    return ha + hb
+
+
+@njit(cache=True, fastmath=False)
+def _rim_eval(theta, cr, u, v, rx, cy, dy, ly, ry):
+    """Rim point at ``theta``, squared distance to the solid y, derivative of that, q, feat."""
+    ct = math.cos(theta)
+    st = math.sin(theta)
+    p = (
+        cr[0] + rx * (ct * u[0] + st * v[0]),
+        cr[1] + rx * (ct * u[1] + st * v[1]),
+        cr[2] + rx * (ct * u[2] + st * v[2]),
+    )
+    dp = (
+        rx * (-st * u[0] + ct * v[0]),
+        rx * (-st * u[1] + ct * v[1]),
+        rx * (-st * u[2] + ct * v[2]),
+    )
+    d2, q, feat = _closest_on_solid(p, cy, dy, ly, ry)
+    g = _dot(_sub(p, q), dp)
+    return d2, g, p, q, feat
+
+
+@njit(cache=True, fastmath=False)
+def _rim_min(cr, dx, rx, cy, dy, ly, ry, nsamp, bound):
+    """Global minimum over the rim circle (centre cr, normal dx, radius rx) of the squared
+    distance to the solid y. Only minima that can beat ``bound`` (a distance) are refined.
+
+    Returns (squared distance, rim point, point on y, feature of y); squared distance ``inf``
+    when nothing beats the bound.
+    """
+    u, v = _basis(dx)
+    h = TWO_PI / nsamp
+    best = INF
+    bp = cr
+    bq = cr
+    bf = FEAT_INSIDE
+    d2s = np.empty(nsamp + 1)
+    gs = np.empty(nsamp + 1)
+    for k in range(nsamp):
+        d2, g, p, q, feat = _rim_eval(k * h, cr, u, v, rx, cy, dy, ly, ry)
+        d2s[k] = d2
+        gs[k] = g
+        if d2 < best:
+            best, bp, bq, bf = d2, p, q, feat
+            if d2 == 0.0:
+                return 0.0, p, q, FEAT_INSIDE
+    d2s[nsamp] = d2s[0]
+    gs[nsamp] = gs[0]
+    slack = rx * h * 0.5
+    for k in range(nsamp):
+        if not (gs[k] < 0.0 and gs[k + 1] >= 0.0):
+            continue
+        lower = math.sqrt(min(d2s[k], d2s[k + 1])) - slack
+        if lower >= bound or lower * abs(lower) >= best:
+            continue
+        lo = k * h
+        hi = (k + 1) * h
+        glo = gs[k]
+        ghi = gs[k + 1]
+        side = 0
+        for _ in range(200):
+            if hi - lo <= 4e-16 * (abs(lo) + 1.0):
+                break
+            if ghi - glo > 0.0:
+                mid = lo - glo * (hi - lo) / (ghi - glo)
+            else:
+                mid = 0.5 * (lo + hi)
+            if not (lo < mid < hi):
+                mid = 0.5 * (lo + hi)
+            d2, g, p, q, feat = _rim_eval(mid, cr, u, v, rx, cy, dy, ly, ry)
+            if d2 < best:
+                best, bp, bq, bf = d2, p, q, feat
+                if d2 == 0.0:
+                    return 0.0, p, q, FEAT_INSIDE
+            if g == 0.0:
+                break
+            if g < 0.0:
+                lo, glo = mid, g
+                if side == -1:
+                    ghi *= 0.5  # Illinois: keep the stale end from stalling the step
+                side = -1
+            else:
+                hi, ghi = mid, g
+                if side == 1:
+                    glo *= 0.5
+                side = 1
+    return best, bp, bq, bf
+
+
+@njit(cache=True, fastmath=False)
+def _clip_axis(cx, dx, lx, cy, dy, ly, ry):
+    """Parameter of a point of x's axis segment inside the solid y, or -1.0 if none."""
+    lo = 0.0
+    hi = lx
+    rel = _sub(cx, cy)
+    # Axial slab 0 <= (rel + t dx).dy <= ly.
+    a0 = _dot(rel, dy)
+    a1 = _dot(dx, dy)
+    if a1 == 0.0:
+        if a0 < 0.0 or a0 > ly:
+            return -1.0
+    else:
+        t0 = (0.0 - a0) / a1
+        t1 = (ly - a0) / a1 if ly != INF else (INF if a1 > 0.0 else -INF)
+        if t0 > t1:
+            t0, t1 = t1, t0
+        lo = max(lo, t0)
+        hi = min(hi, t1)
+    if lo > hi:
+        return -1.0
+    # Radial |w0 + t w1|^2 <= ry^2.
+    w0 = _perp(rel, dy)
+    w1 = _perp(dx, dy)
+    qa = _dot(w1, w1)
+    qb = _dot(w0, w1)
+    qc = _dot(w0, w0) - ry * ry
+    if qa <= 1e-300:
+        if qc > 0.0:
+            return -1.0
+    else:
+        disc = qb * qb - qa * qc
+        if disc < 0.0:
+            return -1.0
+        sq = math.sqrt(disc)
+        tm = -qb / qa
+        lo = max(lo, tm - sq / qa)
+        hi = min(hi, tm + sq / qa)
+    if lo > hi:
+        return -1.0
+    if hi == INF:
+        return lo + ry
+    return 0.5 * (lo + hi)
+
+
+@njit(cache=True, fastmath=False)
+def _shell_shell(ca, da, la, ra, cb, db, lb, rb):
+    """Common perpendicular of the axes with both feet strictly inside the axis ranges.
+
+    Computed as the projection method does: project b's axis onto a's disk plane and find the
+    point of that projected segment nearest a's (projected) axis point. Returns
+    (ok, axis distance, foot on a, foot on b, unit direction a->b).
+    """
+    dc = _sub(cb, ca)
+    w0 = _perp(dc, da)
+    w1 = _perp(db, da)
+    vv = _dot(w1, w1)
+    zero = (0.0, 0.0, 0.0)
+    if vv <= 1e-24:
+        return False, 0.0, zero, zero, zero
+    t = -_dot(w0, w1) / vv
+    if not (0.0 < t < lb):
+        return False, 0.0, zero, zero, zero
+    s = _dot(dc, da) + t * _dot(db, da)
+    if not (0.0 < s < la):
+        return False, 0.0, zero, zero, zero
+    w = _axpy(t, w1, w0)
+    dist = _norm(w)
+    fa = _axpy(s, da, ca)
+    fb = _axpy(t, db, cb)
+    if dist > 0.0:
+        nrm = _scale(w, 1.0 / dist)
+    else:
+        nrm = _unit(_cross(da, db))
+    return True, dist, fa, fb, nrm
+
+
+@njit(cache=True, fastmath=False)
+def _great_circle_min(e1, e2, ca, da, la, ra, cb, db, lb, rb, nsamp):
+    """Minimum of t(n) over n = cos(phi) e1 + sin(phi) e2 (sampled, then golden section)."""
+    h = TWO_PI / nsamp
+    best = INF
+    bphi = 0.0
+    for k in range(nsamp):
+        phi = k * h
+        n = _axpy(math.sin(phi), e2, _scale(e1, math.cos(phi)))
+        val = _sep_value(n, ca, da, la, ra, cb, db, lb, rb)
+        if val < best:
+            best = val
+            bphi = phi
+    lo = bphi - h
+    hi = bphi + h
+    gr = 0.6180339887498949
+    x1 = hi - gr * (hi - lo)
+    x2 = lo + gr * (hi - lo)
+    n1 = _axpy(math.sin(x1), e2, _scale(e1, math.cos(x1)))
+    n2 = _axpy(math.sin(x2), e2, _scale(e1, math.cos(x2)))
+    f1 = _sep_value(n1, ca, da, la, ra, cb, db, lb, rb)
+    f2 = _sep_value(n2, ca, da, la, ra, cb, db, lb, rb)
+    for _ in range(80):
+        if hi - lo <= 1e-15:
+            break
+        if f1 < f2:
+            hi, x2, f2 = x2, x1, f1
+            x1 = hi - gr * (hi - lo)
+            n1 = _axpy(math.sin(x1), e2, _scale(e1, math.cos(x1)))
+            f1 = _sep_value(n1, ca, da, la, ra, cb, db, lb, rb)
+        else:
+            lo, x1, f1 = x1, x2, f2
+            x2 = lo + gr * (hi - lo)
+            n2 = _axpy(math.sin(x2), e2, _scale(e1, math.cos(x2)))
+            f2 = _sep_value(n2, ca, da, la, ra, cb, db, lb, rb)
+    if f1 < best:
+        best = f1
+        bphi = x1
+    if f2 < best:
+        best = f2
+        bphi = x2
+    return best, _axpy(math.sin(bphi), e2, _scale(e1, math.cos(bphi)))
+
+
+@njit(cache=True, fastmath=False)
+def _penetration(ca, da, la, ra, cb, db, lb, rb, hint):
+    """Minimum translation distance of b out of a: (depth, unit normal, family case id)."""
+    best = INF
+    bn = hint
+    fam = C_P_RIM_RIM
+    for sgn in (1.0, -1.0):
+        n = _scale(da, sgn)
+        val = _sep_value(n, ca, da, la, ra, cb, db, lb, rb)
+        if val < best:
+            best, bn, fam = val, n, C_P_DISK_A
+        n = _scale(db, sgn)
+        val = _sep_value(n, ca, da, la, ra, cb, db, lb, rb)
+        if val < best:
+            best, bn, fam = val, n, C_P_DISK_B
+    cr = _cross(da, db)
+    if _norm(cr) > 1e-12:
+        cu = _unit(cr)
+        for sgn in (1.0, -1.0):
+            n = _scale(cu, sgn)
+            val = _sep_value(n, ca, da, la, ra, cb, db, lb, rb)
+            if val < best:
+                best, bn, fam = val, n, C_P_SHELL_SHELL
+    u, v = _basis(da)
+    val, n = _great_circle_min(u, v, ca, da, la, ra, cb, db, lb, rb, 48)
+    if val < best - 1e-15 * abs(best):
+        best, bn, fam = val, n, C_P_SHELL_RIM
+    u, v = _basis(db)
+    val, n = _great_circle_min(u, v, ca, da, la, ra, cb, db, lb, rb, 48)
+    if val < best - 1e-15 * abs(best):
+        best, bn, fam = val, n, C_P_RIM_SHELL
+    # Rim-rim family: local descent on the sphere from the best normal found.
+    step = 0.05
+    for _ in range(200):
+        if step < 1e-14:
+            break
+        e1, e2 = _basis(bn)
+        improved = False
+        for k in range(8):
+            ang = k * (math.pi / 4.0)
+            trial = _unit(_axpy(step * math.sin(ang), e2, _axpy(step * math.cos(ang), e1, bn)))
+            val = _sep_value(trial, ca, da, la, ra, cb, db, lb, rb)
+            if val < best - 1e-15 * abs(best):
+                best, bn, fam = val, trial, C_P_RIM_RIM
+                improved = True
+                break
+        if not improved:
+            step *= 0.5
+    return best, bn, fam
+
+
+@njit(cache=True, fastmath=False)
+def _paper_case(ca, da, ra, cb, db, rb):
+    """The paper's case I.1 ... IV.2 of two semi-infinite cylinders, from its conditions
+    (a is the reference body, b classified against a's disk plane)."""
+    dc = _sub(cb, ca)
+    c = _dot(da, db)
+    hb = _dot(dc, da)  # > 0: b's disk centre below a's disk plane (on a's side)
+    sin_t = math.sqrt(max(0.0, 1.0 - c * c))
+    dpc0 = _perp(dc, da)  # projection of Delta C0 on a's disk plane
+    pdb_raw = _perp(db, da)
+    pn = _norm(pdb_raw)
+    pdb = _scale(pdb_raw, 1.0 / pn) if pn > 0.0 else (0.0, 0.0, 0.0)
+    s0 = _dot(dpc0, pdb)
+    if abs(c) <= PERP_TOL:
+        if s0 >= 0.0:
+            vnear = dpc0
+            foot_on_ray = False
+        else:
+            vnear = _axpy(-s0, pdb, dpc0)
+            foot_on_ray = True
+        if _norm(vnear) <= ra:
+            return C_I1
+        if foot_on_ray:
+            return C_I2
+        if hb >= 0.0:
+            return C_I3
+        return C_I4
+    if hb > rb * sin_t:
+        # Below the projection plane: C1 is where b's axis line meets the plane.
+        dpc1 = _axpy(-hb / c, pdb_raw, dpc0)
+        s1 = _dot(dpc1, pdb)
+        if s0 * s1 <= 0.0:
+            return C_II1
+        if _norm(dpc0) - _norm(dpc1) <= 0.0:
+            return C_II2
+        return C_II3
+    if hb < -rb * sin_t:
+        if s0 > 0.0:
+            return C_III1
+        return C_III2
+    # b's disk crosses a's disk plane along the chord q1 q2; IV.1 when a's centre lies in
+    # the normal fan of the part of b's rim above the plane (disk-to-disk).
+    e2 = _unit(_cross(da, db)) if sin_t > 0.0 else (0.0, 0.0, 0.0)
+    e1 = _unit(_axpy(-c, db, da)) if sin_t > 0.0 else (0.0, 0.0, 0.0)
+    if sin_t <= 0.0:
+        return C_IV2
+    kappa = -hb / (rb * sin_t)
+    kappa = min(1.0, max(-1.0, kappa))
+    a0 = math.acos(kappa)
+    pe1 = _perp(e1, da)
+    ok = True
+    for sgn in (1.0, -1.0):
+        al = sgn * a0
+        q = _axpy(rb * math.sin(al), e2, _axpy(rb * math.cos(al), pe1, dpc0))
+        tang = _axpy(rb * math.cos(al), e2, _scale(pe1, -rb * math.sin(al)))
+        # Direction along the rim towards the above-plane arc (around alpha = pi).
+        towards = _scale(tang, sgn)
+        if _dot(_scale(q, -1.0), towards) <= 0.0:
+            ok = False
+    return C_IV1 if ok else C_IV2
+
+
+@njit(cache=True, fastmath=False)
+def _finite_case(feat_a, feat_b):
+    """Label id of a separated pair from the features carrying the two closest points."""
+    if feat_a == FEAT_RIM and feat_b == FEAT_RIM:
+        return C_F_RIM_RIM
+    if feat_a == FEAT_RIM:
+        return C_F_RIM_DISK if feat_b == FEAT_DISK else C_F_RIM_SHELL
+    if feat_b == FEAT_RIM:
+        return C_F_DISK_RIM if feat_a == FEAT_DISK else C_F_SHELL_RIM
+    return C_F_SHELL_SHELL
+
+
+@njit(cache=True, fastmath=False)
+def _search(ca, da, la, ra, cb, db, lb, rb, nsamp, out):
+    """Primal search. Returns True with a witness inside both in ``out[OUT_PA]`` if it finds an
+    overlap; else writes the best separated pair and returns False."""
+    best = INF
+    pa = ca
+    pb = cb
+    fa = FEAT_SHELL
+    fb = FEAT_SHELL
+    ok, dist, ffa, ffb, nrm = _shell_shell(ca, da, la, ra, cb, db, lb, rb)
+    if ok:
+        gap = dist - ra - rb
+        if gap <= 0.0:
+            w = _axpy(ra * (dist / (ra + rb)) if dist > 0 else 0.0, nrm, ffa)
+            out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2] = w[0], w[1], w[2]
+            return True
+        best = gap
+        pa = _axpy(ra, nrm, ffa)
+        pb = _axpy(-rb, nrm, ffb)
+    for x in range(2):
+        if x == 0:
+            cx, dx, lx, rx, cy, dy, ly, ry = ca, da, la, ra, cb, db, lb, rb
+        else:
+            cx, dx, lx, rx, cy, dy, ly, ry = cb, db, lb, rb, ca, da, la, ra
+        for end in range(2):
+            if end == 1 and lx == INF:
+                continue
+            cr = cx if end == 0 else _axpy(lx, dx, cx)
+            lb_d2, _, _ = _closest_on_solid(cr, cy, dy, ly, ry)
+            if math.sqrt(lb_d2) - rx >= best:
+                continue
+            d2, p, q, feat = _rim_min(cr, dx, rx, cy, dy, ly, ry, nsamp, best)
+            if d2 == 0.0:
+                out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2] = p[0], p[1], p[2]
+                return True
+            if d2 < INF and math.sqrt(d2) < best:
+                best = math.sqrt(d2)
+                if x == 0:
+                    pa, pb, fa, fb = p, q, FEAT_RIM, feat
+                else:
+                    pa, pb, fa, fb = q, p, feat, FEAT_RIM
+    out[OUT_DISTANCE] = best
+    out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2] = pa[0], pa[1], pa[2]
+    out[OUT_PB], out[OUT_PB + 1], out[OUT_PB + 2] = pb[0], pb[1], pb[2]
+    out[OUT_CASE] = _finite_case(fa, fb)
+    return False
+
+
+@njit(cache=True, fastmath=False)
+def solve_into(ca, da, la, ra, cb, db, lb, rb, out):
+    """Solve one pair into ``out`` (length OUT_SIZE). Vectors are 3-tuples, ``r`` radii."""
+    overlap = False
+    w = ca
+    n = da
+    for x in range(2):
+        if x == 0:
+            tpar = _clip_axis(ca, da, la, cb, db, lb, rb)
+            if tpar >= 0.0:
+                w = _axpy(tpar, da, ca)
+                overlap = True
+                break
+        else:
+            tpar = _clip_axis(cb, db, lb, ca, da, la, ra)
+            if tpar >= 0.0:
+                w = _axpy(tpar, db, cb)
+                overlap = True
+                break
+    if not overlap:
+        overlap = _search(ca, da, la, ra, cb, db, lb, rb, 16, out)
+        if not overlap:
+            d = out[OUT_DISTANCE]
+            pa = (out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2])
+            pb = (out[OUT_PB], out[OUT_PB + 1], out[OUT_PB + 2])
+            n = _unit(_sub(pb, pa))
+            scale = max(ra, rb) + 4e-16 * (_norm(ca) + _norm(cb) + d)
+            cert = -_sep_value(n, ca, da, la, ra, cb, db, lb, rb)
+            if cert < d - 1e-11 * scale:
+                overlap = _search(ca, da, la, ra, cb, db, lb, rb, 256, out)
+                if not overlap:
+                    d = out[OUT_DISTANCE]
+                    pa = (out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2])
+                    pb = (out[OUT_PB], out[OUT_PB + 1], out[OUT_PB + 2])
+                    n = _unit(_sub(pb, pa))
+        if overlap:
+            w = (out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2])
+        else:
+            out[OUT_NORMAL], out[OUT_NORMAL + 1], out[OUT_NORMAL + 2] = n[0], n[1], n[2]
+            out[OUT_PENETRATION] = 0.0
+            if la == INF and lb == INF:
+                out[OUT_CASE] = _paper_case(ca, da, ra, cb, db, rb)
+            return
+    # Overlap: minimum translation distance of b along the best separating normal.
+    depth, n, fam = _penetration(ca, da, la, ra, cb, db, lb, rb, _unit(_add(_sub(cb, ca), db)))
+    if depth < 0.0:
+        depth = 0.0
+    _, sa = _support(n, ca, da, la, ra, w)
+    _, sb = _support(_scale(n, -1.0), cb, db, lb, rb, w)
+    out[OUT_DISTANCE] = 0.0
+    out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2] = sa[0], sa[1], sa[2]
+    out[OUT_PB], out[OUT_PB + 1], out[OUT_PB + 2] = sb[0], sb[1], sb[2]
+    out[OUT_NORMAL], out[OUT_NORMAL + 1], out[OUT_NORMAL + 2] = n[0], n[1], n[2]
+    out[OUT_PENETRATION] = depth
+    out[OUT_CASE] = fam
+
+
+@njit(cache=True, fastmath=False)
+def solve_one(ax, ay, az, dax, day, daz, la, ra, bx, by, bz, dbx, dby, dbz, lb, rb):
+    """Scalar entry point: one pair from plain floats (axes already unit); returns a row."""
+    out = np.empty(OUT_SIZE)
+    solve_into((ax, ay, az), (dax, day, daz), la, ra, (bx, by, bz), (dbx, dby, dbz), lb, rb, out)
+    return out
+
+
+@njit(cache=True, fastmath=False, parallel=False)
+def solve_batch(base_a, axis_a, len_a, rad_a, base_b, axis_b, len_b, rad_b, out):
+    """Batch entry point: rows i of (M,3)/(M,) arrays (unit axes) into ``out`` (M, OUT_SIZE)."""
+    m = base_a.shape[0]
+    for i in prange(m):
+        solve_into(
+            (base_a[i, 0], base_a[i, 1], base_a[i, 2]),
+            (axis_a[i, 0], axis_a[i, 1], axis_a[i, 2]),
+            len_a[i],
+            rad_a[i],
+            (base_b[i, 0], base_b[i, 1], base_b[i, 2]),
+            (axis_b[i, 0], axis_b[i, 1], axis_b[i, 2]),
+            len_b[i],
+            rad_b[i],
+            out[i],
+        )
