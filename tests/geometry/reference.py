@@ -1,0 +1,494 @@
+"""Independent, certified reference for the distance and penetration depth of two solid cylinders.
+
+Nothing here uses ``daemon.geometry`` code: a cylinder is read only through its four attributes
+(``base``, ``axis``, ``length``, ``diameter``), so any object with those works.
+
+How the reference works (all lengths in one consistent unit, e.g. metres):
+
+* **Primal (upper bound, with points).** The projection of a point onto a solid cylinder is closed
+  form (clip the axial coordinate to [0, L], clip the radial one to r). By a normal-cone argument
+  the closest pair of two disjoint solid cylinders is either the shell-shell pair on the common
+  perpendicular of non-parallel axes (valid when both feet lie on the axis segments), or can be
+  chosen with one point on one of the (up to four) rim circles. Each rim term is the 1-D function
+  ``f(phi) = |rim(phi) - P_other(rim(phi))|``: it is sampled at 360 angles, each discrete minimum is
+  refined by golden section on f and then by bisection on the *unnormalised* stationarity residual
+  ``(rim - P(rim)) . rim'(phi)``, whose root is found to machine precision even when f is 1e-9 D
+  (dividing by f would lose 1/f of the precision). A rim point inside the other solid, or a
+  common perpendicular shorter than the sum of radii, is a witness of contact.
+* **Dual (lower bound).** For every unit n, ``LB(n) = min_B n.y - max_A n.x = -(h_A(n) + h_B(-n))``
+  with closed-form support functions ``h(n) = n.C0 + max(0, L n.d) + r |n - (n.d) d|``. A
+  semi-infinite cylinder is handled analytically: its support function is +inf for n.d > 0, so
+  the search runs on the feasible part of the sphere only (no long finite stand-in is needed).
+  The normal from the primal points is snapped onto the feature normals (d, the planes
+  perpendicular to d_a and d_b, d_a x d_b), because where a support set is a face or a segment the
+  bound is first-order sensitive to the normal; then a pattern search polishes it. Each separated
+  answer carries ``gap = UB - LB`` (validated <= 1e-12 D).
+* **Penetration depth** = minimum translation distance = ``min over |n| = 1 of h_A(n) + h_B(-n)``
+  (the same function; for overlapping bodies it is positive). It is minimised globally: 1500
+  Fibonacci directions, structured candidates (+-d_a, +-d_b, +-d_a x d_b, centre offsets and their
+  projections), dense 1-D scans of the two kink great circles n.d_a = 0 and n.d_b = 0 (where the
+  minimiser often sits) refined by golden section, and a pattern search from the best starts.
+  Overlap itself is certified by a point inside both solids (rim witness, common-perpendicular
+  witness, or alternating projections).
+
+The reference costs a few milliseconds per call (NumPy); it is a test oracle, not a controller.
+``tests/geometry/test_property_reference.py`` validates it (primal/dual gap, poses with a distance
+known by construction, a brute-force sphere scan for the penetration depth).
+
+``tests/bench/bench_geometry.py`` (``make bench``) times ``separation`` and ``separation_batch``
+per paper case and per family (finite, overlapping, degenerate) beside coal (default and tight
+requests) and python-fcl on the same poses, and reports each one's largest distance and
+closest-point error against this reference.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+_FEASIBLE_EPS = 4e-16  # |n.d| this small counts as on the kink circle of a semi-infinite cylinder
+
+
+@dataclass(frozen=True)
+class Solid:
+    """A solid cylinder in the reference's own terms: base centre C0, unit axis d into the body,
+    length L (``math.inf`` = semi-infinite), radius r."""
+
+    base: np.ndarray
+    axis: np.ndarray
+    length: float
+    radius: float
+
+    @property
+    def finite(self) -> bool:
+        return math.isfinite(self.length)
+
+
+def solid(cyl: object) -> Solid:
+    """Read any cylinder-like object (``base``, ``axis``, ``length``, ``diameter``)."""
+    base = np.asarray(cyl.base, dtype=float).reshape(3)  # type: ignore[attr-defined]
+    axis = np.asarray(cyl.axis, dtype=float).reshape(3)  # type: ignore[attr-defined]
+    axis = axis / np.linalg.norm(axis)
+    return Solid(base, axis, float(cyl.length), 0.5 * float(cyl.diameter))  # type: ignore[attr-defined]
+
+
+def _shifted(s: Solid, origin: np.ndarray) -> Solid:
+    return Solid(s.base - origin, s.axis, s.length, s.radius)
+
+
+def cross(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """x x y over the last axis (np.cross is slow for the small arrays used here)."""
+    x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
+    y0, y1, y2 = y[..., 0], y[..., 1], y[..., 2]
+    return np.stack([x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0], axis=-1)
+
+
+def orthonormal_frame(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors u, v with (u, v, d) right-handed orthonormal."""
+    k = int(np.argmin(np.abs(d)))
+    e = np.zeros(3)
+    e[k] = 1.0
+    u = cross(d, e)
+    u /= np.linalg.norm(u)
+    return u, cross(d, u)
+
+
+# ---------------------------------------------------------------- point <-> solid (closed form)
+def project(s: Solid, x: np.ndarray) -> np.ndarray:
+    """Nearest points of the solid cylinder to points x (N,3) (x itself when inside)."""
+    x = np.atleast_2d(x)
+    rel = x - s.base
+    t = rel @ s.axis
+    w = rel - t[:, None] * s.axis
+    rho = np.linalg.norm(w, axis=1)
+    tc = np.clip(t, 0.0, s.length)
+    scale = np.where(rho > s.radius, s.radius / np.where(rho > 0, rho, 1.0), 1.0)
+    return s.base + tc[:, None] * s.axis + scale[:, None] * w
+
+
+def point_distance(s: Solid, x: np.ndarray) -> np.ndarray:
+    """Distance from points (N,3) to the solid (0 inside)."""
+    x = np.atleast_2d(x)
+    return np.linalg.norm(x - project(s, x), axis=1)
+
+
+def surface_distance(s: Solid, x: np.ndarray) -> np.ndarray:
+    """Distance from points (N,3) to the boundary surface of the solid (inside or outside)."""
+    x = np.atleast_2d(x)
+    rel = x - s.base
+    t = rel @ s.axis
+    rho = np.linalg.norm(rel - t[:, None] * s.axis, axis=1)
+    outside = point_distance(s, x)
+    inner = np.minimum(s.radius - rho, t)
+    if s.finite:
+        inner = np.minimum(inner, s.length - t)
+    return np.where(outside > 0.0, outside, np.maximum(inner, 0.0))
+
+
+# ------------------------------------------------------------------------- support functions
+def support(s: Solid, n: np.ndarray) -> np.ndarray:
+    """h(n) = max over the solid of n.x for unit rows n (N,3); +inf where unbounded."""
+    n = np.atleast_2d(n)
+    nd = n @ s.axis
+    perp = np.linalg.norm(n - nd[:, None] * s.axis, axis=1)
+    h = n @ s.base + s.radius * perp
+    if s.finite:
+        return h + s.length * np.maximum(nd, 0.0)
+    return np.where(nd > _FEASIBLE_EPS, np.inf, h)
+
+
+def support_point(s: Solid, n: np.ndarray) -> np.ndarray:
+    """A point of the solid where n.x is maximal (N,3) (one of them when the set is a face)."""
+    n = np.atleast_2d(n)
+    nd = n @ s.axis
+    perp = n - nd[:, None] * s.axis
+    pn = np.linalg.norm(perp, axis=1)
+    # Below 1e-12 the perpendicular part is rounding noise (not even perpendicular to d): n is
+    # the face normal and the disk centre is a support point.
+    big = pn > 1e-12
+    radial = np.where(big[:, None], perp / np.where(big, pn, 1.0)[:, None], 0.0)
+    radial = radial - (radial @ s.axis)[:, None] * s.axis
+    t = np.where(nd > 0, s.length if s.finite else 0.0, 0.0)
+    return s.base + t[:, None] * s.axis + s.radius * radial
+
+
+def mtd_function(a: Solid, b: Solid, n: np.ndarray) -> np.ndarray:
+    """F(n) = h_a(n) + h_b(-n): minus the separation of the slabs along n. min F over the unit
+    sphere is -distance when apart and the penetration depth (MTD) when overlapping."""
+    return support(a, n) + support(b, -np.atleast_2d(n))
+
+
+# ------------------------------------------------------------------------------------ primal
+@dataclass(frozen=True)
+class _Primal:
+    value: float  # upper bound on the distance (0 with a witness of contact)
+    point_a: np.ndarray
+    point_b: np.ndarray
+    contact: bool
+
+
+def _rim_points(
+    s: Solid, t: np.ndarray, phi: np.ndarray, u: np.ndarray, v: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Points rim(t, phi) and their derivative d rim / d phi, (N,3) each."""
+    c, sn = np.cos(phi)[:, None], np.sin(phi)[:, None]
+    centre = s.base + t[:, None] * s.axis
+    return centre + s.radius * (c * u + sn * v), s.radius * (-sn * u + c * v)
+
+
+def _rim_candidates(s: Solid, other: Solid, n_samples: int = 360, n_refine: int = 4):
+    """Best (value, point on s's rims, nearest point on other) over all rims of s."""
+    rims = [0.0] + ([s.length] if s.finite else [])
+    u, v = orthonormal_frame(s.axis)
+    h = 2.0 * math.pi / n_samples
+
+    def f(t: np.ndarray, ph: np.ndarray) -> np.ndarray:
+        p, _ = _rim_points(s, t, ph, u, v)
+        return np.linalg.norm(p - project(other, p), axis=1)
+
+    def g(t: np.ndarray, ph: np.ndarray) -> np.ndarray:
+        p, tan = _rim_points(s, t, ph, u, v)
+        return np.einsum("ij,ij->i", p - project(other, p), tan)
+
+    phi = np.tile(np.arange(n_samples) * h, len(rims))
+    ts = np.repeat(np.array(rims), n_samples)
+    fv = f(ts, phi).reshape(len(rims), n_samples)
+    is_min = (fv <= np.roll(fv, 1, axis=1)) & (fv <= np.roll(fv, -1, axis=1))
+    picks = []
+    for r in range(len(rims)):
+        idx = np.flatnonzero(is_min[r])
+        picks.append(r * n_samples + idx[np.argsort(fv[r, idx], kind="stable")][:n_refine])
+    idx = np.concatenate(picks)
+    t, phi0 = ts[idx], phi[idx]
+    lo, hi = phi0 - h, phi0 + h
+    # golden section on f down to a 1e-9 bracket ...
+    for _ in range(42):
+        x1 = hi - GOLDEN * (hi - lo)
+        x2 = lo + GOLDEN * (hi - lo)
+        left = f(t, x1) <= f(t, x2)
+        hi = np.where(left, x2, hi)
+        lo = np.where(left, lo, x1)
+    golden = 0.5 * (lo + hi)
+    # ... then bisection on the unnormalised stationarity residual, to machine precision
+    blo, bhi = golden - 1e-6, golden + 1e-6
+    ok = (g(t, blo) < 0) & (g(t, bhi) > 0)
+    for _ in range(48):
+        mid = 0.5 * (blo + bhi)
+        neg = g(t, mid) < 0
+        blo = np.where(neg, mid, blo)
+        bhi = np.where(neg, bhi, mid)
+    refined = np.where(ok, 0.5 * (blo + bhi), golden)
+    tt = np.concatenate([t, t, t])
+    cand = np.concatenate([phi0, golden, refined])
+    vals = f(tt, cand)
+    k = int(np.argmin(vals))
+    p, _ = _rim_points(s, tt[k : k + 1], cand[k : k + 1], u, v)
+    return float(vals[k]), p[0], project(other, p)[0]
+
+
+def _shell_shell(a: Solid, b: Solid):
+    """Common-perpendicular candidate of two non-parallel axes with both feet on the segments."""
+    c = cross(a.axis, b.axis)
+    c2 = float(c @ c)
+    if c2 == 0.0:
+        return None
+    w = b.base - a.base
+    s = float(cross(w, b.axis) @ c) / c2
+    t = float(cross(w, a.axis) @ c) / c2
+    if not (0.0 <= s <= a.length and 0.0 <= t <= b.length):
+        return None
+    p = a.base + s * a.axis
+    q = b.base + t * b.axis
+    dist = abs(float(w @ c)) / math.sqrt(c2)
+    u = q - p
+    nu = np.linalg.norm(u)
+    u = c / math.sqrt(c2) * math.copysign(1.0, float(w @ c)) if nu == 0 else u / nu
+    gap = dist - a.radius - b.radius
+    if gap > 0:
+        return gap, p + a.radius * u, q - b.radius * u, False
+    x = p + min(a.radius, dist) * u
+    return 0.0, x, x, True
+
+
+def primal(a: Solid, b: Solid) -> _Primal:
+    """Upper bound on the distance, with the points realising it (or a contact witness)."""
+    best = _Primal(math.inf, a.base, b.base, False)
+    ss = _shell_shell(a, b)
+    if ss is not None:
+        best = _Primal(ss[0], ss[1], ss[2], ss[3])
+    va, pa, pb = _rim_candidates(a, b)
+    if va < best.value:
+        best = _Primal(va, pa, pb, va <= 0.0)
+    vb, qb, qa = _rim_candidates(b, a)
+    if vb < best.value:
+        best = _Primal(vb, qa, qb, vb <= 0.0)
+    return best
+
+
+# -------------------------------------------------------------------------------------- dual
+def _unit(v: np.ndarray) -> np.ndarray:
+    v = np.atleast_2d(v)
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    return v / np.where(n > 0, n, 1.0)
+
+
+def fibonacci_sphere(m: int) -> np.ndarray:
+    i = np.arange(m) + 0.5
+    z = 1.0 - 2.0 * i / m
+    rho = np.sqrt(1.0 - z * z)
+    phi = math.pi * (3.0 - math.sqrt(5.0)) * i
+    return np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=1)
+
+
+def snapped_normals(a: Solid, b: Solid, n: np.ndarray) -> np.ndarray:
+    """n and its snaps onto the feature normals of a and b (rows, unit)."""
+    n = np.asarray(n, dtype=float).reshape(3)
+    da, db = a.axis, b.axis
+    out = [n]
+    pa = n - (n @ da) * da
+    pb = n - (n @ db) * db
+    out += [pa, pb]
+    c = cross(da, db)
+    if c @ c > 0:
+        out.append(c * math.copysign(1.0, float(c @ n)))
+    out += [da * math.copysign(1.0, float(n @ da)), db * math.copysign(1.0, float(n @ db))]
+    return _unit(np.array([v for v in out if np.linalg.norm(v) > 1e-300]))
+
+
+def _tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    k = np.argmin(np.abs(n), axis=1)
+    e = np.eye(3)[k]
+    e1 = _unit(cross(n, e))
+    return e1, cross(n, e1)
+
+
+def pattern_search(
+    a: Solid, b: Solid, starts: np.ndarray, step: float = 2e-2, min_step: float = 1e-15, iters: int = 600
+) -> tuple[np.ndarray, np.ndarray]:
+    """Locally minimise F on the sphere from each start (rows): compass search with a rotating
+    set of 8 directions (rotation helps on kinks that are not axis-aligned)."""
+    n = _unit(starts)
+    fn = mtd_function(a, b, n)
+    steps = np.full(len(n), step)
+    ang = np.arange(8) * (2 * math.pi / 8)
+    for it in range(iters):
+        live = steps > min_step
+        if not live.any():
+            break
+        e1, e2 = _tangent_basis(n)
+        off = ang + it * 0.61803398875
+        dirs = np.cos(off)[None, :, None] * e1[:, None, :] + np.sin(off)[None, :, None] * e2[:, None, :]
+        trial = _unit((n[:, None, :] + steps[:, None, None] * dirs).reshape(-1, 3)).reshape(-1, 8, 3)
+        ft = mtd_function(a, b, trial.reshape(-1, 3)).reshape(-1, 8)
+        k = np.argmin(ft, axis=1)
+        fbest = ft[np.arange(len(n)), k]
+        better = (fbest < fn) & live
+        n = np.where(better[:, None], trial[np.arange(len(n)), k], n)
+        fn = np.where(better, fbest, fn)
+        steps = np.where(better, np.minimum(steps * 1.5, step), steps * 0.5)
+    return n, fn
+
+
+def _circle_search(a: Solid, b: Solid, d: np.ndarray, m: int = 720, n_refine: int = 3):
+    """min F on the great circle n.d = 0 (a kink of F): dense scan + golden section."""
+    u, v = orthonormal_frame(d)
+
+    def circle(psi: np.ndarray) -> np.ndarray:
+        return np.cos(psi)[:, None] * u + np.sin(psi)[:, None] * v
+
+    h = 2 * math.pi / m
+    psi = np.arange(m) * h
+    fv = mtd_function(a, b, circle(psi))
+    finite = np.isfinite(fv)
+    if not finite.any():
+        return np.empty((0, 3)), np.empty(0)
+    is_min = finite & (fv <= np.roll(fv, 1)) & (fv <= np.roll(fv, -1))
+    idx = np.flatnonzero(is_min)
+    idx = idx[np.argsort(fv[idx], kind="stable")][:n_refine]
+    lo, hi = psi[idx] - h, psi[idx] + h
+    for _ in range(80):
+        x1 = hi - GOLDEN * (hi - lo)
+        x2 = lo + GOLDEN * (hi - lo)
+        left = mtd_function(a, b, circle(x1)) <= mtd_function(a, b, circle(x2))
+        hi = np.where(left, x2, hi)
+        lo = np.where(left, lo, x1)
+    cand = np.concatenate([psi[idx], 0.5 * (lo + hi)])
+    pts = circle(cand)
+    return pts, mtd_function(a, b, pts)
+
+
+def structured_directions(a: Solid, b: Solid, extra: np.ndarray | None = None) -> np.ndarray:
+    da, db = a.axis, b.axis
+    w = b.base - a.base
+    if b.finite:
+        w = w + 0.5 * b.length * db
+    if a.finite:
+        w = w - 0.5 * a.length * da
+    rows = [da, db, cross(da, db), w, w - (w @ da) * da, w - (w @ db) * db]
+    rows = [r for r in rows if np.linalg.norm(r) > 1e-300]
+    rows = rows + [-r for r in rows]
+    if extra is not None:
+        rows += list(np.atleast_2d(extra))
+    return _unit(np.array(rows))
+
+
+def minimise_mtd_function(a: Solid, b: Solid, extra: np.ndarray | None = None, n_fib: int = 1500):
+    """Global minimum of F over the unit sphere: (value, unit n). Value < 0: -distance (apart);
+    value > 0: penetration depth (overlap)."""
+    cands = [structured_directions(a, b, extra), fibonacci_sphere(n_fib)]
+    vals = [mtd_function(a, b, c) for c in cands]
+    best_n, best_f = [], []
+    for d in (a.axis, b.axis):
+        pts, fv = _circle_search(a, b, d)
+        best_n.append(pts)
+        best_f.append(fv)
+    allc = np.concatenate(cands + best_n)
+    allf = np.concatenate(vals + best_f)
+    order = np.argsort(allf, kind="stable")
+    starts: list[np.ndarray] = []
+    for i in order:
+        if not np.isfinite(allf[i]) or len(starts) >= 8:
+            break
+        if all(float(allc[i] @ s) < math.cos(0.03) for s in starts):
+            starts.append(allc[i])
+    n, fn = pattern_search(a, b, np.array(starts))
+    allc = np.concatenate([allc, n])
+    allf = np.concatenate([allf, fn])
+    k = int(np.argmin(allf))
+    return float(allf[k]), allc[k]
+
+
+def certify_separation(a: Solid, b: Solid, pa: np.ndarray, pb: np.ndarray) -> tuple[float, np.ndarray]:
+    """Best lower bound LB(n) on the distance near the primal normal: (LB, n)."""
+    n0 = pb - pa
+    if np.linalg.norm(n0) == 0:
+        return -math.inf, np.array([0.0, 0.0, 1.0])
+    cands = snapped_normals(a, b, n0 / np.linalg.norm(n0))
+    fv = mtd_function(a, b, cands)
+    k = int(np.argmin(fv))
+    n, fn = pattern_search(a, b, cands[k : k + 1], step=1e-4)
+    if fn[0] < fv[k]:
+        return float(-fn[0]), n[0]
+    return float(-fv[k]), cands[k]
+
+
+def alternating_projections(a: Solid, b: Solid, x0: np.ndarray, iters: int = 2000) -> np.ndarray | None:
+    """A point in both solids, if alternating projections find one."""
+    x = np.asarray(x0, dtype=float).reshape(1, 3)
+    scale = max(a.radius, b.radius)
+    for _ in range(iters):
+        y = project(b, x)
+        x = project(a, y)
+        if np.linalg.norm(project(b, x) - x) <= 1e-14 * scale:
+            return x[0]
+    return None
+
+
+# ------------------------------------------------------------------------------------ result
+@dataclass(frozen=True)
+class Reference:
+    """The reference answer for a pair (a, b), in the caller's frame.
+
+    signed_distance: distance when apart (>0), minus the penetration depth when overlapping.
+    point_a, point_b: closest points when apart; when overlapping, the support points of a along
+        ``normal`` and of b along ``-normal`` (their gap along ``normal`` is the depth).
+    normal: unit; b moves along it to get away from a.
+    upper, lower: primal and dual bounds on the distance (separated answers); ``gap`` = upper-lower.
+    certified: separated with gap <= 1e-12 D, or overlapping with a common point found.
+    """
+
+    signed_distance: float
+    point_a: np.ndarray
+    point_b: np.ndarray
+    normal: np.ndarray
+    upper: float
+    lower: float
+    certified: bool
+    witness: np.ndarray | None = None
+
+    @property
+    def distance(self) -> float:
+        return max(self.signed_distance, 0.0)
+
+    @property
+    def penetration(self) -> float:
+        return max(-self.signed_distance, 0.0)
+
+    @property
+    def gap(self) -> float:
+        return self.upper - self.lower
+
+
+def reference(a_cyl: object, b_cyl: object) -> Reference:
+    """Certified signed distance of two cylinder-like objects (see the module docstring)."""
+    a0, b0 = solid(a_cyl), solid(b_cyl)
+    origin = a0.base.copy()
+    a, b = _shifted(a0, origin), _shifted(b0, origin)
+    scale = max(a.radius, b.radius) * 2.0
+    pr = primal(a, b)
+    # Certification tolerance: 1e-12 D, plus a few ulps of the distance itself (at 1e4 D apart
+    # the rounding of the coordinates alone is ~1e-12 D).
+    tol = 1e-12 * scale + 1e-15 * pr.value
+    pa, pb = pr.point_a + origin, pr.point_b + origin
+    if not pr.contact and pr.value > 0:
+        lb, n = certify_separation(a, b, pr.point_a, pr.point_b)
+        if lb > 0 and pr.value - lb <= 1e-9 * scale:
+            return Reference(pr.value, pa, pb, n, pr.value, lb, pr.value - lb <= tol)
+        # The local certificate failed: decide globally.
+        fmin, n = minimise_mtd_function(a, b, extra=n[None, :])
+        if fmin < 0:
+            return Reference(pr.value, pa, pb, n, pr.value, -fmin, pr.value + fmin <= tol)
+        witness = alternating_projections(a, b, 0.5 * (pr.point_a + pr.point_b))
+        if witness is None:  # touching within rounding, or unresolved: report the bounds
+            return Reference(pr.value, pa, pb, n, pr.value, -fmin, False)
+    else:
+        witness = pr.point_a
+    fmin, n = minimise_mtd_function(a, b)
+    pa = support_point(a, n)[0]
+    pb = support_point(b, -n)[0]
+    if fmin < 0:  # contact witness on the boundary but a separating plane: exactly touching
+        fmin = 0.0
+    return Reference(-fmin, pa + origin, pb + origin, n, 0.0, -fmin, True, witness + origin)
