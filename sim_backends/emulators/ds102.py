@@ -46,6 +46,9 @@ class Ds102Emulator(LineEmulator):
         self._speed: dict[int, float] = dict.fromkeys(range(1, 7), 1000.0)  # F0, pulses/s
         self._unit: dict[int, int] = dict.fromkeys(range(1, 7), 0)
         self._go_time: dict[int, float] = dict.fromkeys(range(1, 7), -1e9)
+        # Controller coordinate = world step count - offset (``POS x`` presets the register
+        # without moving the world's axis, which the cameras also see).
+        self._offset: dict[int, int] = dict.fromkeys(range(1, 7), 0)
 
     # ----------------------------------------------------------------- protocol
     def handle(self, command: str) -> list[str]:
@@ -93,10 +96,10 @@ class Ds102Emulator(LineEmulator):
         elif word == "UNIT" and arg.isdigit():
             self._unit[ch] = int(arg)
         elif word == "POS" and _INT.match(arg):
-            axis.set_position(int(arg) * axis.limits.step)
+            self._offset[ch] = axis.position_steps - int(arg)
         elif word == "GOABS" and _INT.match(arg):
             self._go(ch)
-            axis.move_to(int(arg) * axis.limits.step)
+            axis.move_to((int(arg) + self._offset[ch]) * axis.limits.step)
         elif word == "GO":
             self._go_cmd(ch, axis, arg)
         elif word == "STOP":
@@ -123,6 +126,7 @@ class Ds102Emulator(LineEmulator):
             axis.jog(sign * self._speed[ch] * step)
         elif arg in ("ORG", "2"):
             self._go(ch)
+            self._offset[ch] = 0
             axis.move_to(0.0)  # the origin sensor sits at 0 in the emulated world
 
     def _go(self, ch: int) -> None:
@@ -134,10 +138,10 @@ class Ds102Emulator(LineEmulator):
 
     def _query(self, part: str, ch: int, axis: SimAxis) -> str:
         if part in ("POS?", "POSITION?"):
-            return str(axis.position_steps)
+            return str(axis.position_steps - self._offset[ch])
         if part == "SB1?":
             bits = 0x40 if self._busy(ch) else 0
-            if axis.position_steps == 0:
+            if axis.position_steps == 0 and not axis.moving:
                 bits |= 0x10
             limit = axis.at_limit
             if limit == "max":

@@ -1,0 +1,274 @@
+"""Sigma Koki (OptoSigma) SHOT-302GS / SHOT-304GS / SHOT-702 controllers ("SHOT" command set).
+
+Protocol (devices.md §2, from Sigma Koki's own Python samples, pysigmakoki, nplab and the
+Micro-Manager adapter): ASCII, CRLF both ways, 8N1 with RTS/CTS, 9600 baud on 302GS/304GS
+(38400 on the 702). Every command answers ``OK``/``NG``; ``M:``/``A:``/``J:`` are armed and
+run by ``G:``; ``Q:`` answers the fixed-width status (parsed by offsets, per axis 10
+characters ``±%9d`` then ACK1 K/X, ACK2 limits, ACK3 B/R); ``L:E`` is the emergency stop.
+Busy (ACK3) is controller-wide, so every axis reports it.
+
+Identity: the SHOT set has no model query, so ``configure`` checks that ``?:V`` answers a
+version (``V…``) and ``Q:`` parses for the configured ``axis_count``; anything else (a DS102
+on the port, silence, garbage) is refused as a wrong device. (Inferred from the sources, not
+checked on hardware.)
+
+Limit switches: ACK2 names the axis but not the side; the side is taken from the axis's
+last commanded direction (else the sign of its position).
+
+Servo form: **jog with speed**: on each new velocity ``D:nS<lo>F<pps>R<ms>``, ``J:n±``,
+``G:``; zero velocity ``L:n``. Whether a real unit accepts ``D:`` while jogging is not known.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+from drivers.errors import DeviceError, ProtocolError, WrongDeviceError
+from drivers.serial_link import SerialLink
+from drivers.stage import AxisConfig, AxisReading, StageController
+
+DEVICE = "sigma-shot"
+_POS_FIELD = re.compile(r"[-+ ] *\d+")
+_VERSION = re.compile(r"V\d[\x20-\x7e]{0,40}")
+
+
+@dataclass(frozen=True)
+class ShotStatus:
+    """Decoded ``Q:`` line: positions (pulses, per axis), ACK1 command error, per-axis limit
+    flags from ACK2, ACK3 busy."""
+
+    positions: tuple[int, ...]
+    command_error: bool
+    limits: tuple[bool, ...]
+    busy: bool
+
+
+# ----------------------------------------------------------------- reply parsers (pure)
+
+
+def _ascii(command: str, raw: bytes, device: str) -> str:
+    try:
+        text = raw.decode("ascii")
+    except UnicodeDecodeError:
+        raise ProtocolError(device, f"reply to {command!r} is not ASCII: {raw!r}") from None
+    if not text.isprintable():
+        raise ProtocolError(device, f"reply to {command!r} has control bytes: {raw!r}")
+    return text
+
+
+def parse_ack(command: str, raw: bytes, device: str = DEVICE) -> None:
+    """``OK`` -> None; ``NG`` or anything else -> ``ProtocolError`` naming the command."""
+    if raw == b"OK":
+        return
+    if raw == b"NG":
+        raise ProtocolError(device, f"controller refused {command!r} (NG)")
+    raise ProtocolError(device, f"reply to {command!r} is neither OK nor NG: {raw!r}")
+
+
+def parse_status(raw: bytes, axis_count: int, device: str = DEVICE) -> ShotStatus:
+    """Fixed-width ``Q:`` reply for ``axis_count`` (2 or 4) axes -> ``ShotStatus``."""
+    text = _ascii("Q:", raw, device)
+    width = 11 * axis_count + 5
+    if len(text) != width:
+        msg = f"Q: reply is {len(text)} characters, expected {width} for {axis_count} axes: {raw!r}"
+        raise ProtocolError(device, msg)
+    positions = []
+    for i in range(axis_count):
+        field = text[11 * i : 11 * i + 10]
+        sep = text[11 * i + 10]
+        if not _POS_FIELD.fullmatch(field) or sep != ",":
+            raise ProtocolError(device, f"Q: position field {i + 1} {field!r} is malformed in {raw!r}")
+        value = int(field[1:].strip())
+        positions.append(-value if field[0] == "-" else value)
+    base = 11 * axis_count
+    ack1, c1, ack2, c2, ack3 = text[base : base + 5]
+    if c1 != "," or c2 != ",":
+        raise ProtocolError(device, f"Q: acknowledge fields are not comma separated: {raw!r}")
+    if ack1 not in "KX":
+        raise ProtocolError(device, f"Q: ACK1 {ack1!r} is not K or X in {raw!r}")
+    if ack3 not in "BR":
+        raise ProtocolError(device, f"Q: ACK3 {ack3!r} is not B or R in {raw!r}")
+    if ack2 == "K":
+        mask = 0
+    elif axis_count == 2 and ack2 in "LMW":
+        mask = {"L": 1, "M": 2, "W": 3}[ack2]
+    elif axis_count == 4 and ack2 in "123456789ABCDEF":
+        mask = int(ack2, 16)
+    else:
+        msg = f"Q: ACK2 {ack2!r} is not a limit code for {axis_count} axes in {raw!r}"
+        raise ProtocolError(device, msg)
+    limits = tuple(bool(mask & (1 << i)) for i in range(axis_count))
+    return ShotStatus(tuple(positions), ack1 == "X", limits, ack3 == "B")
+
+
+def parse_busy(raw: bytes, device: str = DEVICE) -> bool:
+    """``!:`` reply: ``B`` -> True, ``R`` -> False."""
+    if raw == b"B":
+        return True
+    if raw == b"R":
+        return False
+    raise ProtocolError(device, f"reply to '!:' is neither B nor R: {raw!r}")
+
+
+def parse_version(raw: bytes, device: str = DEVICE) -> str:
+    """``?:V`` reply -> version text (``WrongDeviceError`` if it is not ``V<digit>…``)."""
+    try:
+        text = raw.decode("ascii")
+    except UnicodeDecodeError:
+        text = ""
+    if not _VERSION.fullmatch(text):
+        raise WrongDeviceError(device, f"'?:V' answered {raw!r}, not a SHOT version string 'V<n>...'")
+    return text
+
+
+def signed_pulses(value: int) -> str:
+    """``+P100`` / ``-P100`` as the SHOT move commands write them."""
+    return f"{'-' if value < 0 else '+'}P{abs(int(value))}"
+
+
+# ----------------------------------------------------------------- driver
+
+
+class SigmaShot(StageController):
+    """SHOT-302GS/304GS/702. Options: ``baudrate`` (9600), ``timeout`` (s, 0.5),
+    ``axis_count`` (2 or 4), ``accel_ms`` (ramp of jog/speed commands, 100),
+    ``min_speed`` (start speed S of ``D:``, pps, 100)."""
+
+    driver_name = DEVICE
+    DEFAULT_CHANNELS = (1, 2)
+
+    def __init__(
+        self,
+        port: str,
+        axes: Mapping[str, AxisConfig] | Iterable[AxisConfig],
+        *,
+        baudrate: int = 9600,
+        timeout: float = 0.5,
+        axis_count: int = 2,
+        accel_ms: int = 100,
+        min_speed: int = 100,
+        **options: float,
+    ) -> None:
+        super().__init__(port, axes, **options)
+        if axis_count not in (2, 4):
+            raise ValueError(f"{self.device}: axis_count must be 2 or 4, got {axis_count!r}")
+        for cfg in self.axes.values():
+            if cfg.channel > axis_count:
+                msg = f"{self.device}: axis {cfg.name} channel {cfg.channel} > axis_count {axis_count}"
+                raise ValueError(msg)
+        self.axis_count = axis_count
+        self.accel_ms = accel_ms
+        self.min_speed = min_speed
+        self._last_dir: dict[str, int] = dict.fromkeys(self.axes, 0)
+        self.link = SerialLink(
+            self.device,
+            port,
+            baudrate=baudrate,
+            tx_terminator=b"\r\n",
+            rx_terminator=b"\r\n",
+            timeout=timeout,
+            rtscts=True,
+        )
+
+    def _cmd(self, command: str) -> None:
+        parse_ack(command, self.link.query(command), self.device)
+
+    def _status(self) -> ShotStatus:
+        return parse_status(self.link.query("Q:"), self.axis_count, self.device)
+
+    # hooks ----------------------------------------------------------------
+    def _do_open(self) -> None:
+        self.link.open()
+
+    def _do_close(self) -> None:
+        self.link.close()
+
+    def _do_identify(self) -> str:
+        try:
+            version = parse_version(self.link.query("?:V"), self.device)
+            self._status()
+        except WrongDeviceError:
+            raise
+        except DeviceError as err:
+            msg = f"not a SHOT controller with {self.axis_count} axes: {err.cause}"
+            raise WrongDeviceError(self.device, msg) from err
+        return f"SIGMA SHOT {version} ({self.axis_count} axes)"
+
+    def _do_poll(self, axis: str) -> AxisReading:
+        cfg = self.axes[axis]
+        status = self._status()
+        limit = None
+        if status.limits[cfg.channel - 1]:
+            pos = status.positions[cfg.channel - 1]
+            side = self._last_dir[axis] or (1 if pos >= 0 else -1)
+            limit = "max" if side > 0 else "min"
+        error = None
+        if status.command_error:
+            error = ProtocolError(self.device, "Q: ACK1 = X: the controller flagged a command error")
+        return AxisReading(status.positions[cfg.channel - 1], status.busy, limit, error)
+
+    def _do_move_to(self, targets: Mapping[str, int]) -> None:
+        if len(targets) == 1:
+            ((axis, steps),) = targets.items()
+            ch = self.axes[axis].channel
+            current = self.state().axes[axis].position_steps
+            self._last_dir[axis] = 1 if steps > current else -1
+            self._cmd(f"A:{ch}{signed_pulses(steps)}")
+        else:
+            # All axes at once with W; axes not commanded are sent their last polled position.
+            state = self.state().axes
+            by_ch = {cfg.channel: name for name, cfg in self.axes.items()}
+            parts = []
+            for ch in range(1, self.axis_count + 1):
+                name = by_ch.get(ch)
+                current = state[name].position_steps if name else 0
+                value = targets.get(name, current) if name else 0
+                if name in targets:
+                    self._last_dir[name] = 1 if value > current else -1
+                parts.append(signed_pulses(value))
+            self._cmd("A:W" + "".join(parts))
+        self._cmd("G:")
+
+    def _do_move_by(self, deltas: Mapping[str, int]) -> None:
+        deltas = {a: d for a, d in deltas.items() if d}
+        if not deltas:
+            return
+        for axis, d in deltas.items():
+            self._last_dir[axis] = 1 if d > 0 else -1
+        if len(deltas) == 1:
+            ((axis, steps),) = deltas.items()
+            self._cmd(f"M:{self.axes[axis].channel}{signed_pulses(steps)}")
+        else:
+            by_ch = {cfg.channel: name for name, cfg in self.axes.items()}
+            channels = range(1, self.axis_count + 1)
+            parts = [signed_pulses(deltas.get(by_ch.get(ch, ""), 0)) for ch in channels]
+            self._cmd("M:W" + "".join(parts))
+        self._cmd("G:")
+
+    def _do_velocity(self, velocities: Mapping[str, float], changed: bool, elapsed: float) -> None:
+        if not changed:
+            return
+        for axis, v in velocities.items():
+            ch = self.axes[axis].channel
+            pps = round(abs(v))
+            if pps < 1:
+                self._cmd(f"L:{ch}")
+                continue
+            self._last_dir[axis] = 1 if v > 0 else -1
+            self._cmd(f"D:{ch}S{min(self.min_speed, pps)}F{pps}R{self.accel_ms}")
+            self._cmd(f"J:{ch}{'+' if v > 0 else '-'}")
+            self._cmd("G:")
+
+    def _do_stop(self, axes: list[str]) -> None:
+        for axis in axes:
+            self._cmd(f"L:{self.axes[axis].channel}")
+
+    def _do_emergency_stop(self) -> None:
+        self._cmd("L:E")
+
+    def _do_home(self, axes: list[str]) -> None:
+        for axis in axes:
+            self._last_dir[axis] = -1
+            self._cmd(f"H:{self.axes[axis].channel}")
