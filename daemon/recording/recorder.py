@@ -1,0 +1,254 @@
+"""The MCAP recorder: a :class:`daemon.runtime.snapshot.Sink` that writes every snapshot and
+event it is given, plus throttled camera frames, from a thread of its own.
+
+``publish`` / ``on_event`` only append to a bounded queue (a full queue drops the oldest
+snapshot and counts it; events are never dropped before snapshots), so the loop and the other
+sinks never wait for the disk. The writer thread closes the current chunk and flushes the file
+(``Writer.flush`` + ``fsync``) at least every ``flush_interval_s``: a daemon killed with SIGKILL
+loses at most that much, and the next start recovers the file (:mod:`.recovery`). ``close()``
+writes what is queued and finishes the file (summary and footer).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.writer import CompressionType, Writer
+
+from daemon.recording import foxglove
+from daemon.recording.recovery import RecoveryReport, prepare_path
+from daemon.recording.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
+from daemon.runtime.snapshot import CycleSnapshot, ModeEvent
+from daemon.telemetry.images import FrameSources, FrameThrottle
+
+_logger = logging.getLogger(__name__)
+
+STATE_TOPIC = "/microrig/state"
+EVENT_TOPIC = "/microrig/event"
+SCENE_TOPIC = "/scene"
+TF_TOPIC = "/tf"
+LOG_TOPIC = "/log"
+
+
+@dataclass(frozen=True)
+class RecorderOptions:
+    """``flush_interval_s``: most data a kill can lose (s); ``image_period_s``: seconds between
+    recorded frames of a camera (``None``: no images); ``max_queue``: snapshots waiting for the
+    disk before the oldest are dropped."""
+
+    flush_interval_s: float = 1.0
+    image_period_s: float | None = 0.2
+    max_queue: int = 2000
+    compression: str = "zstd"
+
+    def __post_init__(self) -> None:
+        if not 0 < self.flush_interval_s <= 10:
+            raise ValueError(f"flush_interval_s: expected 0 < s <= 10, got {self.flush_interval_s}")
+        if self.compression not in ("zstd", "lz4", "none"):
+            raise ValueError(f"compression: expected zstd, lz4 or none, got {self.compression!r}")
+
+
+@dataclass
+class RecorderStats:
+    snapshots: int = 0
+    events: int = 0
+    images: int = 0
+    dropped_snapshots: int = 0
+    flushes: int = 0
+    write_errors: int = 0
+    last_flushed_cycle: int = -1  # the newest snapshot cycle on disk (for crash tests and status)
+
+
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
+class McapRecorder:
+    """Records to ``path``. An existing file there is moved aside first (recovered if its
+    writer was killed); :attr:`recovery` says what was found."""
+
+    def __init__(
+        self,
+        path: Path,
+        frame_sources: FrameSources | None = None,
+        options: RecorderOptions | None = None,
+        metadata: dict[str, str] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.path = Path(path)
+        self.options = options or RecorderOptions()
+        self.stats = RecorderStats()
+        self._sources = dict(frame_sources or {})
+        self._metadata = dict(metadata or {})
+        self._clock = clock
+        self._throttle = (FrameThrottle(self.options.image_period_s)
+                          if self.options.image_period_s is not None and self._sources else None)
+        self._items: deque[CycleSnapshot | ModeEvent] = deque()
+        self._n_snapshots = 0
+        self._cond = threading.Condition()
+        self._stopping = False
+        self._thread: threading.Thread | None = None
+        self._file: IO[bytes] | None = None
+        self._writer: Writer | None = None
+        self._channels: dict[str, int] = {}
+        self._last_cycle = -1
+        self.recovery: RecoveryReport | None = None
+
+    # --- lifecycle ---------------------------------------------------------------------
+
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError("recorder already started")
+        self.recovery = prepare_path(self.path)
+        if self.recovery is not None:
+            _logger.warning("%s", self.recovery.summary())
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "xb")  # noqa: SIM115  (closed in close())
+        self._writer = Writer(self._file, compression=_COMPRESSION[self.options.compression])
+        self._writer.start(profile="", library="microrig")
+        for topic, schema in ((STATE_TOPIC, "microrig.CycleSnapshot"), (EVENT_TOPIC, "microrig.ModeEvent"),
+                              (SCENE_TOPIC, "foxglove.SceneUpdate"), (TF_TOPIC, "foxglove.FrameTransform"),
+                              (LOG_TOPIC, "foxglove.Log")):
+            sid = self._writer.register_schema(schema, SCHEMA_ENCODING, schema_bytes(schema))
+            self._channels[topic] = self._writer.register_channel(topic, MESSAGE_ENCODING, sid)
+        if self._sources:
+            from drivers.image_channel import register_image_channel
+
+            for name in self._sources:
+                self._channels[f"camera:{name}"] = register_image_channel(self._writer, name)
+        if self._metadata:
+            self._writer.add_metadata("microrig", self._metadata)
+        if self.recovery is not None:
+            self._write(LOG_TOPIC, time.time_ns(), 0,
+                        foxglove.log_message(time.time_ns(), foxglove.WARNING, self.recovery.summary()))
+        self._flush()
+        self._thread = threading.Thread(target=self._run, name="microrig-recorder", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Write what is queued, finish the file (index + footer) and close it."""
+        with self._cond:
+            self._stopping = True
+            self._cond.notify()
+        if self._thread is not None:
+            self._thread.join(30.0)
+            self._thread = None
+        if self._writer is not None:
+            try:
+                self._writer.finish()
+            finally:
+                assert self._file is not None
+                self._file.close()
+                self._writer = None
+                self._file = None
+
+    def __enter__(self) -> McapRecorder:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- Sink --------------------------------------------------------------------------
+
+    def publish(self, snapshot: CycleSnapshot) -> None:
+        with self._cond:
+            if self._n_snapshots >= self.options.max_queue:
+                for i, item in enumerate(self._items):  # drop the oldest snapshot, keep events
+                    if isinstance(item, CycleSnapshot):
+                        del self._items[i]
+                        self._n_snapshots -= 1
+                        self.stats.dropped_snapshots += 1
+                        break
+            self._items.append(snapshot)
+            self._n_snapshots += 1
+            self._cond.notify()
+
+    def on_event(self, event: ModeEvent) -> None:
+        with self._cond:
+            self._items.append(event)
+            self._cond.notify()
+
+    # --- writer thread -----------------------------------------------------------------
+
+    def _run(self) -> None:
+        period = self.options.flush_interval_s
+        wake = period if self._throttle is None else min(period, self._throttle.period_s)
+        last_flush = self._clock()
+        while True:
+            with self._cond:
+                if not self._items and not self._stopping:
+                    self._cond.wait(wake)
+                items = list(self._items)
+                self._items.clear()
+                self._n_snapshots = 0
+                stopping = self._stopping
+            try:
+                for item in items:
+                    if isinstance(item, CycleSnapshot):
+                        self._record_snapshot(item)
+                    else:
+                        self._record_event(item)
+                self._record_images()
+                if self._clock() - last_flush >= period or stopping:
+                    self._flush()
+                    last_flush = self._clock()
+            except Exception:
+                self.stats.write_errors += 1
+                if self.stats.write_errors == 1:
+                    _logger.exception("recording to %s failed (further failures counted)", self.path)
+            if stopping:
+                return
+
+    def _write(
+        self, topic: str, log_time_ns: int, publish_time_ns: int, body: dict[str, Any] | bytes
+    ) -> None:
+        assert self._writer is not None
+        data = body if isinstance(body, bytes) else json.dumps(body, separators=(",", ":")).encode()
+        self._writer.add_message(self._channels[topic], log_time=max(0, log_time_ns), data=data,
+                                 publish_time=max(0, publish_time_ns))
+
+    def _record_snapshot(self, snap: CycleSnapshot) -> None:
+        ns, mono = snap.wall_time_ns, int(snap.t * 1e9)
+        self._write(STATE_TOPIC, ns, mono, snap.to_json_dict())
+        if snap.bodies:
+            self._write(SCENE_TOPIC, ns, mono, foxglove.scene_update(snap))
+            for tf in foxglove.frame_transforms(snap):
+                self._write(TF_TOPIC, ns, mono, tf)
+        self.stats.snapshots += 1
+        self._last_cycle = snap.cycle
+
+    def _record_event(self, event: ModeEvent) -> None:
+        ns, mono = event.wall_time_ns, int(event.t * 1e9)
+        self._write(EVENT_TOPIC, ns, mono, event.to_json_dict())
+        self._write(LOG_TOPIC, ns, mono, foxglove.log_for_event(event))
+        self.stats.events += 1
+
+    def _record_images(self) -> None:
+        if self._throttle is None:
+            return
+        from drivers.image_channel import encode_frame
+
+        now = self._clock()
+        for name, source in self._sources.items():
+            frame = self._throttle.take(name, source, now)
+            if frame is None:
+                continue
+            ns = time.time_ns()
+            self._write(f"camera:{name}", ns, int(frame.host_timestamp * 1e9), encode_frame(frame, name, ns))
+            self.stats.images += 1
+
+    def _flush(self) -> None:
+        assert self._writer is not None and self._file is not None
+        self._writer.flush()  # closes the chunk in progress and flushes the stream
+        os.fsync(self._file.fileno())
+        self.stats.flushes += 1
+        self.stats.last_flushed_cycle = self._last_cycle
