@@ -1,0 +1,60 @@
+"""The contract checks of one ``separation`` answer against the independent reference.
+
+Tolerance: ``TOL_REL * max(D_a, D_b)`` (1e-9 D), as issue 2 asks. Never loosened to make an
+answer pass: a failing pose is a finding (tests/geometry/FINDINGS.md).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from daemon.geometry import Cylinder, Separation
+from tests.geometry.ref_poses import Pose
+from tests.geometry.reference import Reference, reference, solid, surface_distance
+
+TOL_REL = 1e-9
+REF_FLOOR_REL = 1e-12  # the reference's own noise floor (validated in test_property_reference)
+
+
+def cylinder(p: Pose) -> Cylinder:
+    return Cylinder(p.base, p.axis, p.length, p.diameter)
+
+
+def scale(a: Pose, b: Pose) -> float:
+    return max(a.diameter, b.diameter)
+
+
+def check_separation(a: Pose, b: Pose, sep: Separation, ref: Reference | None = None) -> Reference:
+    """Assert every clause of the geometry contract for the pair (a, b); returns the reference."""
+    ref = reference(a, b) if ref is None else ref
+    D = scale(a, b)
+    tol = TOL_REL * D
+    where = f"a={a!r} b={b!r} got={sep!r} ref_sd={ref.signed_distance!r}"
+    pa, pb, n = np.asarray(sep.point_a), np.asarray(sep.point_b), np.asarray(sep.normal)
+    assert all(np.all(np.isfinite(v)) for v in (pa, pb, n)), where
+    assert math.isfinite(sep.distance) and math.isfinite(sep.penetration), where
+    assert sep.distance >= 0.0 and sep.penetration >= 0.0, where
+    err = sep.distance - ref.distance
+    assert abs(err) <= tol, f"distance off by {err:.3e}: {where}"
+    assert abs(sep.penetration - ref.penetration) <= tol, (
+        f"penetration off by {sep.penetration - ref.penetration:.3e}: {where}"
+    )
+    off_a, off_b = surface_distance(solid(a), pa)[0], surface_distance(solid(b), pb)[0]
+    assert off_a <= tol, f"point_a {off_a:.3e} off a's surface: {where}"
+    assert off_b <= tol, f"point_b {off_b:.3e} off b's surface: {where}"
+    np.testing.assert_array_equal(sep.vector, pb - pa)
+    assert abs(np.linalg.norm(n) - 1.0) <= 1e-12, f"normal not unit: {where}"
+    if ref.distance > tol:
+        v = pb - pa
+        assert abs(np.linalg.norm(v) - sep.distance) <= tol, f"|vector| != distance: {where}"
+        assert np.linalg.norm(sep.distance * n - v) <= tol, f"normal != vector/distance: {where}"
+        assert sep.penetration == 0.0, where
+    if ref.penetration > tol:
+        assert sep.distance <= tol, where
+        moved = Pose(np.asarray(b.base) + sep.penetration * (1 + 1e-9) * n, b.axis, b.length, b.diameter)
+        out = reference(a, moved).signed_distance
+        assert out >= -REF_FLOOR_REL * D, f"moving b by penetration*normal leaves {out:.3e} overlap: {where}"
+        assert out <= tol, f"moving b by penetration*normal over-separates by {out:.3e}: {where}"
+    return ref

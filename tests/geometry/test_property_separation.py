@@ -1,0 +1,113 @@
+"""Property tests of daemon.geometry.separation / separation_batch against the independent
+reference (tests/geometry/reference.py): random poses, overlaps, distances known by
+construction from 1e-9 D to 1e4 D, batch == scalar, symmetry."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+
+from daemon.geometry import CASE_LABELS, separation, separation_batch
+from tests.geometry.ref_checks import TOL_REL, check_separation, cylinder, scale
+from tests.geometry.ref_poses import (
+    CONTACT_KINDS,
+    DEGENERATE_FAMILIES,
+    Pose,
+    degenerate_pair,
+    overlapping_pair,
+    random_pair,
+    touching_pair,
+)
+from tests.geometry.ref_strategies import CI, FINITENESS, SEEDS, pairs
+
+
+@CI
+@given(pairs(random_pair))
+def test_random_pairs_match_the_reference(pair: tuple[Pose, Pose]) -> None:
+    a, b = pair
+    check_separation(a, b, separation(cylinder(a), cylinder(b)))
+
+
+@CI
+@given(pairs(overlapping_pair))
+def test_overlapping_pairs_penetration_is_the_minimum_translation(pair: tuple[Pose, Pose]) -> None:
+    a, b = pair
+    check_separation(a, b, separation(cylinder(a), cylinder(b)))
+
+
+@CI
+@given(
+    SEEDS,
+    FINITENESS,
+    st.sampled_from(CONTACT_KINDS),
+    st.sampled_from([0.0, 1e-9, 1e-8, 1e-6, 1e-4, 1e-2, 1.0, 1e2, 1e4]),
+)
+def test_distance_known_by_construction(seed: int, fin: tuple[bool, bool], kind: str, rel: float) -> None:
+    """Separations from touching to 1e4 D, on rims, shells and faces: the answer is the
+    constructed gap (no solver involved) and satisfies every contract clause."""
+    a0, b0 = touching_pair(np.random.default_rng(seed), 0.0, *fin, kind)
+    delta = rel * scale(a0, b0)
+    a, b = touching_pair(np.random.default_rng(seed), delta, *fin, kind)
+    sep = separation(cylinder(a), cylinder(b))
+    assert abs(sep.distance - delta) <= TOL_REL * scale(a, b), (seed, fin, kind, rel, sep)
+    check_separation(a, b, sep)
+
+
+@CI
+@given(pairs(random_pair))
+def test_swapping_a_and_b_gives_the_same_distance(pair: tuple[Pose, Pose]) -> None:
+    a, b = pair
+    ab = separation(cylinder(a), cylinder(b))
+    ba = separation(cylinder(b), cylinder(a))
+    tol = TOL_REL * scale(a, b)
+    assert abs(ab.distance - ba.distance) <= tol
+    assert abs(ab.penetration - ba.penetration) <= tol
+    if ab.distance > tol:  # the same closest pair, seen from the other side
+        np.testing.assert_allclose(ab.normal * ab.distance, -ba.normal * ba.distance, atol=tol)
+
+
+def _batch_pairs(seed: int, m: int = 48) -> list[tuple[Pose, Pose]]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(m):
+        fa, fb = bool(rng.random() < 0.5), bool(rng.random() < 0.5)
+        if i % 3 == 0:
+            out.append(random_pair(rng, fa, fb))
+        elif i % 3 == 1:
+            out.append(overlapping_pair(rng, fa, fb))
+        else:
+            fam = DEGENERATE_FAMILIES[int(rng.integers(len(DEGENERATE_FAMILIES)))]
+            out.append(degenerate_pair(rng, fam, fa, fb))
+    return out
+
+
+@CI
+@given(SEEDS)
+def test_batch_gives_the_scalar_answers(seed: int) -> None:
+    prs = _batch_pairs(seed)
+
+    def col(get) -> np.ndarray:  # noqa: ANN001
+        return np.array([get(p) for p in prs])
+
+    batch = separation_batch(
+        col(lambda p: p[0].base),
+        col(lambda p: p[0].axis),
+        col(lambda p: p[0].length),
+        col(lambda p: p[0].diameter),
+        col(lambda p: p[1].base),
+        col(lambda p: p[1].axis),
+        col(lambda p: p[1].length),
+        col(lambda p: p[1].diameter),
+    )
+    assert batch.distance.shape == (len(prs),) and batch.point_a.shape == (len(prs), 3)
+    for i, (a, b) in enumerate(prs):
+        one = separation(cylinder(a), cylinder(b))
+        tol = 1e-12 * scale(a, b)
+        # equal infinities count as the same answer: batch vs scalar is all this test asks
+        assert batch.distance[i] == one.distance or abs(batch.distance[i] - one.distance) <= tol
+        assert batch.penetration[i] == one.penetration or abs(batch.penetration[i] - one.penetration) <= tol
+        np.testing.assert_allclose(batch.point_a[i], one.point_a, rtol=0, atol=tol)
+        np.testing.assert_allclose(batch.point_b[i], one.point_b, rtol=0, atol=tol)
+        np.testing.assert_allclose(batch.normal[i], one.normal, rtol=0, atol=1e-12)
+        assert CASE_LABELS[int(batch.case_id[i])] == one.case
