@@ -1,0 +1,161 @@
+"""deploy/: the unit verifies with systemd-analyze and keeps the rig's devices reachable; the
+production config passes `microrig config check`; sysusers and install.sh work."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from daemon.cli.main import main as microrig
+
+REPO = Path(__file__).resolve().parents[2]
+DEPLOY = REPO / "deploy"
+UNIT = DEPLOY / "microrig.service"
+
+
+def unit_directives(path: Path) -> dict[str, list[str]]:
+    """section.key -> every value (systemd allows repeated keys)."""
+    out: dict[str, list[str]] = {}
+    section = ""
+    for raw in path.read_text().splitlines():
+        line = raw.strip()
+        if not line or line.startswith(("#", ";")):
+            continue
+        if line.startswith("["):
+            section = line.strip("[]")
+            continue
+        key, _, value = line.partition("=")
+        out.setdefault(f"{section}.{key}", []).append(value)
+    return out
+
+
+def exec_start_path() -> str:
+    return unit_directives(UNIT)["Service.ExecStart"][0].split()[0]
+
+
+@pytest.fixture(scope="module")
+def offline_root(tmp_path_factory) -> Path:
+    """A root with the host's unit tree (for the targets the unit names), the unit and a shim
+    at its ExecStart path, so `systemd-analyze verify --root` checks everything, that included."""
+    root = tmp_path_factory.mktemp("root")
+    shutil.copytree("/lib/systemd/system", root / "usr/lib/systemd/system", symlinks=True)
+    (root / "etc/systemd/system").mkdir(parents=True)
+    shutil.copy(UNIT, root / "etc/systemd/system/microrig.service")
+    shim = root / exec_start_path().lstrip("/")
+    shim.parent.mkdir(parents=True)
+    shim.write_text("#!/bin/sh\nexit 0\n")
+    shim.chmod(0o755)
+    return root
+
+
+def verify(root: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(["systemd-analyze", "verify", f"--root={root}", "/etc/systemd/system/microrig.service"],
+                          capture_output=True, text=True, timeout=60)
+
+
+def test_systemd_analyze_verify_is_clean(offline_root):
+    result = verify(offline_root)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr.strip() == ""  # no "Unknown key" / "Invalid ..." warnings either
+
+
+def test_verify_catches_mistakes(offline_root):
+    """The check above can fail: a bad directive or a missing ExecStart binary is reported."""
+    unit = offline_root / "etc/systemd/system/microrig.service"
+    good = unit.read_text()
+    try:
+        unit.write_text(good.replace("DevicePolicy=closed", "DevicePolicy=closed\nDeviceAllow=char-ttyUSB rwq"))
+        assert "Invalid device rights" in verify(offline_root).stderr
+        unit.write_text(good.replace(exec_start_path(), "/opt/nowhere/microrig"))
+        assert verify(offline_root).returncode != 0
+    finally:
+        unit.write_text(good)
+
+
+def test_unit_is_notify_watchdog_and_keeps_devices_and_realtime():
+    d = unit_directives(UNIT)
+    assert d["Service.Type"] == ["notify"] and d["Service.Restart"] == ["on-failure"]
+    assert d["Service.WatchdogSec"] == ["2s"]
+    assert d["Service.DevicePolicy"] == ["closed"]
+    allowed = {v.split()[0] for v in d["Service.DeviceAllow"]}
+    assert {"char-ttyUSB", "char-ttyACM", "char-usb_device"} <= allowed
+    assert int(d["Service.LimitRTPRIO"][0]) >= 40
+    for forbidden in ("Service.PrivateDevices", "Service.RestrictRealtime", "Service.MemoryDenyWriteExecute"):
+        assert forbidden not in d, forbidden
+    assert "dialout" in d["Service.SupplementaryGroups"][0]
+    assert "AF_CAN" in d["Service.RestrictAddressFamilies"][0]
+
+
+def test_security_exposure_is_ok():
+    result = subprocess.run(["systemd-analyze", "security", "--offline=true", str(UNIT)],
+                            capture_output=True, text=True, timeout=60)
+    match = re.search(r"Overall exposure level for microrig.service: ([0-9.]+)", result.stdout)
+    assert match, result.stdout[-500:] + result.stderr
+    assert float(match.group(1)) < 4.0  # systemd rates < 4 as "OK"
+
+
+def test_production_config_passes_config_check(tmp_path, capsys):
+    etc = tmp_path / "etc/microrig"
+    (etc / "zenoh").mkdir(parents=True)
+    shutil.copy(DEPLOY / "microrig.toml", etc)
+    shutil.copy(DEPLOY / "zenoh/daemon.json5", etc / "zenoh")
+    # `config check` requires the calibration file to exist; the wizard writes it on the rig.
+    (etc / "calibration.toml").write_text("# written by microrig calibrate\n")
+    assert microrig(["config", "check", str(etc / "microrig.toml")]) == 0
+    out = capsys.readouterr().out
+    assert "OK: rig 'rig1' (hardware)" in out and "arz" in out
+    # Without its security file the off-loopback listen is refused.
+    (etc / "zenoh/daemon.json5").unlink()
+    assert microrig(["config", "check", str(etc / "microrig.toml")]) == 1
+    assert "security_file" in capsys.readouterr().err
+
+
+def test_sysusers_creates_the_user_in_its_groups(tmp_path):
+    (tmp_path / "etc").mkdir()
+    for name in ("passwd", "group"):
+        shutil.copy(f"/etc/{name}", tmp_path / "etc" / name)
+    subprocess.run(["systemd-sysusers", f"--root={tmp_path}", str(DEPLOY / "microrig.sysusers")],
+                   check=True, capture_output=True, timeout=60)
+    assert re.search(r"^microrig:x:\d+:\d+:.*:/var/lib/microrig:", (tmp_path / "etc/passwd").read_text(), re.M)
+    groups = {line.split(":")[0]: line.split(":")[3] for line in (tmp_path / "etc/group").read_text().splitlines()}
+    for g in ("dialout", "plugdev", "video"):
+        assert "microrig" in groups[g].split(","), g
+
+
+def test_install_script_stages_files_and_never_overwrites(tmp_path):
+    env = {**os.environ, "DESTDIR": str(tmp_path)}
+    cmd = ["bash", str(DEPLOY / "install.sh"), "--no-venv"]
+    subprocess.run(cmd, env=env, check=True, capture_output=True, timeout=60)
+    creds = tmp_path / "etc/microrig/zenoh/credentials"
+    lines = creds.read_text().splitlines()
+    assert [line.split(":")[0] for line in lines] == ["viewer", "operator"]
+    assert all(len(line.split(":", 1)[1]) == 32 for line in lines) and lines[0] != lines[1]
+    assert creds.stat().st_mode & 0o777 == 0o640
+    assert (tmp_path / "etc/systemd/system/microrig.service").read_text() == UNIT.read_text()
+    config = tmp_path / "etc/microrig/microrig.toml"
+    config.write_text(config.read_text() + "\n# local edit\n")
+    out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True, timeout=60).stdout
+    assert "kept /etc/microrig/microrig.toml" in out
+    assert config.read_text().endswith("# local edit\n") and (config.parent / "microrig.toml.dist").exists()
+    assert creds.read_text().splitlines() == lines  # passwords are not regenerated
+    bad = subprocess.run([*cmd, "--bogus"], env=env, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "unknown option" in bad.stderr
+
+
+def test_udev_rules_are_well_formed():
+    pair = re.compile(r'^\s*([A-Z_]+(?:\{[^}]+\})?)\s*(==|!=|\+=|-=|:=|=)\s*"([^"]*)"\s*$')
+    for n, line in enumerate((DEPLOY / "99-microrig.rules").read_text().splitlines(), 1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        for part in line.split(","):
+            assert pair.match(part), f"line {n}: {part!r}"
+    links = re.findall(r'SYMLINK\+="([^"]+)"', (DEPLOY / "99-microrig.rules").read_text())
+    toml = (DEPLOY / "microrig.toml").read_text()
+    for port in re.findall(r'port = "(/dev/[^"]+)"', toml):
+        assert port.removeprefix("/dev/") in links, port
+
