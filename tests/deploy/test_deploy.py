@@ -54,8 +54,12 @@ def offline_root(tmp_path_factory) -> Path:
 
 
 def verify(root: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(["systemd-analyze", "verify", f"--root={root}", "/etc/systemd/system/microrig.service"],
-                          capture_output=True, text=True, timeout=60)
+    return subprocess.run(
+        ["systemd-analyze", "verify", f"--root={root}", "/etc/systemd/system/microrig.service"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
 
 
 def test_systemd_analyze_verify_is_clean(offline_root):
@@ -69,7 +73,9 @@ def test_verify_catches_mistakes(offline_root):
     unit = offline_root / "etc/systemd/system/microrig.service"
     good = unit.read_text()
     try:
-        unit.write_text(good.replace("DevicePolicy=closed", "DevicePolicy=closed\nDeviceAllow=char-ttyUSB rwq"))
+        unit.write_text(
+            good.replace("DevicePolicy=closed", "DevicePolicy=closed\nDeviceAllow=char-ttyUSB rwq")
+        )
         assert "Invalid device rights" in verify(offline_root).stderr
         unit.write_text(good.replace(exec_start_path(), "/opt/nowhere/microrig"))
         assert verify(offline_root).returncode != 0
@@ -92,8 +98,12 @@ def test_unit_is_notify_watchdog_and_keeps_devices_and_realtime():
 
 
 def test_security_exposure_is_ok():
-    result = subprocess.run(["systemd-analyze", "security", "--offline=true", str(UNIT)],
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        ["systemd-analyze", "security", "--offline=true", str(UNIT)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     match = re.search(r"Overall exposure level for microrig.service: ([0-9.]+)", result.stdout)
     assert match, result.stdout[-500:] + result.stderr
     assert float(match.group(1)) < 4.0  # systemd rates < 4 as "OK"
@@ -119,10 +129,18 @@ def test_sysusers_creates_the_user_in_its_groups(tmp_path):
     (tmp_path / "etc").mkdir()
     for name in ("passwd", "group"):
         shutil.copy(f"/etc/{name}", tmp_path / "etc" / name)
-    subprocess.run(["systemd-sysusers", f"--root={tmp_path}", str(DEPLOY / "microrig.sysusers")],
-                   check=True, capture_output=True, timeout=60)
-    assert re.search(r"^microrig:x:\d+:\d+:.*:/var/lib/microrig:", (tmp_path / "etc/passwd").read_text(), re.M)
-    groups = {line.split(":")[0]: line.split(":")[3] for line in (tmp_path / "etc/group").read_text().splitlines()}
+    subprocess.run(
+        ["systemd-sysusers", f"--root={tmp_path}", str(DEPLOY / "microrig.sysusers")],
+        check=True,
+        capture_output=True,
+        timeout=60,
+    )
+    assert re.search(
+        r"^microrig:x:\d+:\d+:.*:/var/lib/microrig:", (tmp_path / "etc/passwd").read_text(), re.M
+    )
+    groups = {
+        line.split(":")[0]: line.split(":")[3] for line in (tmp_path / "etc/group").read_text().splitlines()
+    }
     for g in ("dialout", "plugdev", "video"):
         assert "microrig" in groups[g].split(","), g
 
@@ -158,4 +176,3 @@ def test_udev_rules_are_well_formed():
     toml = (DEPLOY / "microrig.toml").read_text()
     for port in re.findall(r'port = "(/dev/[^"]+)"', toml):
         assert port.removeprefix("/dev/") in links, port
-
