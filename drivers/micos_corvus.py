@@ -36,12 +36,12 @@ CORVUS_ERRORS: dict[int, str] = {
     1001: "wrong parameter",
     1002: "not enough parameters on the stack",
     1003: "not enough parameters on the stack",
-    1004: "move stopped (end of working range)",
+    1004: "move stopped at a working-range limit",
     1007: "parameter range exceeded",
     1008: "not enough parameters on the stack",
     1009: "stack full",
     1010: "parameter memory full",
-    1015: "parameter outside working range",
+    1015: "target outside the working range (limit)",
     2000: "unknown command",
 }
 _LIMIT_CODES = (1004, 1015)

@@ -573,9 +573,12 @@ class StageController(abc.ABC):
                 self._target_steps[name] = None
 
     def _latch(self, err: DeviceError) -> None:
-        if self._fault is None:
+        """Keep the first fault (usually the cause) until cleared; a lost link overrides it."""
+        if self._fault is None or (
+            isinstance(err, DisconnectedError) and not isinstance(self._fault, DisconnectedError)
+        ):
             _logger.warning("%s", err)
-        self._fault = err
+            self._fault = err
 
     def _publish(self) -> None:
         with self._state_lock:

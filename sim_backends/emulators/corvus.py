@@ -9,7 +9,8 @@ terminated by whitespace (the host sends a space), replies end with CRLF. Words:
 ``getlimit`` (one ``lo hi`` line per axis), ``abort``, ``cal``/``ncal``, ``sv``/``gv``; byte
 0x03 (Ctrl-C) is the forced abort. Errors: 1002 not enough parameters, 1004 move stopped at the
 end of the working range, 2000 unknown command; ``faults.reject`` answers every command with
-1001 (wrong parameter) and ignores it. A move sent while moving blends into the running one
+1001 (wrong parameter) to every
+command that is not a query and ignores it. A move sent while moving blends into the running one
 (a real Corvus queues it and blocks the interpreter; not modelled).
 """
 
@@ -27,6 +28,7 @@ _WS = re.compile(rb"[ \t\r\n]")
 _ALIASES = {
     "m": "move", "r": "rmove", "p": "pos", "st": "status", "ge": "geterror", "sv": "setvel", "gv": "getvel"
 }
+_QUERIES = {"identify", "version", "getdim", "getunit", "pos", "status", "geterror", "getlimit", "getvel"}
 _UNIT_SCALE = {1: 1e6, 2: 1e3}  # SI metre -> unit; 0 (microsteps) uses the axis step
 
 
@@ -105,7 +107,7 @@ class CorvusEmulator(LineEmulator):
             self._stack.append(float(command))
             return []
         word = command
-        if self.faults.reject and word not in ("ge", "geterror"):
+        if self.faults.reject and _ALIASES.get(word, word) not in _QUERIES:
             self._stack.clear()
             self._errors.append(1001)
             return []

@@ -1,0 +1,318 @@
+"""Contract suite of ``drivers.stage.StageController``, run against every serial driver over
+its wire-level emulator (python-microscope style: the mixin holds the tests, each concrete
+class names a driver and a transport)."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from drivers.errors import (
+    DeviceError,
+    DeviceTimeoutError,
+    DisconnectedError,
+    LimitError,
+    ProtocolError,
+    WrongDeviceError,
+)
+from drivers.stage import Lifecycle
+from tests.drivers.emulated_stage import EmulatedStage, make_stage, wait_for
+
+MM = 1e-3
+
+
+class StageContract:
+    driver: str
+    transport: str = "url"
+    identity_prefix: str
+    other_emulator: str
+    reject_blocks_motion: bool = True
+
+    @pytest.fixture
+    def rig(self):
+        rig = make_stage(self.driver, self.transport)
+        yield rig
+        rig.close()
+
+    @pytest.fixture
+    def active(self, rig: EmulatedStage) -> EmulatedStage:
+        rig.controller.configure()
+        rig.controller.activate()
+        return rig
+
+    def world(self, rig: EmulatedStage, axis: str) -> float:
+        """Position of the simulated axis in the rig frame (SI)."""
+        cfg = rig.controller.axes[axis]
+        return rig.sim[cfg.channel].position * cfg.direction
+
+    # ----------------------------------------------------------------- identity
+
+    def test_identity_and_initial_state(self, rig: EmulatedStage):
+        rig.sim[1].move_to(1 * MM)
+        assert wait_for(lambda: not rig.sim[1].moving)
+        before = time.monotonic()
+        rig.controller.configure()
+        st = rig.controller.state()
+        assert st.identity.startswith(self.identity_prefix)
+        assert set(st.axes) == {"a", "b"}
+        assert st.axes["a"].position == pytest.approx(1 * MM)
+        assert st.axes["a"].timestamp >= before
+        assert st.connected and st.fault is None
+
+    def test_wrong_identity_refused(self, rig: EmulatedStage):
+        rig.emulator.faults.identity = "ACME,XY-9,0,VER1"
+        with pytest.raises(WrongDeviceError, match="ACME"):
+            rig.controller.configure()
+        assert rig.controller.lifecycle is Lifecycle.UNCONFIGURED
+
+    def test_other_controller_on_port_refused(self):
+        rig = make_stage(self.driver, self.transport, emulator_driver=self.other_emulator)
+        try:
+            with pytest.raises((WrongDeviceError, DeviceTimeoutError)):
+                rig.controller.configure()
+            assert not rig.sim[1].moving and rig.sim[1].position == 0.0
+        finally:
+            rig.close()
+
+    # ----------------------------------------------------------------- motion
+
+    def test_move_to_and_move_by(self, active: EmulatedStage):
+        ctl = active.controller
+        ctl.move_to({"a": 1.5 * MM, "b": -0.5 * MM})
+        st = ctl.wait_until_idle(5.0)
+        assert st.axes["a"].position == pytest.approx(1.5 * MM, abs=1e-8)
+        assert st.axes["b"].position == pytest.approx(-0.5 * MM, abs=1e-8)
+        assert self.world(active, "a") == pytest.approx(1.5 * MM, abs=1e-8)
+        assert self.world(active, "b") == pytest.approx(-0.5 * MM, abs=1e-8)
+        ctl.move_by({"b": 0.25 * MM})
+        st = ctl.wait_until_idle(5.0)
+        assert self.world(active, "b") == pytest.approx(-0.25 * MM, abs=1e-8)
+        assert st.axes["a"].position == pytest.approx(1.5 * MM, abs=1e-8)
+        assert st.fault is None
+
+    def test_busy_until_the_axis_really_stopped(self, active: EmulatedStage):
+        ctl = active.controller
+        ctl.move_to({"a": 2 * MM})
+        assert wait_for(lambda: ctl.state().axes["a"].moving, 1.0)
+        ctl.wait_until_idle(5.0)
+        # wait_until_idle must not be fooled by a busy flag that rises late (DS102).
+        assert not active.sim[1].moving
+        assert self.world(active, "a") == pytest.approx(2 * MM, abs=1e-8)
+
+    def test_soft_limits_refuse_without_moving(self, active: EmulatedStage):
+        ctl = active.controller
+        n = len(active.emulator.received)
+        with pytest.raises(LimitError, match="soft limits"):
+            ctl.move_to({"a": 4.5 * MM})
+        with pytest.raises(LimitError):
+            ctl.move_by({"b": -4.1 * MM})
+        time.sleep(0.05)
+        motion = [c for c in active.emulator.received[n:] if any(w in c for w in ("GO", "A:", "M:", "move"))]
+        assert motion == []
+        assert not active.sim[1].moving and not active.sim[2].moving
+
+    def test_limit_switch_hit_is_a_fault(self):
+        rig = make_stage(self.driver, self.transport, soft=8 * MM)  # soft limits beyond the switches
+        try:
+            ctl = rig.controller
+            ctl.configure()
+            ctl.activate()
+            ctl.move_to({"a": 6 * MM, "b": 6 * MM})
+            assert wait_for(lambda: isinstance(ctl.state().fault, LimitError), 5.0)
+            assert "limit" in str(ctl.state().fault)
+            assert wait_for(lambda: ctl.state().axes["b"].at_limit == "max", 3.0)  # direction -1 maps
+            assert wait_for(lambda: ctl.state().axes["a"].at_limit == "max", 3.0)
+            assert self.world(rig, "a") == pytest.approx(5 * MM)
+        finally:
+            rig.close()
+
+    def test_emergency_stop(self, active: EmulatedStage):
+        ctl = active.controller
+        ctl.move_to({"a": 3.5 * MM})
+        assert wait_for(lambda: self.world(active, "a") > 0.3 * MM)
+        ctl.emergency_stop()
+        assert wait_for(lambda: not active.sim[1].moving, 1.0)
+        stopped = self.world(active, "a")
+        assert stopped < 3.0 * MM
+        st = ctl.wait_until_idle(3.0)
+        assert st.axes["a"].position == pytest.approx(stopped, abs=2e-8)
+
+    def test_stop_decelerates_and_forgets_queue(self, active: EmulatedStage):
+        ctl = active.controller
+        ctl.move_to({"a": 3.5 * MM})
+        assert wait_for(lambda: self.world(active, "a") > 0.3 * MM)
+        ctl.stop()
+        ctl.wait_until_idle(3.0)
+        assert self.world(active, "a") < 3.4 * MM
+        assert ctl.state().fault is None
+
+    def test_servo_velocity_moves_with_sign_and_direction(self, active: EmulatedStage):
+        ctl = active.controller
+        ctl.command_velocity({"a": 2 * MM, "b": 2 * MM})
+        assert wait_for(lambda: self.world(active, "a") > 0.3 * MM and self.world(active, "b") > 0.3 * MM)
+        ctl.command_velocity({"a": 0.0, "b": 0.0})
+        ctl.wait_until_idle(3.0)
+        a, b = self.world(active, "a"), self.world(active, "b")
+        time.sleep(0.1)
+        assert self.world(active, "a") == a and self.world(active, "b") == b  # really stopped
+        assert ctl.state().axes["b"].position == pytest.approx(b, abs=2e-8)
+        assert ctl.state().fault is None
+
+    def test_home_only_when_asked(self, active: EmulatedStage):
+        ctl = active.controller
+        ctl.move_to({"a": 1 * MM})
+        ctl.wait_until_idle(5.0)
+        time.sleep(0.05)
+        assert self.world(active, "a") == pytest.approx(1 * MM)  # nothing homes by itself
+        ctl.home(["a"])
+        ctl.wait_until_idle(5.0)
+        assert self.world(active, "a") == pytest.approx(0.0, abs=1e-8)
+
+    def test_stuck_axis_is_reported(self, active: EmulatedStage):
+        active.sim[1].stuck = True
+        active.controller.move_to({"a": 1 * MM})
+        with pytest.raises(DeviceError, match="stuck"):
+            active.controller.wait_until_idle(3.0)
+        assert "stuck" in str(active.controller.state().fault)
+
+    # ----------------------------------------------------------------- non-blocking / staleness
+
+    def test_commands_do_not_block_while_a_slow_reply_is_pending(self, active: EmulatedStage):
+        ctl = active.controller
+        active.emulator.faults.latency = 0.25
+        time.sleep(0.05)  # the worker is now waiting on a slow poll
+        worst = 0.0
+        for i in range(20):
+            t0 = time.monotonic()
+            ctl.command_velocity({"a": 0.1 * MM * (i % 3)})
+            ctl.state()
+            worst = max(worst, time.monotonic() - t0)
+        ctl.command_velocity({"a": 0.0})
+        t0 = time.monotonic()
+        ctl.move_to({"b": 0.1 * MM})
+        worst = max(worst, time.monotonic() - t0)
+        assert worst < 0.1  # well under one slow round trip (0.25 s)
+        active.emulator.faults.latency = 0.0
+        ctl.wait_until_idle(5.0)
+        assert self.world(active, "b") == pytest.approx(0.1 * MM, abs=1e-8)
+
+    def test_timestamps_show_staleness(self, active: EmulatedStage):
+        ctl = active.controller
+        active.emulator.faults.no_reply = True
+        assert wait_for(lambda: ctl.state().fault is not None)
+        ts = max(s.timestamp for s in ctl.state().axes.values())
+        time.sleep(0.3)
+        assert max(s.timestamp for s in ctl.state().axes.values()) == ts
+        assert time.monotonic() - ts >= 0.3
+        active.emulator.faults.no_reply = False
+        assert wait_for(lambda: min(s.timestamp for s in ctl.state().axes.values()) > ts, 5.0)
+
+    # ----------------------------------------------------------------- faults
+
+    @pytest.mark.parametrize(
+        ("knob", "kind", "words"),
+        [
+            ("garble", ProtocolError, "reply to"),
+            ("truncate", ProtocolError, "truncated"),
+            ("no_reply", (DeviceTimeoutError, DisconnectedError), "no reply"),
+        ],
+    )
+    def test_reply_faults_latch_and_recover(self, active: EmulatedStage, knob, kind, words):
+        ctl = active.controller
+        setattr(active.emulator.faults, knob, True)
+        assert wait_for(lambda: ctl.state().fault is not None, 3.0)
+        fault = ctl.state().fault
+        assert isinstance(fault, kind)
+        assert words in str(fault) and self.driver in str(fault)
+        setattr(active.emulator.faults, knob, False)
+        assert wait_for(lambda: ctl.state().connected, 5.0)
+        ctl.clear_fault()
+        ts = ctl.state().axes["a"].timestamp
+        assert wait_for(lambda: ctl.state().axes["a"].timestamp > ts, 3.0)
+        ctl.move_to({"a": 0.2 * MM})
+        ctl.wait_until_idle(5.0)
+        assert self.world(active, "a") == pytest.approx(0.2 * MM, abs=1e-8)
+
+    def test_rejected_command_is_a_protocol_fault(self, active: EmulatedStage):
+        ctl = active.controller
+        active.emulator.faults.reject = True
+        ctl.move_to({"a": 0.5 * MM})
+        assert wait_for(lambda: isinstance(ctl.state().fault, ProtocolError), 3.0)
+        if self.reject_blocks_motion:  # a DS102 never acknowledges set commands: only queries fail
+            assert not active.sim[1].moving and active.sim[1].position == 0.0
+
+    def test_disconnect_reconnects_and_reports(self, active: EmulatedStage):
+        ctl = active.controller
+        active.emulator.faults.disconnected = True
+        assert wait_for(lambda: not ctl.state().connected, 3.0)
+        assert isinstance(ctl.state().fault, DisconnectedError)
+        ctl.move_to({"a": 0.5 * MM})  # still accepted: queued, never raised into the caller
+        time.sleep(0.2)
+        assert not ctl.state().connected
+        active.emulator.faults.disconnected = False
+        assert wait_for(lambda: ctl.state().connected, 5.0)
+        st = ctl.state()
+        assert st.reconnects >= 1 and isinstance(st.fault, DisconnectedError)
+        ctl.clear_fault()
+        ctl.move_to({"a": 0.3 * MM})
+        ctl.wait_until_idle(5.0)
+        assert self.world(active, "a") == pytest.approx(0.3 * MM, abs=1e-8)
+
+
+class TestSurugaDs102(StageContract):
+    driver = "suruga-ds102"
+    identity_prefix = "SURUGA,DS1"
+    reject_blocks_motion = False
+    other_emulator = "sigma-shot"
+
+
+class TestSigmaShot(StageContract):
+    driver = "sigma-shot"
+    identity_prefix = "SIGMA SHOT V"
+    other_emulator = "suruga-ds102"
+
+
+class TestMicosCorvus(StageContract):
+    driver = "micos-corvus"
+    identity_prefix = "Corvus"
+    other_emulator = "suruga-ds102"
+
+
+class TestSurugaDs102OverPty(StageContract):
+    driver = "suruga-ds102"
+    transport = "pty"
+    identity_prefix = "SURUGA,DS1"
+    reject_blocks_motion = False
+    other_emulator = "micos-corvus"
+
+
+class TestSigmaShotOverPty(StageContract):
+    driver = "sigma-shot"
+    transport = "pty"
+    identity_prefix = "SIGMA SHOT V"
+    other_emulator = "micos-corvus"
+
+
+class TestMicosCorvusOverPty(StageContract):
+    driver = "micos-corvus"
+    transport = "pty"
+    identity_prefix = "Corvus"
+    other_emulator = "sigma-shot"
+
+
+def test_ds102_busy_bit_race_is_real():
+    """Without the busy grace, a DS102 poller accepts 'stopped' before the busy bit rose."""
+    rig = make_stage("suruga-ds102")
+    rig.controller.busy_grace = 0.0
+    try:
+        rig.controller.configure()
+        rig.controller.activate()
+        rig.controller.move_to({"a": 2 * MM})
+        try:
+            rig.controller.wait_until_idle(5.0)
+        except DeviceError:
+            pass  # or it even calls the axis stuck, having seen it idle at the start
+        assert rig.sim[1].moving  # the naive wait ended while the stage was still running
+    finally:
+        rig.close()
