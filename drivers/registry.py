@@ -17,6 +17,7 @@ _DRIVERS: dict[str, str] = {
     "suruga-ds102": "drivers.suruga_ds102:SurugaDs102",
     "sigma-shot": "drivers.sigma_shot:SigmaShot",
     "micos-corvus": "drivers.micos_corvus:MicosCorvus",
+    "cia402": "drivers.cia402:Cia402",
 }
 
 
