@@ -69,6 +69,15 @@ FEAT_RIM = 3
 # (Delta_1 = 0); the computed distance does not depend on it.
 PERP_TOL = 1e-12
 
+# Samples per rim circle: the fast pass, then 8x and 64x denser re-searches while the
+# separating-axis certificate of the answer does not close (0.14 % of random pairs need the
+# second pass).
+NSAMP_FAST = 8
+NSAMP_DENSE = 64
+
+# Coarse sphere sampling that seeds the rim-rim search of the penetration normal.
+NSPHERE = 64
+
 # |n . d| below this counts as n . d = 0 for a semi-infinite body's support (rounding only).
 SNAP = 1e-13
 
@@ -229,89 +238,127 @@ def _sep_value(n, ca, da, la, ra, cb, db, lb, rb):
 
 
 @njit(cache=True, fastmath=False)
-def _rim_eval(theta, cr, u, v, rx, cy, dy, ly, ry):
-    """Rim point at ``theta``, squared distance to the solid y, derivative of that, q, feat."""
-    ct = math.cos(theta)
-    st = math.sin(theta)
-    p = (
-        cr[0] + rx * (ct * u[0] + st * v[0]),
-        cr[1] + rx * (ct * u[1] + st * v[1]),
-        cr[2] + rx * (ct * u[2] + st * v[2]),
-    )
-    dp = (
-        rx * (-st * u[0] + ct * v[0]),
-        rx * (-st * u[1] + ct * v[1]),
-        rx * (-st * u[2] + ct * v[2]),
-    )
+def _rim_eval(ct, st, cr, u, v, rx, cy, dy, ly, ry):
+    """Rim point at angle (cos, sin) = (ct, st): squared distance to the solid y, its first
+    and second derivatives / 2 along the angle, the rim point, the point on y, its feature.
+
+    ``g = (p - q) . p'`` is continuous (projection onto a convex set is), so its sign
+    changes bracket the minima; ``gp = (p' - q') . p' - (p - q) . (p - cr)`` with the
+    Jacobian of the projection of the active feature drives Newton steps.
+    """
+    e1 = rx * ct
+    e2 = rx * st
+    rel = (e1 * u[0] + e2 * v[0], e1 * u[1] + e2 * v[1], e1 * u[2] + e2 * v[2])
+    p = (cr[0] + rel[0], cr[1] + rel[1], cr[2] + rel[2])
+    dp = (e1 * v[0] - e2 * u[0], e1 * v[1] - e2 * u[1], e1 * v[2] - e2 * u[2])
     d2, q, feat = _closest_on_solid(p, cy, dy, ly, ry)
-    g = _dot(_sub(p, q), dp)
-    return d2, g, p, q, feat
+    e = _sub(p, q)
+    g = _dot(e, dp)
+    if feat == FEAT_INSIDE:
+        return d2, 0.0, 1.0, p, q, feat
+    dpd = _dot(dp, dy)
+    if feat == FEAT_DISK:
+        jj = dpd * dpd
+    else:
+        w = _perp(_sub(p, cy), dy)
+        rho = _norm(w)
+        dpp2 = _dot(dp, dp) - dpd * dpd
+        dpw = _dot(dp, w) / rho
+        tang = (ry / rho) * (dpp2 - dpw * dpw)
+        jj = (dpp2 if feat == FEAT_SHELL else _dot(dp, dp)) - tang
+    return d2, g, jj - _dot(e, rel), p, q, feat
+
+
+@njit(cache=True, fastmath=False)
+def _refine(lo, hi, glo, ghi, x, cr, u, v, rx, cy, dy, ly, ry):
+    """Stationary point of the rim distance in [lo, hi] with g(lo) < 0 <= g(hi), from x:
+    Newton steps kept inside the bracket, regula falsi / bisection otherwise; stops once a
+    Newton step is below 1e-10 rad (the next error is then below 1 ulp). Returns the best."""
+    best = INF
+    bp = cr
+    bq = cr
+    bf = FEAT_INSIDE
+    for _ in range(100):
+        d2, g, gp, p, q, feat = _rim_eval(math.cos(x), math.sin(x), cr, u, v, rx, cy, dy, ly, ry)
+        if d2 < best:
+            best, bp, bq, bf = d2, p, q, feat
+            if d2 == 0.0:
+                break
+        if g == 0.0:
+            break
+        if g < 0.0:
+            lo, glo = x, g
+        else:
+            hi, ghi = x, g
+        if hi - lo <= 4e-16 * (abs(lo) + 1.0):
+            break
+        newton_ok = False
+        if gp > 0.0:
+            step = -g / gp
+            xn = x + step
+            if lo < xn < hi:
+                newton_ok = True
+                if abs(step) <= 1e-10:
+                    x = xn
+                    d2, g, gp, p, q, feat = _rim_eval(math.cos(x), math.sin(x), cr, u, v, rx, cy, dy, ly, ry)
+                    if d2 < best:
+                        best, bp, bq, bf = d2, p, q, feat
+                    break
+                x = xn
+        if not newton_ok:
+            xs = lo - glo * (hi - lo) / (ghi - glo)
+            if not (lo < xs < hi) or abs(xs - x) < 0.1 * (hi - lo):
+                xs = 0.5 * (lo + hi)
+            x = xs
+    return best, bp, bq, bf
 
 
 @njit(cache=True, fastmath=False)
 def _rim_min(cr, dx, rx, cy, dy, ly, ry, nsamp, bound):
     """Global minimum over the rim circle (centre cr, normal dx, radius rx) of the squared
-    distance to the solid y. Only minima that can beat ``bound`` (a distance) are refined.
+    distance to the solid y. Only minima that can beat ``bound`` (a distance) are refined:
+    an interval of the sampling whose Lipschitz lower bound (the rim point moves at speed rx)
+    cannot beat it is skipped.
 
     Returns (squared distance, rim point, point on y, feature of y); squared distance ``inf``
     when nothing beats the bound.
     """
     u, v = _basis(dx)
     h = TWO_PI / nsamp
+    ch = math.cos(h)
+    sh = math.sin(h)
     best = INF
     bp = cr
     bq = cr
     bf = FEAT_INSIDE
-    d2s = np.empty(nsamp + 1)
-    gs = np.empty(nsamp + 1)
-    for k in range(nsamp):
-        d2, g, p, q, feat = _rim_eval(k * h, cr, u, v, rx, cy, dy, ly, ry)
-        d2s[k] = d2
-        gs[k] = g
-        if d2 < best:
-            best, bp, bq, bf = d2, p, q, feat
-            if d2 == 0.0:
-                return 0.0, p, q, FEAT_INSIDE
-    d2s[nsamp] = d2s[0]
-    gs[nsamp] = gs[0]
-    slack = rx * h * 0.5
-    for k in range(nsamp):
-        if not (gs[k] < 0.0 and gs[k + 1] >= 0.0):
-            continue
-        lower = math.sqrt(min(d2s[k], d2s[k + 1])) - slack
-        if lower >= bound or lower * abs(lower) >= best:
-            continue
-        lo = k * h
-        hi = (k + 1) * h
-        glo = gs[k]
-        ghi = gs[k + 1]
-        side = 0
-        for _ in range(200):
-            if hi - lo <= 4e-16 * (abs(lo) + 1.0):
-                break
-            if ghi - glo > 0.0:
-                mid = lo - glo * (hi - lo) / (ghi - glo)
-            else:
-                mid = 0.5 * (lo + hi)
-            if not (lo < mid < hi):
-                mid = 0.5 * (lo + hi)
-            d2, g, p, q, feat = _rim_eval(mid, cr, u, v, rx, cy, dy, ly, ry)
+    ct, st = 1.0, 0.0
+    d2_0, g_0, _, p, q, feat = _rim_eval(1.0, 0.0, cr, u, v, rx, cy, dy, ly, ry)
+    if d2_0 == 0.0:
+        return 0.0, p, q, FEAT_INSIDE
+    best, bp, bq, bf = d2_0, p, q, feat
+    d2_prev, g_prev = d2_0, g_0
+    for k in range(1, nsamp + 1):
+        if k == nsamp:
+            d2, g = d2_0, g_0
+        else:
+            # Rotation recurrence instead of sin/cos: samples only bracket, so its
+            # rounding drift (~k eps) does not matter; refinement uses exact angles.
+            ct, st = ct * ch - st * sh, st * ch + ct * sh
+            d2, g, _, p, q, feat = _rim_eval(ct, st, cr, u, v, rx, cy, dy, ly, ry)
             if d2 < best:
                 best, bp, bq, bf = d2, p, q, feat
                 if d2 == 0.0:
                     return 0.0, p, q, FEAT_INSIDE
-            if g == 0.0:
-                break
-            if g < 0.0:
-                lo, glo = mid, g
-                if side == -1:
-                    ghi *= 0.5  # Illinois: keep the stale end from stalling the step
-                side = -1
-            else:
-                hi, ghi = mid, g
-                if side == 1:
-                    glo *= 0.5
-                side = 1
+        if g_prev < 0.0 and g >= 0.0:
+            lower = 0.5 * (math.sqrt(d2_prev) + math.sqrt(d2) - rx * h)
+            if lower < bound and (lower <= 0.0 or lower * lower < best):
+                x0 = (k - 1) * h if d2_prev <= d2 else k * h
+                r2, rp, rq, rf = _refine((k - 1) * h, k * h, g_prev, g, x0, cr, u, v, rx, cy, dy, ly, ry)
+                if r2 < best:
+                    best, bp, bq, bf = r2, rp, rq, rf
+                    if r2 == 0.0:
+                        return 0.0, rp, rq, FEAT_INSIDE
+        d2_prev, g_prev = d2, g
     return best, bp, bq, bf
 
 
@@ -393,46 +440,79 @@ def _shell_shell(ca, da, la, ra, cb, db, lb, rb):
 
 
 @njit(cache=True, fastmath=False)
+def _support_point(n, c, d, length, r):
+    """A support point of the solid along n (ties broken arbitrarily: callers only take
+    its component along directions where it is unique)."""
+    nd = _dot(n, d)
+    w = _axpy(-nd, d, n)
+    wn = _norm(w)
+    x = c
+    if nd > 0.0 and length != INF:
+        x = _axpy(length, d, c)
+    if wn > 0.0:
+        x = _axpy(r / wn, w, x)
+    return x
+
+
+@njit(cache=True, fastmath=False)
+def _circle_eval(phi, e1, e2, ca, da, la, ra, cb, db, lb, rb):
+    """t(n(phi)) and its derivative z . n'(phi), z = x_a(n) - y_b(-n) (the gradient of a
+    support function is the support point)."""
+    cp = math.cos(phi)
+    sp = math.sin(phi)
+    n = _axpy(sp, e2, _scale(e1, cp))
+    val = _sep_value(n, ca, da, la, ra, cb, db, lb, rb)
+    if val == INF:
+        return val, 0.0
+    z = _sub(_support_point(n, ca, da, la, ra), _support_point(_scale(n, -1.0), cb, db, lb, rb))
+    dn = _axpy(cp, e2, _scale(e1, -sp))
+    return val, _dot(z, dn)
+
+
+@njit(cache=True, fastmath=False)
 def _great_circle_min(e1, e2, ca, da, la, ra, cb, db, lb, rb, nsamp):
-    """Minimum of t(n) over n = cos(phi) e1 + sin(phi) e2 (sampled, then golden section)."""
+    """Minimum of t(n) over the great circle n = cos(phi) e1 + sin(phi) e2: sampled, then
+    every bracket of the derivative's sign change (- to +) refined by Illinois regula falsi
+    with a bisection safeguard to 1e-12 rad."""
     h = TWO_PI / nsamp
     best = INF
     bphi = 0.0
-    for k in range(nsamp):
-        phi = k * h
-        n = _axpy(math.sin(phi), e2, _scale(e1, math.cos(phi)))
-        val = _sep_value(n, ca, da, la, ra, cb, db, lb, rb)
-        if val < best:
-            best = val
-            bphi = phi
-    lo = bphi - h
-    hi = bphi + h
-    gr = 0.6180339887498949
-    x1 = hi - gr * (hi - lo)
-    x2 = lo + gr * (hi - lo)
-    n1 = _axpy(math.sin(x1), e2, _scale(e1, math.cos(x1)))
-    n2 = _axpy(math.sin(x2), e2, _scale(e1, math.cos(x2)))
-    f1 = _sep_value(n1, ca, da, la, ra, cb, db, lb, rb)
-    f2 = _sep_value(n2, ca, da, la, ra, cb, db, lb, rb)
-    for _ in range(80):
-        if hi - lo <= 1e-15:
-            break
-        if f1 < f2:
-            hi, x2, f2 = x2, x1, f1
-            x1 = hi - gr * (hi - lo)
-            n1 = _axpy(math.sin(x1), e2, _scale(e1, math.cos(x1)))
-            f1 = _sep_value(n1, ca, da, la, ra, cb, db, lb, rb)
+    f0, g0 = _circle_eval(0.0, e1, e2, ca, da, la, ra, cb, db, lb, rb)
+    if f0 < best:
+        best, bphi = f0, 0.0
+    fp, gp = f0, g0
+    for kk in range(1, nsamp + 1):
+        if kk == nsamp:
+            f, g = f0, g0
         else:
-            lo, x1, f1 = x1, x2, f2
-            x2 = lo + gr * (hi - lo)
-            n2 = _axpy(math.sin(x2), e2, _scale(e1, math.cos(x2)))
-            f2 = _sep_value(n2, ca, da, la, ra, cb, db, lb, rb)
-    if f1 < best:
-        best = f1
-        bphi = x1
-    if f2 < best:
-        best = f2
-        bphi = x2
+            f, g = _circle_eval(kk * h, e1, e2, ca, da, la, ra, cb, db, lb, rb)
+            if f < best:
+                best, bphi = f, kk * h
+        if fp < INF and f < INF and gp < 0.0 and g >= 0.0:
+            lo, hi, glo, ghi = (kk - 1) * h, kk * h, gp, g
+            side = 0
+            for _ in range(100):
+                if hi - lo <= 1e-12:
+                    break
+                x = lo - glo * (hi - lo) / (ghi - glo)
+                if not (lo < x < hi):
+                    x = 0.5 * (lo + hi)
+                fx, gx = _circle_eval(x, e1, e2, ca, da, la, ra, cb, db, lb, rb)
+                if fx < best:
+                    best, bphi = fx, x
+                if gx == 0.0:
+                    break
+                if gx < 0.0:
+                    lo, glo = x, gx
+                    if side == -1:
+                        ghi *= 0.5
+                    side = -1
+                else:
+                    hi, ghi = x, gx
+                    if side == 1:
+                        glo *= 0.5
+                    side = 1
+        fp, gp = f, g
     return best, _axpy(math.sin(bphi), e2, _scale(e1, math.cos(bphi)))
 
 
@@ -460,31 +540,68 @@ def _penetration(ca, da, la, ra, cb, db, lb, rb, hint):
             if val < best:
                 best, bn, fam = val, n, C_P_SHELL_SHELL
     u, v = _basis(da)
-    val, n = _great_circle_min(u, v, ca, da, la, ra, cb, db, lb, rb, 48)
+    val, n = _great_circle_min(u, v, ca, da, la, ra, cb, db, lb, rb, 32)
     if val < best - 1e-15 * abs(best):
         best, bn, fam = val, n, C_P_SHELL_RIM
     u, v = _basis(db)
-    val, n = _great_circle_min(u, v, ca, da, la, ra, cb, db, lb, rb, 48)
+    val, n = _great_circle_min(u, v, ca, da, la, ra, cb, db, lb, rb, 32)
     if val < best - 1e-15 * abs(best):
         best, bn, fam = val, n, C_P_RIM_SHELL
-    # Rim-rim family: local descent on the sphere from the best normal found.
-    step = 0.05
-    for _ in range(200):
-        if step < 1e-14:
+    # Rim-rim family (general n): compass searches on the sphere from the best normal found
+    # so far and from the two best of a coarse Fibonacci sampling of the sphere.
+    s1v = INF
+    s1n = bn
+    s2v = INF
+    s2n = bn
+    golden_angle = math.pi * (3.0 - math.sqrt(5.0))
+    for kk in range(NSPHERE):
+        z = 1.0 - (2.0 * kk + 1.0) / NSPHERE
+        rr = math.sqrt(max(0.0, 1.0 - z * z))
+        n = (rr * math.cos(golden_angle * kk), rr * math.sin(golden_angle * kk), z)
+        val = _sep_value(n, ca, da, la, ra, cb, db, lb, rb)
+        if val < s1v:
+            s2v, s2n = s1v, s1n
+            s1v, s1n = val, n
+        elif val < s2v:
+            s2v, s2n = val, n
+    for start in range(2):
+        if start == 0:
+            n0, v0 = bn, best
+        elif start == 1:
+            n0, v0 = s1n, s1v
+        else:
+            n0, v0 = s2n, s2v
+        if v0 == INF:
+            continue
+        val, n = _compass(n0, v0, ca, da, la, ra, cb, db, lb, rb)
+        if val < best - 1e-15 * abs(best):
+            best, bn, fam = val, n, C_P_RIM_RIM
+    return best, bn, fam
+
+
+@njit(cache=True, fastmath=False)
+def _compass(bn, best, ca, da, la, ra, cb, db, lb, rb):
+    """Compass search of t(n) on the sphere from bn, to a step of 1e-9 rad (the value is
+    then exact to ~1e-18 relative at a smooth minimum)."""
+    step = 0.03
+    e1, e2 = _basis(bn)
+    for _ in range(400):
+        if step < 1e-9:
             break
-        e1, e2 = _basis(bn)
         improved = False
-        for k in range(8):
-            ang = k * (math.pi / 4.0)
-            trial = _unit(_axpy(step * math.sin(ang), e2, _axpy(step * math.cos(ang), e1, bn)))
+        for kdir in range(4):
+            s1 = step if kdir == 0 else (-step if kdir == 1 else 0.0)
+            s2 = step if kdir == 2 else (-step if kdir == 3 else 0.0)
+            trial = _unit(_axpy(s2, e2, _axpy(s1, e1, bn)))
             val = _sep_value(trial, ca, da, la, ra, cb, db, lb, rb)
             if val < best - 1e-15 * abs(best):
-                best, bn, fam = val, trial, C_P_RIM_RIM
+                best, bn = val, trial
                 improved = True
+                e1, e2 = _basis(bn)
                 break
-        if not improved:
-            step *= 0.5
-    return best, bn, fam
+        # Expand on success so that long valleys cost few steps; shrink on failure.
+        step = step * 2.0 if improved else step * 0.25
+    return best, bn
 
 
 @njit(cache=True, fastmath=False)
@@ -580,28 +697,50 @@ def _search(ca, da, la, ra, cb, db, lb, rb, nsamp, out):
         best = gap
         pa = _axpy(ra, nrm, ffa)
         pb = _axpy(-rb, nrm, ffb)
-    for x in range(2):
-        if x == 0:
-            cx, dx, lx, rx, cy, dy, ly, ry = ca, da, la, ra, cb, db, lb, rb
+    # Rims in order of their lower bound dist(rim centre, other) - r, so that the best
+    # candidate comes early and prunes the rest.
+    ea = _axpy(la, da, ca) if la != INF else ca
+    eb = _axpy(lb, db, cb) if lb != INF else cb
+    d2, _, _ = _closest_on_solid(ca, cb, db, lb, rb)
+    b0 = math.sqrt(d2) - ra
+    d2, _, _ = _closest_on_solid(ea, cb, db, lb, rb)
+    b1 = math.sqrt(d2) - ra if la != INF else INF
+    d2, _, _ = _closest_on_solid(cb, ca, da, la, ra)
+    b2 = math.sqrt(d2) - rb
+    d2, _, _ = _closest_on_solid(eb, ca, da, la, ra)
+    b3 = math.sqrt(d2) - rb if lb != INF else INF
+    for _ in range(4):
+        rim = 0
+        low = b0
+        if b1 < low:
+            rim, low = 1, b1
+        if b2 < low:
+            rim, low = 2, b2
+        if b3 < low:
+            rim, low = 3, b3
+        if low >= best:
+            break
+        if rim == 0:
+            b0 = INF
+            d2, p, q, feat = _rim_min(ca, da, ra, cb, db, lb, rb, nsamp, best)
+        elif rim == 1:
+            b1 = INF
+            d2, p, q, feat = _rim_min(ea, da, ra, cb, db, lb, rb, nsamp, best)
+        elif rim == 2:
+            b2 = INF
+            d2, p, q, feat = _rim_min(cb, db, rb, ca, da, la, ra, nsamp, best)
         else:
-            cx, dx, lx, rx, cy, dy, ly, ry = cb, db, lb, rb, ca, da, la, ra
-        for end in range(2):
-            if end == 1 and lx == INF:
-                continue
-            cr = cx if end == 0 else _axpy(lx, dx, cx)
-            lb_d2, _, _ = _closest_on_solid(cr, cy, dy, ly, ry)
-            if math.sqrt(lb_d2) - rx >= best:
-                continue
-            d2, p, q, feat = _rim_min(cr, dx, rx, cy, dy, ly, ry, nsamp, best)
-            if d2 == 0.0:
-                out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2] = p[0], p[1], p[2]
-                return True
-            if d2 < INF and math.sqrt(d2) < best:
-                best = math.sqrt(d2)
-                if x == 0:
-                    pa, pb, fa, fb = p, q, FEAT_RIM, feat
-                else:
-                    pa, pb, fa, fb = q, p, feat, FEAT_RIM
+            b3 = INF
+            d2, p, q, feat = _rim_min(eb, db, rb, ca, da, la, ra, nsamp, best)
+        if d2 == 0.0:
+            out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2] = p[0], p[1], p[2]
+            return True
+        if d2 < INF and math.sqrt(d2) < best:
+            best = math.sqrt(d2)
+            if rim < 2:
+                pa, pb, fa, fb = p, q, FEAT_RIM, feat
+            else:
+                pa, pb, fa, fb = q, p, feat, FEAT_RIM
     out[OUT_DISTANCE] = best
     out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2] = pa[0], pa[1], pa[2]
     out[OUT_PB], out[OUT_PB + 1], out[OUT_PB + 2] = pb[0], pb[1], pb[2]
@@ -629,26 +768,52 @@ def solve_into(ca, da, la, ra, cb, db, lb, rb, out):
                 overlap = True
                 break
     if not overlap:
-        overlap = _search(ca, da, la, ra, cb, db, lb, rb, 16, out)
-        if not overlap:
+        tol = 1e-11 * max(ra, rb) + 1e-15 * (_norm(ca) + _norm(cb))
+        best_d = INF
+        best_pa = ca
+        best_pb = cb
+        best_case = C_F_SHELL_SHELL
+        certified = False
+        for npass in range(3):
+            nsamp = NSAMP_FAST if npass == 0 else (NSAMP_DENSE if npass == 1 else NSAMP_DENSE * 8)
+            overlap = _search(ca, da, la, ra, cb, db, lb, rb, nsamp, out)
+            if overlap:
+                break
             d = out[OUT_DISTANCE]
-            pa = (out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2])
-            pb = (out[OUT_PB], out[OUT_PB + 1], out[OUT_PB + 2])
-            n = _unit(_sub(pb, pa))
-            scale = max(ra, rb) + 4e-16 * (_norm(ca) + _norm(cb) + d)
-            cert = -_sep_value(n, ca, da, la, ra, cb, db, lb, rb)
-            if cert < d - 1e-11 * scale:
-                overlap = _search(ca, da, la, ra, cb, db, lb, rb, 256, out)
-                if not overlap:
-                    d = out[OUT_DISTANCE]
-                    pa = (out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2])
-                    pb = (out[OUT_PB], out[OUT_PB + 1], out[OUT_PB + 2])
-                    n = _unit(_sub(pb, pa))
+            if d < best_d:
+                best_d = d
+                best_pa = (out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2])
+                best_pb = (out[OUT_PB], out[OUT_PB + 1], out[OUT_PB + 2])
+                best_case = out[OUT_CASE]
+            n = _unit(_sub(best_pb, best_pa))
+            if -_sep_value(n, ca, da, la, ra, cb, db, lb, rb) >= best_d - tol:
+                certified = True
+                break
+        if not overlap and not certified:
+            # Last resort (never seen in tests): alternating projections from the best pair
+            # converge to a common point if the solids overlap, else to a closest pair.
+            x = best_pb
+            for _ in range(2000):
+                _, y, _ = _closest_on_solid(x, ca, da, la, ra)
+                d2, x, _ = _closest_on_solid(y, cb, db, lb, rb)
+                if d2 == 0.0:
+                    break
+            dd = math.sqrt(d2)
+            if dd <= tol:
+                overlap = True
+                out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2] = x[0], x[1], x[2]
+            elif dd < best_d:
+                best_d, best_pa, best_pb = dd, y, x
+                n = _unit(_sub(best_pb, best_pa))
         if overlap:
             w = (out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2])
         else:
+            out[OUT_DISTANCE] = best_d
+            out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2] = best_pa[0], best_pa[1], best_pa[2]
+            out[OUT_PB], out[OUT_PB + 1], out[OUT_PB + 2] = best_pb[0], best_pb[1], best_pb[2]
             out[OUT_NORMAL], out[OUT_NORMAL + 1], out[OUT_NORMAL + 2] = n[0], n[1], n[2]
             out[OUT_PENETRATION] = 0.0
+            out[OUT_CASE] = best_case
             if la == INF and lb == INF:
                 out[OUT_CASE] = _paper_case(ca, da, ra, cb, db, rb)
             return

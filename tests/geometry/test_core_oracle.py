@@ -62,9 +62,7 @@ def fibonacci_sphere(n: int) -> np.ndarray:
     i = np.arange(n) + 0.5
     polar = np.arccos(1.0 - 2.0 * i / n)
     azim = math.pi * (1.0 + 5.0**0.5) * i
-    return np.stack(
-        [np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar), np.cos(polar)], axis=1
-    )
+    return np.stack([np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar), np.cos(polar)], axis=1)
 
 
 def random_cylinder(rng: np.random.Generator, p_semi: float = 0.3) -> Cylinder:
