@@ -1,0 +1,294 @@
+"""Replay: re-run the daemon's computations on a recording and report where they differ from
+what was recorded.
+
+For every recorded state (``/microrig/state``), in order:
+
+* geometry: ``body_separations`` of the recorded bodies against the recorded separations
+  (distance, penetration, case label);
+* control: while the recorded mode is ``running`` with a goal, the control law is stepped with
+  the recorded bodies, separations, goal, measured period and axis positions, and its forces
+  ``u_a, u_r, u_s, u_d, u`` are compared with the recorded ones. The law is reset wherever the
+  loop resets it (mode left running, new goal), so its memory (rate filter, stuck hysteresis)
+  follows the recording;
+* vision: with an estimator, each recorded camera frame set is re-measured and the bodies are
+  compared with the state recorded next after the frames.
+
+Tolerances are absolute (m for distances, m/s or rad/s for forces).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from daemon.geometry.types import Body, Cylinder
+from daemon.recording.reader import Message, ScanResult, iter_messages
+from daemon.recording.recorder import STATE_TOPIC
+from daemon.runtime.snapshot import Goal
+
+FORCES = ("u_a", "u_r", "u_s", "u_d", "u")
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    distance_m: float = 1e-9
+    force: float = 1e-12
+    pose_m: float = 5e-6
+
+
+@dataclass(frozen=True)
+class Difference:
+    cycle: int
+    t: float
+    check: str  # "geometry", "control", "vision"
+    what: str
+    recorded: Any
+    replayed: Any
+    error: float
+
+    def line(self) -> str:
+        return (
+            f"cycle {self.cycle} (t={self.t:.3f} s) {self.check}: {self.what}: recorded {self.recorded}, "
+            f"replayed {self.replayed} (|diff| {self.error:.3g})"
+        )
+
+
+@dataclass
+class CheckStats:
+    compared: int = 0
+    differing: int = 0
+    max_error: float = 0.0
+
+    def add(self, error: float, limit: float) -> bool:
+        self.compared += 1
+        self.max_error = max(self.max_error, error)
+        if error > limit:
+            self.differing += 1
+            return True
+        return False
+
+
+@dataclass
+class ReplayReport:
+    states: int = 0
+    scan: ScanResult = field(default_factory=ScanResult)
+    checks: dict[str, CheckStats] = field(default_factory=dict)
+    differences: list[Difference] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not any(s.differing for s in self.checks.values())
+
+    def stats(self, check: str) -> CheckStats:
+        return self.checks.setdefault(check, CheckStats())
+
+    def to_json_dict(self) -> dict[str, Any]:
+        return {
+            "ok": self.ok,
+            "states": self.states,
+            "torn": self.scan.torn,
+            "checks": {k: vars(v) for k, v in self.checks.items()},
+            "differences": [vars(d) for d in self.differences],
+            "notes": self.notes,
+        }
+
+
+def body_from_json(name: str, pose: Mapping[str, Any]) -> Body:
+    """A recorded ``BodyPose`` JSON back into a :class:`Body` (``length_m: null`` = semi-infinite)."""
+    cylinders = tuple(
+        Cylinder(
+            np.asarray(c["base_m"], float),
+            np.asarray(c["axis"], float),
+            math.inf if c["length_m"] is None else float(c["length_m"]),
+            float(c["diameter_m"]),
+        )
+        for c in pose["cylinders"]
+    )
+    return Body(name, cylinders)
+
+
+def goal_from_json(goal: Mapping[str, Any] | None) -> Goal | None:
+    if goal is None:
+        return None
+    posture = goal.get("posture_rad")
+    return Goal(tuple(goal["position_m"]), None if posture is None else tuple(posture))  # type: ignore[arg-type]
+
+
+class Replayer:
+    """Runs the checks on a stream of recorded messages.
+
+    Args:
+        separations: :func:`daemon.geometry.body_separations`.
+        control: the control law (:class:`daemon.runtime.ports.ControlLaw`), or ``None`` to skip.
+        estimator: frames by camera name -> a measurement with ``bodies``, or ``None`` to skip.
+        decode_frame: image message bytes -> frame (``drivers.image_channel.decode_frame``).
+        max_differences: how many differences to keep for the report (all are counted).
+    """
+
+    def __init__(
+        self,
+        separations: Callable[[Sequence[Body]], Sequence[Any]],
+        control: Any | None = None,
+        estimator: Any | None = None,
+        decode_frame: Callable[[bytes], Any] | None = None,
+        tolerances: Tolerances | None = None,
+        max_differences: int = 20,
+    ) -> None:
+        self.separations = separations
+        self.control = control
+        self.estimator = estimator
+        self.decode_frame = decode_frame
+        self.tol = tolerances or Tolerances()
+        self.max_differences = max_differences
+        self.report = ReplayReport()
+        self._prev_mode: str | None = None
+        self._goal: Goal | None = None
+        self._pending_frames: dict[str, Any] = {}
+        self._cameras: set[str] = set()
+
+    def run(self, messages: Iterable[Message]) -> ReplayReport:
+        for message in messages:
+            if message.topic == STATE_TOPIC:
+                self._state(message.json())
+            elif message.topic.startswith("/camera/") and self.estimator is not None:
+                self._frame(message)
+        return self.report
+
+    def _differ(
+        self,
+        check: str,
+        state: Mapping[str, Any],
+        what: str,
+        recorded: Any,
+        replayed: Any,
+        error: float,
+        limit: float,
+    ) -> None:
+        if self.report.stats(check).add(error, limit) and len(self.report.differences) < self.max_differences:
+            self.report.differences.append(
+                Difference(state["cycle"], state["t"], check, what, recorded, replayed, error)
+            )
+
+    def _state(self, state: Mapping[str, Any]) -> None:
+        self.report.states += 1
+        bodies = {name: body_from_json(name, pose) for name, pose in state["bodies"].items()}
+        pairs = self.separations(list(bodies.values())) if len(bodies) >= 2 else ()
+        self._check_geometry(state, pairs)
+        if self.control is not None:
+            self._check_control(state, bodies, pairs)
+        if self._pending_frames and self._cameras and set(self._pending_frames) >= self._cameras:
+            self._check_vision(state, bodies)
+
+    def _check_geometry(self, state: Mapping[str, Any], pairs: Sequence[Any]) -> None:
+        recorded = {(s["a"], s["b"]): s for s in state["separations"]}
+        replayed = {(p.body_a, p.body_b): p.separation for p in pairs}
+        if set(recorded) != set(replayed):
+            self._differ("geometry", state, "body pairs", sorted(recorded), sorted(replayed), math.inf, 0.0)
+            return
+        for key, rec in recorded.items():
+            sep = replayed[key]
+            err = max(
+                _abs_diff(rec["distance_m"], sep.distance), _abs_diff(rec["penetration_m"], sep.penetration)
+            )
+            self._differ(
+                "geometry",
+                state,
+                f"{key[0]}-{key[1]} distance",
+                rec["distance_m"],
+                float(sep.distance),
+                err,
+                self.tol.distance_m,
+            )
+            if rec["case"] != str(sep.case):
+                self._differ(
+                    "geometry", state, f"{key[0]}-{key[1]} case", rec["case"], str(sep.case), math.inf, 0.0
+                )
+
+    def _check_control(
+        self, state: Mapping[str, Any], bodies: Mapping[str, Body], pairs: Sequence[Any]
+    ) -> None:
+        mode = state["mode"]
+        goal = goal_from_json(state["goal"])
+        if goal != self._goal:
+            self._goal = goal  # a new object only when the goal changes (the law caches by identity)
+            self.control.reset()
+        elif self._prev_mode != "running":
+            self.control.reset()
+        self._prev_mode = mode
+        if mode != "running" or self._goal is None:
+            return
+        positions = {
+            name: a["position"] for name, a in state.get("axes", {}).items() if a["position"] is not None
+        }
+        try:
+            step = self.control.step(bodies, pairs, self._goal, state["loop"]["period_s"], positions)
+        except Exception as err:
+            self._differ("control", state, "step", "forces", f"{type(err).__name__}: {err}", math.inf, 0.0)
+            return
+        for name in FORCES:
+            rec = np.asarray(state["forces"][name], float)
+            rep = np.asarray(getattr(step, name), float)
+            n = max(len(rec), len(rep))
+            rec, rep = np.pad(rec, (0, n - len(rec))), np.pad(rep, (0, n - len(rep)))
+            err = float(np.max(np.abs(rec - rep))) if n else 0.0
+            self._differ("control", state, name, _fmt(rec), _fmt(rep), err, self.tol.force)
+
+    def _frame(self, message: Message) -> None:
+        if self.decode_frame is None:
+            return
+        camera = message.topic.split("/")[2]
+        self._cameras.add(camera)
+        self._pending_frames[camera] = self.decode_frame(message.data)
+
+    def _check_vision(self, state: Mapping[str, Any], bodies: Mapping[str, Body]) -> None:
+        frames, self._pending_frames = self._pending_frames, {}
+        try:
+            measured = self.estimator.estimate(frames).bodies
+        except Exception as err:
+            self._differ("vision", state, "estimate", "bodies", f"{type(err).__name__}: {err}", math.inf, 0.0)
+            return
+        for name, body in bodies.items():
+            if name not in measured:
+                self._differ("vision", state, f"body {name}", "measured", "not measured", math.inf, 0.0)
+                continue
+            err = float(np.linalg.norm(measured[name].cylinders[0].base - body.cylinders[0].base))
+            self._differ(
+                "vision",
+                state,
+                f"body {name} base",
+                _fmt(body.cylinders[0].base),
+                _fmt(measured[name].cylinders[0].base),
+                err,
+                self.tol.pose_m,
+            )
+
+
+def replay_file(path: Path, replayer: Replayer) -> ReplayReport:
+    scan = replayer.report.scan
+    topics = None if replayer.estimator is not None else {STATE_TOPIC}
+    report = replayer.run(iter_messages(path, topics, scan))
+    if scan.torn:
+        report.notes.append(f"{path} ends in a torn record ({scan.error}): replayed up to its last flush")
+    if report.states == 0:
+        report.notes.append(f"{path} has no {STATE_TOPIC} messages")
+    return report
+
+
+def _abs_diff(a: float | None, b: float) -> float:
+    if a is not None and float(a) == float(b):  # also inf == inf (parallel semi-infinite overlap)
+        return 0.0
+    if a is None:
+        return 0.0 if not math.isfinite(b) else math.inf
+    if not math.isfinite(b):
+        return math.inf
+    return abs(float(a) - float(b))
+
+
+def _fmt(v: Any) -> str:
+    return "[" + ", ".join(f"{x:.6g}" for x in np.asarray(v, float).ravel()) + "]"
