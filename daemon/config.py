@@ -376,7 +376,7 @@ def _stage(name: str, t: _Table, simulated: bool) -> tuple[StageSettings, list[A
 def _axis(name: str, stage: str, t: _Table) -> AxisSettings:
     rotary = name in ROTARY_AXES
     kind = units.ANGLE if rotary else units.LENGTH
-    channel = t.integer("channel", 0, 255)
+    channel = t.integer("channel", 1, 255)
     step = t.quantity("step", kind)
     if not step > 0:
         raise t.error("step", f"expected > 0, got {step}")

@@ -16,7 +16,7 @@ ARMS: dict[str, tuple[str, ...]] = {"upper": ("bx", "by", "bz"), "lower": ("az",
 
 STAGE_DRIVERS: tuple[str, ...] = ("suruga-ds102", "sigma-shot", "micos-corvus", "cia402")
 CAMERA_DRIVERS: tuple[str, ...] = ("sim", "aravis", "replay")
-TRIGGER_MODES: tuple[str, ...] = ("free-run", "software", "hardware")
+TRIGGER_MODES: tuple[str, ...] = ("free-run", "software", "line0", "line1", "line2", "line3")
 
 GROUND_TRUTH = "ground-truth"
 

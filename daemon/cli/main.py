@@ -15,7 +15,10 @@ import sys
 COMMAND_MODULES: tuple[str, ...] = (
     "daemon.cli.distance_cmd",
     "daemon.cli.config_cmd",
+    "daemon.cli.run_cmd",
     "daemon.cli.client_cmd",
+    "daemon.cli.replay_cmd",
+    "daemon.cli.devices_cmd",
 )
 
 

@@ -174,6 +174,7 @@ class ControlLoop:
         self._frame_first_seen: dict[str, float] = {}
         self._prev_bases: dict[str, np.ndarray] = {}
         self._bodies: Mapping[str, Body] = {}
+        self._positions: Mapping[str, float] = {}
         self._hazard_kinds: frozenset[str] = frozenset()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -194,9 +195,10 @@ class ControlLoop:
         bodies = measurement.bodies if measurement is not None else {}
         if measurement is not None:
             self._bodies = bodies
-        pairs, min_distance = self._separations(bodies, hazards)
+        raw_pairs, pairs, min_distance = self._separations(bodies, hazards)
         readout = self.axes.read(start)
         hazards.extend(readout.hazards)
+        self._positions = readout.positions
 
         self._handle_commands(hazards)
         transition = self.modes.on_cycle(hazards)
@@ -211,7 +213,7 @@ class ControlLoop:
         samples = None
         if self.modes.mode is Mode.RUNNING and self.goal is not None:
             try:
-                step = self.control.step(bodies, pairs, self.goal, period, readout.positions)
+                step = self.control.step(bodies, raw_pairs, self.goal, period, readout.positions)
                 samples = self.axes.command(step.axis_velocities)
                 forces = tuple(
                     tuple(float(x) for x in f) for f in (step.u_a, step.u_r, step.u_s, step.u_d, step.u)
@@ -253,6 +255,9 @@ class ControlLoop:
         stale = self.settings.stale_limit_s
         frames: dict[str, Any] = {}
         for name, cam in self.cameras.items():
+            fault = getattr(cam, "fault", None)
+            if fault is not None:
+                hazards.append(Hazard("camera_fault", f"camera {name} fault: {fault}"))
             frame = cam.latest()
             if frame is None:
                 hazards.append(Hazard("no_frame", f"no frame from camera {name}"))
@@ -307,9 +312,10 @@ class ControlLoop:
 
     def _separations(
         self, bodies: Mapping[str, Body], hazards: list[Hazard]
-    ) -> tuple[tuple[PairSeparation, ...], float | None]:
+    ) -> tuple[Sequence[Any], tuple[PairSeparation, ...], float | None]:
+        """The geometry's pairs (for the controller), their snapshot form, the minimum distance."""
         if len(bodies) < 2:
-            return (), None
+            return (), (), None
         try:
             result = self.separations_fn(list(bodies.values()))
         except Exception as err:
@@ -317,7 +323,7 @@ class ControlLoop:
             hazards.append(
                 Hazard("geometry_error", f"geometry failed: {type(err).__name__}: {err}", latched=True)
             )
-            return (), None
+            return (), (), None
         pairs = tuple(
             PairSeparation(
                 p.body_a,
@@ -341,7 +347,30 @@ class ControlLoop:
                     latched=True,
                 )
             )
-        return pairs, min_distance
+        return result, pairs, min_distance
+
+    def warm_up(self) -> bool:
+        """Run vision, geometry and one control step once, commanding nothing, so that JIT
+        compilation and first-call costs do not land in the first real cycle. Returns whether
+        everything ran (a failure here is reported again by the first cycle)."""
+        try:
+            frames = {name: cam.latest() for name, cam in self.cameras.items()}
+            if any(f is None for f in frames.values()):
+                return False
+            bodies = self.estimator.estimate(frames).bodies
+            pairs = self.separations_fn(list(bodies.values())) if len(bodies) >= 2 else ()
+            controlled = self.settings.controlled_body
+            if controlled not in bodies:
+                return False
+            here = Goal(tuple(bodies[controlled].cylinders[0].base.tolist()))
+            positions = self.axes.read(self.clock()).positions
+            self.control.step(bodies, pairs, here, self.settings.period_s, positions)
+            return True
+        except Exception:
+            _logger.exception("warm-up failed")
+            return False
+        finally:
+            self.control.reset()
 
     # --- commands and modes ---------------------------------------------------------------
 
@@ -372,7 +401,7 @@ class ControlLoop:
                 raise ModeError(f"rig is in {self.modes.mode}: resume first")
             if self.settings.controlled_body not in self._bodies:
                 raise ModeError(f"body {self.settings.controlled_body} not measured yet: goal refused")
-            self.control.check_goal(goal, self._bodies)
+            self.control.check_goal(goal, self._bodies, self._positions)
             self.goal = goal
             self.control.reset()
             self._apply(self.modes.on_goal(hazards), now)
@@ -443,12 +472,26 @@ class ControlLoop:
         if self._exit_error is not None:
             raise RuntimeError(f"loop thread died: {self._exit_error}") from self._exit_error
 
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def run_until_stopped(self, duration_s: float | None = None) -> None:
+        """Wait (the loop already started) for ``duration_s`` or until :meth:`request_stop`,
+        then stop and join. The wait wakes up regularly so signal handlers run promptly."""
+        end = None if duration_s is None else time.monotonic() + duration_s
+        while not self._stop.is_set():
+            remaining = 0.2 if end is None else min(0.2, end - time.monotonic())
+            if remaining <= 0:
+                break
+            self._stop.wait(remaining)
+        self.request_stop()
+        self.join()
+
     def run_for(self, duration_s: float | None) -> None:
         """Start, wait ``duration_s`` (or until :meth:`request_stop`), stop and join."""
         self.start()
-        self._stop.wait(duration_s)
-        self.request_stop()
-        self.join()
+        self.run_until_stopped(duration_s)
 
     def _run(self) -> None:
         self.realtime = _try_realtime(self.settings.realtime_priority)

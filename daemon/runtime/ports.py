@@ -69,7 +69,7 @@ class ControlStep:
 class ControlLaw(Protocol):
     """The controller plus the kinematics that turn its output into axis velocities."""
 
-    def check_goal(self, goal: Goal, bodies: Mapping[str, Body]) -> None:
+    def check_goal(self, goal: Goal, bodies: Mapping[str, Body], axis_positions: Mapping[str, float]) -> None:
         """Raise (any ``ValueError``, e.g. ``GoalRejectedError``) for a goal to refuse."""
 
     def step(

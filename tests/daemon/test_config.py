@@ -79,7 +79,13 @@ def test_embedded_default_is_the_simulated_paper_rig() -> None:
         ({"stages__upper__axes__by__channel": 1}, "stages.upper.axes.by.channel: channel 1 already used"),
         ({"stages__upper__driver": "acme-9000"}, "stages.upper.driver: expected one of"),
         (
-            {"stages__lift__axes__bx": {**DEFAULT["stages"]["upper"]["axes"]["bx"], "channel": 2}},
+            {
+                "stages__lift": {
+                    "driver": "micos-corvus",
+                    "port": "sim",
+                    "axes": {"bx": DEFAULT["stages"]["upper"]["axes"]["bx"]},
+                }
+            },
             "axis already bound to stage 'upper'",
         ),
         ({"cameras__i__roi": [0, 0, 0, 10]}, "cameras.i.roi: expected [x, y, width, height]"),

@@ -191,7 +191,7 @@ class FakeControl:
     fail: bool = False
     steps: list[float] = field(default_factory=list)
 
-    def check_goal(self, goal: Goal, bodies: Mapping[str, Body]) -> None:
+    def check_goal(self, goal: Goal, bodies: Mapping[str, Body], axis_positions: Mapping[str, float]) -> None:
         if np.linalg.norm(np.array(goal.position_m)) < D + self.margin:
             raise GoalTooCloseError("goal inside a's margin")
 

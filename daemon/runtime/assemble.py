@@ -1,0 +1,105 @@
+"""Turning a validated :class:`~daemon.config_schema.RigConfig` into the loop's parts that do
+not depend on whether the rig is real or simulated: the drivers' axis configurations, the
+stage controllers (configured and activated, all or none), the rig axes with their limits,
+and the loop's settings. The simulated rig (``sim_backends.sim_rig``) and the hardware path of
+``microrig run`` both use these."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Mapping
+
+from daemon.config_schema import RigConfig, StageSettings
+from daemon.runtime.actuation import AxisBinding, RigAxes
+from daemon.runtime.loop import LoopSettings
+from drivers.errors import DeviceError
+from drivers.registry import create_stage_controller
+from drivers.stage import AxisConfig, StageController
+
+_logger = logging.getLogger(__name__)
+
+
+class RigStartError(RuntimeError):
+    """One or more devices failed to start; the message lists every one of them."""
+
+
+def axis_configs(config: RigConfig, stage: str) -> dict[str, AxisConfig]:
+    """The drivers' :class:`AxisConfig` of every rig axis on controller ``stage`` (SI)."""
+    out = {}
+    for name in config.stages[stage].axes:
+        a = config.axes[name]
+        out[name] = AxisConfig(
+            name=name,
+            channel=a.channel,
+            steps_per_unit=a.steps_per_unit,
+            direction=a.direction,
+            soft_min=a.soft_min,
+            soft_max=a.soft_max,
+            max_velocity=a.max_velocity,
+            kind="rotary" if a.kind == "rotary" else "linear",
+        )
+    return out
+
+
+def open_stages(
+    config: RigConfig, port_for: Callable[[StageSettings], str] | None = None
+) -> dict[str, StageController]:
+    """Create, configure and activate every stage controller of ``config``.
+
+    ``port_for`` maps a stage to the port to open (default: its configured port; the simulated
+    rig passes its emulators' URLs). Every controller is tried, so one error lists every device
+    that failed; on any failure the ones that started are closed again.
+    """
+    started: dict[str, StageController] = {}
+    failures: list[str] = []
+    for name, stage in config.stages.items():
+        port = stage.port if port_for is None else port_for(stage)
+        try:
+            controller = create_stage_controller(
+                stage.driver, port, axis_configs(config, name), **stage.options
+            )
+            controller.configure()
+            controller.activate()
+        except (DeviceError, OSError, ValueError, KeyError, TypeError) as err:
+            failures.append(f"stage {name} ({stage.driver} on {port}): {err}")
+            continue
+        started[name] = controller
+    if failures:
+        close_stages(started)
+        raise RigStartError("; ".join(failures))
+    return started
+
+
+def close_stages(controllers: Mapping[str, StageController]) -> None:
+    """Stop, deactivate and close every controller; errors are logged, never raised (this runs
+    on the way out, when the other controllers must still be closed)."""
+    for name, controller in controllers.items():
+        try:
+            controller.stop()
+        except Exception:
+            _logger.exception("stage %s: stop failed", name)
+        try:
+            controller.close()
+        except Exception:
+            _logger.exception("stage %s: close failed", name)
+
+
+def rig_axes(config: RigConfig, controllers: Mapping[str, StageController]) -> RigAxes:
+    bindings = {
+        name: AxisBinding(name, a.stage, name, a.soft_min, a.soft_max, a.max_velocity)
+        for name, a in config.axes.items()
+    }
+    return RigAxes(controllers, bindings, stale_after_s=config.limits.stage_stale_after_s)
+
+
+def loop_settings(config: RigConfig) -> LoopSettings:
+    controlled = next(b.name for b in config.bodies.values() if b.arm == "upper")
+    return LoopSettings(
+        period_s=config.loop.period_s,
+        hard_min_separation_m=config.limits.hard_min_separation_m,
+        stale_after_s=config.limits.stale_after_s,
+        max_pose_jump_m=config.limits.max_pose_jump_m,
+        auto_resume_s=config.limits.auto_resume_s,
+        realtime_priority=config.loop.realtime_priority,
+        controlled_body=controlled,
+    )

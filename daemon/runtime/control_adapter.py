@@ -1,0 +1,175 @@
+"""The paper's controller (:mod:`daemon.control`) and the rig's kinematics
+(:mod:`daemon.kinematics`) behind the loop's :class:`~daemon.runtime.ports.ControlLaw`.
+
+Frames: the loop works in the rig (stage) frame; the controller in the platform frame of the
+lower arm (a is static there), so bodies, separations and the goal are moved into it with the
+current axis positions, and the controller's output ``u`` (platform frame, 5-D: m/s then
+rad/s) goes back to axis velocities through :meth:`RigKinematics.axis_velocities`.
+
+The state rate the PD and the repulsion damper need is the finite difference of the measured
+state over the measured period, low-pass filtered with time constant ``rate_filter_s``
+(vision noise would otherwise reach the stages amplified by 1/period).
+
+Goal: ``Goal.position_m`` is b's end-disk centre in the rig frame; ``Goal.posture_rad`` the
+two axis angles (alpha, beta of :mod:`daemon.control.pose`) of b in the platform frame, or
+``None`` to keep b's posture as it was when the goal was set. Without posture control the
+angle rates are zeroed, so the goniometers never move.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from daemon.control import ControlGains, ControlMemory, Obstacle, angles_from_axis, check_goal, control_step
+from daemon.geometry.types import Body, Cylinder, Separation
+from daemon.kinematics import RIG_AXES, RigKinematics
+from daemon.runtime.ports import ControlStep
+from daemon.runtime.snapshot import Goal
+
+_ZERO3 = np.zeros(3)
+
+
+class PaperControl:
+    """``u = u_a + u_r + u_s + u_d`` of the paper, as the loop's control law.
+
+    Args:
+        kinematics: the rig's geometry.
+        gains: the controller's gains (margin r included).
+        controlled: name of body b (the one on the upper arm).
+        control_posture: drive b's two axis angles too (needs the goniometers ``arx``/``ary``).
+        rate_filter_s: time constant of the state-rate low-pass (s).
+    """
+
+    def __init__(
+        self,
+        kinematics: RigKinematics,
+        gains: ControlGains,
+        controlled: str = "b",
+        control_posture: bool = False,
+        rate_filter_s: float = 0.05,
+    ) -> None:
+        self.kinematics = kinematics
+        self.gains = gains
+        self.controlled = controlled
+        self.control_posture = control_posture
+        self.rate_filter_s = rate_filter_s
+        self._memory: ControlMemory | None = None
+        self._prev_state: np.ndarray | None = None
+        self._rate = np.zeros(5)
+        self._goal_key: Goal | None = None
+        self._goal_state: np.ndarray | None = None
+
+    # --- the ControlLaw protocol ------------------------------------------------------------
+
+    def check_goal(self, goal: Goal, bodies: Mapping[str, Body], axis_positions: Mapping[str, float]) -> None:
+        q = _full(axis_positions)
+        b, obstacles = self._split(bodies, q)
+        target = self._goal_state_for(goal, b, q)
+        check_goal(target, b, obstacles, self.gains.margin)
+
+    def step(
+        self,
+        bodies: Mapping[str, Body],
+        separations: Sequence[Any],
+        goal: Goal,
+        period_s: float,
+        axis_positions: Mapping[str, float],
+    ) -> ControlStep:
+        q = _full(axis_positions)
+        b_rig = bodies[self.controlled]
+        state = self.kinematics.state_of(b_rig, q)
+        self._update_rate(state, period_s)
+        if self._goal_key is not goal:
+            b, _ = self._split(bodies, q)
+            self._goal_state = self._goal_state_for(goal, b, q)
+            self._goal_key = goal
+        assert self._goal_state is not None
+        obstacles = self._obstacles(bodies, separations, q)
+        out, self._memory = control_step(
+            state, self._rate, self._goal_state, obstacles, self.gains, self._memory, period_s
+        )
+        parts = [out.u_a, out.u_r, out.u_s, out.u_d]
+        if not self.control_posture:
+            parts = [np.concatenate([p[:3], np.zeros(2)]) for p in parts]
+        u = parts[0] + parts[1] + parts[2] + parts[3]
+        velocities = self.kinematics.axis_velocities(u, q)
+        return ControlStep(parts[0], parts[1], parts[2], parts[3], u, velocities)
+
+    def reset(self) -> None:
+        self._memory = None
+        self._prev_state = None
+        self._rate = np.zeros(5)
+
+    # --- helpers ----------------------------------------------------------------------------
+
+    def _update_rate(self, state: np.ndarray, period_s: float) -> None:
+        if self._prev_state is not None and period_s > 0:
+            diff = state - self._prev_state
+            diff[3:5] = (diff[3:5] + math.pi) % (2 * math.pi) - math.pi
+            raw = diff / period_s
+            alpha = period_s / (self.rate_filter_s + period_s)
+            self._rate = self._rate + alpha * (raw - self._rate)
+        self._prev_state = state
+
+    def _goal_state_for(self, goal: Goal, b_platform: Body, q: Mapping[str, float]) -> np.ndarray:
+        R = self.kinematics.platform_rotation(q)
+        position = R.T @ (np.asarray(goal.position_m) - self.kinematics.platform_origin(q))
+        if goal.posture_rad is not None and self.control_posture:
+            angles = np.asarray(goal.posture_rad, dtype=float)
+        else:
+            angles = angles_from_axis(b_platform.cylinders[0].axis)
+        return np.concatenate([position, angles])
+
+    def _split(self, bodies: Mapping[str, Body], q: Mapping[str, float]) -> tuple[Body, list[Body]]:
+        if self.controlled not in bodies:
+            raise ValueError(f"body {self.controlled} is not measured")
+        to_platform = self.kinematics.to_platform
+        b = to_platform(bodies[self.controlled], q)
+        return b, [to_platform(body, q) for name, body in bodies.items() if name != self.controlled]
+
+    def _obstacles(
+        self, bodies: Mapping[str, Body], separations: Sequence[Any], q: Mapping[str, float]
+    ) -> list[Obstacle]:
+        R = self.kinematics.platform_rotation(q)
+        P = self.kinematics.platform_origin(q)
+        out = []
+        for pair in separations:
+            if self.controlled not in (pair.body_a, pair.body_b):
+                continue
+            sep: Separation = pair.separation
+            if pair.body_b == self.controlled:
+                other, p_obstacle, p_b, normal = pair.body_a, sep.point_a, sep.point_b, sep.normal
+            else:  # flip so that the obstacle is "a" and b is "b"
+                other, p_obstacle, p_b, normal = pair.body_b, sep.point_b, sep.point_a, -sep.normal
+            cyl = _nearest_cylinder(bodies[other].cylinders, p_obstacle)
+            flipped = Separation(
+                sep.distance, R.T @ (p_obstacle - P), R.T @ (p_b - P), R.T @ normal, sep.penetration, sep.case
+            )
+            out.append(Obstacle(flipped, R.T @ cyl.axis, R.T @ (cyl.base - P), _ZERO3))
+        return out
+
+
+def _nearest_cylinder(cylinders: Sequence[Cylinder], point: np.ndarray) -> Cylinder:
+    """The cylinder whose axis passes closest to ``point`` (the one that gave the separation)."""
+    if len(cylinders) == 1:
+        return cylinders[0]
+
+    def axis_distance(c: Cylinder) -> float:
+        t = max(0.0, float((point - c.base) @ c.axis))
+        if math.isfinite(c.length):
+            t = min(t, c.length)
+        return float(np.linalg.norm(point - (c.base + t * c.axis))) - c.radius
+
+    return min(cylinders, key=axis_distance)
+
+
+def _full(axis_positions: Mapping[str, float] | None) -> dict[str, float]:
+    """Every rig axis (the kinematics needs all seven); axes the rig does not have are at 0."""
+    q = dict.fromkeys(RIG_AXES, 0.0)
+    if axis_positions:
+        q.update({k: float(v) for k, v in axis_positions.items() if k in q})
+    return q

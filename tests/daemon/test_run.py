@@ -1,0 +1,83 @@
+"""``microrig run`` end to end on the embedded simulated rig (real drivers over the
+emulators, the loop, zenoh on a free loopback port, the MCAP recorder), in a subprocess."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from daemon.recording.reader import is_finished, iter_messages
+
+GOAL = "1619 1314 -500 um"  # b's disk centre beside a, 500 um below a's top disk
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_args(*extra: str) -> list[str]:
+    return [sys.executable, "-m", "daemon", "run", "--listen", f"tcp/127.0.0.1:{free_port()}", *extra]
+
+
+def test_run_reaches_the_goal_around_a_and_records(tmp_path: Path) -> None:
+    record = tmp_path / "demo.mcap"
+    res = subprocess.run(
+        run_args("--duration", "18", "--goal", GOAL, "--record", str(record), "--json"),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 0, res.stderr
+    summary = json.loads(res.stdout)
+    assert summary["goal_reply"]["ok"] is True
+    assert summary["final_mode"] == "running" and summary["holds"] == 0
+    assert summary["cycles"] > 500
+    # The straight line from the start to the goal passes 535 um above a's disk (inside the
+    # 700 um margin): the repulsion keeps b away, then b settles at the goal.
+    assert 150e-6 < summary["min_distance_m"] < 700e-6
+    assert summary["final_goal_error_m"] < 30e-6
+    assert is_finished(record)
+    states = [json.loads(m.data) for m in iter_messages(record, topics={"/microrig/state"})]
+    assert len(states) > 0.5 * summary["cycles"]
+    assert {s["mode"] for s in states} <= {"idle", "running"}
+    assert any(max(abs(x) for x in s["forces"]["u_r"]) > 0 for s in states)  # repulsion acted
+    events = [json.loads(m.data) for m in iter_messages(record, topics={"/microrig/event"})]
+    assert [(e["old_mode"], e["new_mode"]) for e in events] == [("idle", "running")]
+
+
+def test_sigterm_stops_cleanly_and_finishes_the_recording(tmp_path: Path) -> None:
+    record = tmp_path / "term.mcap"
+    notify = tmp_path / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(notify))
+    sock.settimeout(60)
+    env = {**os.environ, "NOTIFY_SOCKET": str(notify)}
+    proc = subprocess.Popen(
+        run_args("--goal", GOAL, "--record", str(record), "--json"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        first = sock.recv(4096).decode()  # READY=1 comes after the first healthy cycle
+        assert "READY=1" in first
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        sock.close()
+    assert proc.returncode == 0, err
+    summary = json.loads(out)
+    assert summary["cycles"] > 10
+    assert is_finished(record)
