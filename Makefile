@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml $(SYSDEPS)
 system-deps: $(SYSDEPS)
 
 run: $(STAMP)
-	$(VENV)/bin/microrig demo
+	$(VENV)/bin/microrig run --duration 20 --goal "1619 1314 -500 um" --record out/demo.mcap
 
 test: $(STAMP) lint
 	$(PY) -m pytest -q

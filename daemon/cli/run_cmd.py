@@ -192,6 +192,7 @@ def _telemetry(
 
 
 def _recorder(config: RigConfig, path: Path, sources: dict[str, Any]) -> Any:
+    from daemon.recording.reader import RecordingError
     from daemon.recording.recorder import McapRecorder, RecorderOptions
 
     r = config.recording
@@ -203,7 +204,7 @@ def _recorder(config: RigConfig, path: Path, sources: dict[str, Any]) -> Any:
     recorder = McapRecorder(path, frame_sources=sources, options=options, metadata=metadata)
     try:
         recorder.start()
-    except OSError as err:
+    except (OSError, RecordingError) as err:
         raise CliError(f"--record {path}: {err}") from None
     if recorder.recovery is not None:
         print(f"microrig run: {recorder.recovery.summary()}", file=sys.stderr)
