@@ -216,6 +216,7 @@ class ReplayCamera(Camera):
             if wait > 0:
                 time.sleep(wait)
         self._pending = None
+        settings = self.settings  # as they are now, after the wait
         try:
             return self._serve(recorded, settings)
         except LimitError:

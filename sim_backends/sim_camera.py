@@ -1,0 +1,225 @@
+"""A simulated camera: renders the simulated world through the :class:`drivers.camera.Camera`
+interface, so the daemon cannot tell it from the Aravis driver.
+
+``SimCamera(name, poses, camera_model)``:
+
+* ``poses()`` returns the world's cylinders (stage frame, m) at the moment of exposure; it is
+  called from the camera's acquisition thread, so it must be thread-safe (the simulated world's
+  lazily evaluated axes are).
+* ``camera_model`` (:class:`daemon.vision.camera_model.CameraModel`) gives the sensor size and
+  the stage-to-pixel map; ``render`` defaults to :func:`sim_backends.render.render` with
+  ``params``; any ``render(cylinders, camera_model, roi, rng) -> (H, W) uint8/uint16`` works.
+* Free-run: one frame every ``1 / frame_rate`` s of real time (the acquisition thread sleeps;
+  if rendering falls behind by more than a period the schedule restarts from now: the camera
+  runs slower rather than bursting). Software trigger: one frame per :meth:`trigger`, rendered
+  at that moment: the lock-step path for simulations on a :class:`SimClock`. Trigger lines
+  do not exist here (LimitError).
+* ``device_timestamp_ns`` is ``clock()`` (the world's clock, s) in ns at exposure; frame ids
+  count every exposure, so frames lost to a fault knob show up as id gaps (dropped frames).
+* Exposure and gain scale the rendered grey levels by ``exposure / reference_exposure`` and
+  ``10^(gain_dB / 20)`` (clipped to the output depth; noise is scaled with the levels, a
+  simplification). Binning averages blocks of the rendered ROI (levels stay comparable).
+
+Fault knobs (change any time): ``stall`` (exposures go on, nothing is delivered: grab times
+out, recovery shows as dropped frames), :meth:`drop_next` (the next n frames are lost in
+transport), ``drop_probability`` (seeded random losses), ``frozen`` (the sensor delivers the
+last image again and again, with new ids and timestamps), ``fail_with`` (the acquisition
+thread stops with that DeviceError, e.g. a DisconnectedError for an unplugged camera).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Protocol
+
+import numpy as np
+
+from daemon.geometry.types import Cylinder
+from daemon.vision.camera_model import CameraModel
+from drivers.camera import Camera, CameraInfo, CameraSettings, Frame, Roi, TriggerMode
+from drivers.errors import DeviceError, LimitError
+
+
+class RenderFn(Protocol):
+    def __call__(
+        self,
+        cylinders: Sequence[Cylinder],
+        camera_model: CameraModel,
+        roi: tuple[int, int, int, int],
+        rng: np.random.Generator,
+    ) -> np.ndarray: ...
+
+
+def default_render(params: object | None = None) -> RenderFn:
+    """The vision task's exact renderer with fixed ``RenderParams``."""
+    from sim_backends.render import render
+
+    def _render(cylinders, camera_model, roi, rng):  # type: ignore[no-untyped-def]
+        return render(cylinders, camera_model, roi, rng, params)  # type: ignore[arg-type]
+
+    return _render
+
+
+class SimCamera(Camera):
+    def __init__(
+        self,
+        name: str,
+        poses: Callable[[], Sequence[Cylinder]],
+        camera_model: CameraModel,
+        *,
+        render: RenderFn | None = None,
+        params: object | None = None,
+        reference_exposure: float = 5e-3,
+        seed: int = 0,
+        clock: Callable[[], float] = time.monotonic,
+        serial: str | None = None,
+        settings: CameraSettings | None = None,
+    ) -> None:
+        super().__init__(name, settings)
+        if not reference_exposure > 0:
+            raise ValueError(f"reference_exposure: expected > 0 s, got {reference_exposure!r}")
+        self.poses = poses
+        self.camera_model = camera_model
+        self.render = render if render is not None else default_render(params)
+        self.reference_exposure = float(reference_exposure)
+        self.clock = clock
+        self.serial = serial or f"SIM-{name}"
+        self._rng = np.random.default_rng(seed)
+        self._knob_rng = np.random.default_rng(seed + 1)
+        self._exposures = 0  # frame counter of the "sensor"
+        self._next_due = 0.0
+        self._triggers = 0
+        self._trigger_event = threading.Event()
+        self._last_image: np.ndarray | None = None
+        self._last_image_key: object = None
+        # Fault knobs.
+        self.stall = False
+        self.frozen = False
+        self.drop_probability = 0.0
+        self.fail_with: DeviceError | None = None
+        self._drop_pending = 0
+        self._knob_lock = threading.Lock()
+
+    @property
+    def device_label(self) -> str:
+        return f"sim camera {self.name}"
+
+    def drop_next(self, n: int = 1) -> None:
+        """Lose the next ``n`` frames in transport (they show as dropped frames)."""
+        if n < 0:
+            raise ValueError(f"drop_next: expected n >= 0, got {n}")
+        with self._knob_lock:
+            self._drop_pending += n
+
+    # ------------------------------------------------------------------ Camera hooks
+    def _open(self) -> tuple[CameraInfo, tuple[int, int]]:
+        info = CameraInfo("microrig", "SimCamera", self.serial, "sim", self.name, f"sim-{self.name}")
+        return info, (int(self.camera_model.width), int(self.camera_model.height))
+
+    def _close(self) -> None:
+        pass
+
+    def _apply(self, settings: CameraSettings, changed: frozenset[str]) -> None:
+        if settings.trigger not in (TriggerMode.FREE_RUN, TriggerMode.SOFTWARE):
+            raise LimitError(
+                self.device_label, f"no trigger line on a simulated camera ({settings.trigger.value})"
+            )
+        if "frame_rate" in changed or "trigger" in changed:
+            self._next_due = time.monotonic()
+
+    def _start_stream(self) -> None:
+        self._next_due = time.monotonic()
+        with self._knob_lock:
+            self._triggers = 0
+            self._trigger_event.clear()
+
+    def _stop_stream(self) -> None:
+        pass
+
+    def _software_trigger(self) -> None:
+        with self._knob_lock:
+            self._triggers += 1
+            self._trigger_event.set()
+
+    def _acquire(self, timeout: float) -> Frame | None:
+        if self.fail_with is not None:
+            raise self.fail_with
+        settings = self.settings
+        if settings.trigger is TriggerMode.SOFTWARE:
+            if not self._trigger_event.wait(timeout):
+                return None
+            with self._knob_lock:
+                self._triggers -= 1
+                if self._triggers <= 0:
+                    self._triggers = 0
+                    self._trigger_event.clear()
+        else:
+            period = 1.0 / settings.frame_rate
+            wait = self._next_due - time.monotonic()
+            if wait > timeout:
+                time.sleep(timeout)
+                return None
+            if wait > 0:
+                time.sleep(wait)
+            now = time.monotonic()
+            self._next_due = self._next_due + period if now - self._next_due < period else now + period
+        return self._expose(self.settings)  # as they are now, after the wait
+
+    def _expose(self, settings: CameraSettings) -> Frame | None:
+        self._exposures += 1
+        frame_id = self._exposures
+        stamp_ns = int(round(self.clock() * 1e9))
+        with self._knob_lock:
+            lost = self.stall or self._drop_pending > 0
+            if self._drop_pending > 0 and not self.stall:
+                self._drop_pending -= 1
+        if not lost and self.drop_probability > 0.0:
+            lost = bool(self._knob_rng.random() < self.drop_probability)
+        if lost:
+            return None  # the id is consumed: the next frame shows the gap
+        roi = self.effective_roi()
+        if self.frozen and self._last_image is not None and self._last_image_key == (roi, settings.binning):
+            image = self._last_image
+        else:
+            image = self._render(roi, settings)
+            self._last_image = image
+            self._last_image_key = (roi, settings.binning)
+        return Frame(
+            image=image.copy(),
+            frame_id=frame_id,
+            device_timestamp_ns=max(stamp_ns, 0),
+            host_timestamp=time.monotonic(),
+            offset=(roi.x, roi.y),
+            binning=settings.binning,
+        )
+
+    def _render(self, roi: Roi, settings: CameraSettings) -> np.ndarray:
+        box = (roi.x, roi.y, roi.width, roi.height)
+        try:
+            cylinders = list(self.poses())
+            image = np.asarray(self.render(cylinders, self.camera_model, box, self._rng))
+        except DeviceError:
+            raise
+        except Exception as err:  # noqa: BLE001 - a broken world must surface as a camera fault
+            raise DeviceError(self.device_label, f"rendering failed: {err!r}") from err
+        if image.shape != (roi.height, roi.width) or image.dtype not in (np.uint8, np.uint16):
+            raise DeviceError(
+                self.device_label,
+                f"renderer returned {image.dtype} {image.shape}, expected uint8/uint16 "
+                f"({roi.height}, {roi.width})",
+            )
+        dtype = image.dtype
+        top = float(np.iinfo(dtype).max)
+        scale = (settings.exposure / self.reference_exposure) * 10.0 ** (settings.gain / 20.0)
+        bh, bv = settings.binning
+        if scale != 1.0 or (bh, bv) != (1, 1):
+            work = image.astype(np.float32)
+            if (bh, bv) != (1, 1):
+                h, w = roi.height // bv, roi.width // bh
+                work = work[: h * bv, : w * bh].reshape(h, bv, w, bh).mean(axis=(1, 3))
+            if scale != 1.0:
+                work *= scale
+            image = np.clip(np.rint(work), 0.0, top).astype(dtype)
+        return image

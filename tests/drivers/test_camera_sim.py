@@ -1,0 +1,207 @@
+"""SimCamera: the simulated world through the Camera interface (injected and real renderer)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from daemon.geometry.types import Cylinder
+from daemon.vision.camera_model import orthographic_camera
+from drivers.errors import DeviceTimeoutError, DisconnectedError, LimitError
+from sim_backends.sim_camera import SimCamera
+from sim_backends.world import SimClock
+
+CAMERA = orthographic_camera("cam0", view=(0.0, 1.0, 0.0))
+
+
+class RecordingRender:
+    """Returns x + y (mod 256) of the full-sensor pixel, offset by the number of cylinders, and
+    records what it was asked."""
+
+    def __init__(self, level=None):
+        self.calls = []
+        self.level = level
+
+    def __call__(self, cylinders, camera_model, roi, rng):
+        self.calls.append((list(cylinders), roi))
+        x, y, w, h = roi
+        if self.level is not None:
+            return np.full((h, w), self.level, np.uint8)
+        ys, xs = np.mgrid[y : y + h, x : x + w]
+        return ((xs + ys + len(cylinders)) % 256).astype(np.uint8)
+
+
+def world(n=1):
+    return lambda: [Cylinder((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 1e-3, 5e-4)] * n
+
+
+def software_camera(render, clock=None, **kwargs):
+    cam = SimCamera("cam0", world(), CAMERA, render=render, clock=clock or SimClock(), **kwargs)
+    cam.set_trigger("software")
+    return cam
+
+
+def test_software_trigger_renders_the_world_at_that_moment_with_the_roi():
+    render = RecordingRender()
+    clock = SimClock(12.5)
+    cam = software_camera(render, clock)
+    cam.set_roi(100, 40, 64, 32)
+    with cam:
+        with pytest.raises(DeviceTimeoutError):
+            cam.grab(0.1)
+        cam.trigger()
+        first = cam.grab(5.0)
+        clock.advance(0.02)
+        cam.trigger()
+        second = cam.grab(5.0)
+    assert render.calls[0][1] == (100, 40, 64, 32) and len(render.calls) == 2
+    assert first.image.shape == (32, 64) and first.offset == (100, 40)
+    assert first.image[0, 0] == (100 + 40 + 1) % 256
+    assert (first.frame_id, second.frame_id) == (1, 2)
+    assert (first.device_timestamp_ns, second.device_timestamp_ns) == (12_500_000_000, 12_520_000_000)
+    assert cam.info.protocol == "sim" and cam.sensor_size == (CAMERA.width, CAMERA.height)
+
+
+def test_exposure_and_gain_scale_levels_and_clip():
+    cam = software_camera(RecordingRender(level=50), reference_exposure=5e-3)
+    cam.set_roi(0, 0, 16, 16)
+    with cam:
+        cam.set_exposure(10e-3)
+        cam.trigger()
+        assert np.all(cam.grab(5.0).image == 100)
+        cam.set_gain(20 * np.log10(2.0))
+        cam.trigger()
+        assert np.all(cam.grab(5.0).image == 200)
+        cam.set_exposure(20e-3)
+        cam.trigger()
+        assert np.all(cam.grab(5.0).image == 255)  # clipped
+
+
+def test_binning_averages_blocks():
+    render = RecordingRender()
+    cam = software_camera(render)
+    cam.set_roi(0, 0, 8, 4)
+    cam.set_binning(2, 2)
+    with cam:
+        cam.trigger()
+        frame = cam.grab(5.0)
+    ys, xs = np.mgrid[0:4, 0:8]
+    full = ((xs + ys + 1) % 256).astype(float)
+    expected = np.rint(full.reshape(2, 2, 4, 2).mean(axis=(1, 3)))
+    assert frame.binning == (2, 2) and np.array_equal(frame.image, expected.astype(np.uint8))
+
+
+def test_drop_next_shows_as_dropped_frames():
+    cam = software_camera(RecordingRender())
+    with cam:
+        cam.trigger()
+        cam.grab(5.0)
+        cam.drop_next(2)
+        for _ in range(3):
+            cam.trigger()
+        frame = cam.grab(5.0)
+        assert frame.frame_id == 4 and cam.dropped_frames == 2
+
+
+def test_random_drops_are_seeded():
+    """Drive the exposure hook directly (no thread): which exposures are lost depends only on
+    the seed, and a lost exposure still consumes its frame id."""
+    patterns = []
+    for seed in (11, 11, 12):
+        cam = SimCamera("cam0", world(), CAMERA, render=RecordingRender(), clock=SimClock(), seed=seed)
+        cam.set_roi(0, 0, 8, 8)
+        cam.configure()
+        cam.drop_probability = 0.3
+        frames = [cam._expose(cam.settings) for _ in range(60)]
+        cam.close()
+        delivered = [f.frame_id for f in frames if f is not None]
+        assert delivered == [k + 1 for k, f in enumerate(frames) if f is not None]
+        patterns.append(tuple(delivered))
+    assert patterns[0] == patterns[1] != patterns[2]
+    assert 5 < 60 - len(patterns[0]) < 35
+
+
+def test_stall_times_out_and_recovery_counts_the_lost_frames():
+    cam = SimCamera("cam0", world(), CAMERA, render=RecordingRender(), clock=SimClock())
+    cam.set_roi(0, 0, 16, 16)
+    cam.set_frame_rate(200.0)
+    with cam:
+        cam.grab(5.0)
+        cam.stall = True
+        with pytest.raises(DeviceTimeoutError):
+            while True:  # frames already on their way may still arrive; then it goes quiet
+                cam.grab(0.2)
+        cam.stall = False
+        cam.grab(5.0)
+        assert cam.dropped_frames >= 1
+
+
+def test_free_run_delivers_increasing_ids_without_drops():
+    cam = SimCamera("cam0", world(), CAMERA, render=RecordingRender(), clock=SimClock())
+    cam.set_roi(0, 0, 16, 16)
+    cam.set_frame_rate(200.0)
+    with cam:
+        ids = [cam.grab(5.0).frame_id for _ in range(5)]
+    assert all(b > a for a, b in zip(ids, ids[1:], strict=False))
+    assert cam.dropped_frames == 0
+
+
+def test_frozen_sensor_repeats_the_image_with_new_ids():
+    worlds = iter(range(1, 100))
+    cam = SimCamera("cam0", lambda: world(next(worlds))(), CAMERA, render=RecordingRender(), clock=SimClock())
+    cam.set_trigger("software")
+    cam.set_roi(0, 0, 8, 8)
+    with cam:
+        cam.trigger()
+        a = cam.grab(5.0)
+        cam.frozen = True
+        cam.trigger()
+        b = cam.grab(5.0)
+        cam.frozen = False
+        cam.trigger()
+        c = cam.grab(5.0)
+    assert b.frame_id == a.frame_id + 1 and np.array_equal(a.image, b.image)
+    assert not np.array_equal(b.image, c.image)
+
+
+def test_fail_with_becomes_the_camera_fault():
+    cam = software_camera(RecordingRender())
+    with cam:
+        cam.fail_with = DisconnectedError("sim camera cam0", "cable pulled")
+        with pytest.raises(DisconnectedError, match="cable pulled"):
+            cam.grab(5.0)
+
+
+def test_broken_world_or_renderer_is_a_device_fault():
+    def bad_world():
+        raise ValueError("no such body")
+
+    cam = SimCamera("cam0", bad_world, CAMERA, render=RecordingRender(), clock=SimClock())
+    cam.set_trigger("software")
+    with cam:
+        cam.trigger()
+        with pytest.raises(Exception, match="rendering failed: ValueError"):
+            cam.grab(5.0)
+
+
+def test_trigger_lines_are_refused():
+    cam = software_camera(RecordingRender())
+    cam.configure()
+    with pytest.raises(LimitError, match="no trigger line"):
+        cam.set_trigger("line1")
+    cam.close()
+
+
+def test_real_renderer_shows_the_cylinder_dark_on_bright():
+    cyl = Cylinder((-0.5e-3, 0.0, 0.0), (1.0, 0.0, 0.0), 1e-3, 0.4e-3)
+    cam = SimCamera("cam0", lambda: [cyl], CAMERA, clock=SimClock(), seed=3)
+    cam.set_trigger("software")
+    u, v = CAMERA.project(np.zeros(3))
+    cam.set_roi(int(u) - 200, int(v) - 100, 400, 200)
+    with cam:
+        cam.trigger()
+        frame = cam.grab(30.0)  # first call compiles the numba kernel
+    image = frame.image.astype(float)
+    centre = image[100, 200]
+    corner = image[5, 5]
+    assert corner > 150 and centre < 60  # RenderParams defaults: background 200, foreground 30
