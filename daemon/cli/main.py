@@ -14,6 +14,7 @@ import sys
 # Modules that add subcommands, in the order they appear in ``microrig --help``.
 COMMAND_MODULES: tuple[str, ...] = (
     "daemon.cli.distance_cmd",
+    "daemon.cli.simulate_cmd",
     "daemon.cli.config_cmd",
     "daemon.cli.run_cmd",
     "daemon.cli.client_cmd",
