@@ -219,6 +219,7 @@ class AravisCamera(Camera):
         self._unwrap = FrameIdUnwrapper()
         self._control_lost = threading.Event()
         self._signal_id: int | None = None
+        self._final_stats: dict[str, int] = {}
 
     @property
     def device_label(self) -> str:
@@ -422,6 +423,8 @@ class AravisCamera(Camera):
                 self._call("stop acquisition", self._cam.stop_acquisition)
             except DisconnectedError:
                 pass  # it is gone already; nothing to stop
+        if self._stream is not None:
+            self._final_stats = self.stream_statistics()
         self._stream = None  # frees the stream thread and its buffers
 
     def _software_trigger(self) -> None:
@@ -464,10 +467,11 @@ class AravisCamera(Camera):
             stream.push_buffer(buffer)
 
     def stream_statistics(self) -> dict[str, int]:
-        """Aravis's counters of the current stream (completed, failures, underruns, ...)."""
+        """Aravis's counters of the current stream (completed, failures, underruns, ...), or
+        of the last one once acquisition stopped."""
         stream = self._stream
         if stream is None:
-            return {}
+            return dict(self._final_stats)
         return {name: int(stream.get_info_uint64_by_name(name)) for name in _STREAM_COUNTERS}
 
 

@@ -55,8 +55,9 @@ def _serial_at_address() -> str | None:
 class FakeCamera:
     """One ``arv-fake-gv-camera`` process, restarted on demand (a test may kill it)."""
 
-    def __init__(self, serial: str) -> None:
+    def __init__(self, serial: str, *extra: str) -> None:
         self.serial = serial
+        self.extra = extra
         self.proc: subprocess.Popen | None = None
 
     def ensure(self, wait: float = 60.0) -> None:
@@ -66,7 +67,7 @@ class FakeCamera:
         assert path, f"{FAKE} missing: deploy/install-system-deps.sh installs aravis-tools"
         deadline = time.monotonic() + wait
         while True:
-            self.proc = subprocess.Popen([path, "-i", ADDRESS, "-s", self.serial],
+            self.proc = subprocess.Popen([path, "-i", ADDRESS, "-s", self.serial, *self.extra],
                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             while self.proc.poll() is None and time.monotonic() < deadline:
                 if _serial_at_address() == self.serial:
@@ -219,6 +220,32 @@ def test_mono16(fake):
     with cam:
         f = cam.grab(5.0)
     assert f.image.dtype == np.uint16 and f.image.shape == (16, 32)
+
+
+def test_lost_packets_count_as_dropped_frames(fake_process):
+    fake_process.stop()  # one fake per address: swap in a lossy one (3 GVSP packets per 1000 lost)
+    lossy = FakeCamera(SERIAL + "L", "-r", "3")
+    lossy.ensure()
+    try:
+        cam = open_camera(serial=lossy.serial)
+        cam.set_roi(0, 0, 256, 128)  # ~25 packets per frame: some frames lose one
+        cam.set_frame_rate(200.0)
+        with cam:
+            first = cam.grab(5.0).frame_id
+            while cam.frames_received + cam.dropped_frames < 200:
+                cam.grab(5.0)
+            cam.stop()  # freeze the counters
+            last = cam.latest().frame_id
+            stats = cam.stream_statistics()
+            dropped, received = cam.dropped_frames, cam.frames_received
+    finally:
+        lossy.stop()
+    assert stats["n_missing_packets"] > 0 and stats["n_failures"] > 0
+    # Each incomplete buffer is one dropped frame, counted once (not again as an id gap); Aravis
+    # may have failed a few more buffers after our thread stopped popping them.
+    assert 1 <= dropped <= stats["n_failures"] + stats["n_missing_frames"] + stats["n_underruns"]
+    # Every exposure from the first grabbed frame to the last one is either received or dropped.
+    assert received + dropped >= last - first + 1
 
 
 def test_killed_camera_becomes_a_disconnected_fault(fake):
