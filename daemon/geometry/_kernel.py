@@ -644,26 +644,24 @@ def _paper_case(ca, da, ra, cb, db, rb):
         if s0 > 0.0:
             return C_III1
         return C_III2
-    # b's disk crosses a's disk plane along the chord q1 q2; IV.1 when a's centre lies in
-    # the normal fan of the part of b's rim above the plane (disk-to-disk).
-    e2 = _unit(_cross(da, db)) if sin_t > 0.0 else (0.0, 0.0, 0.0)
-    e1 = _unit(_axpy(-c, db, da)) if sin_t > 0.0 else (0.0, 0.0, 0.0)
+    # b's disk crosses a's disk plane along the chord q1 q2 (rim angles +-alpha0 from the
+    # rim's lowest point). IV.1 (disk to disk) when C0_a lies beyond the normal lines of the
+    # projected rim at both q1 and q2 on the same (increasing-alpha) side: our reading of
+    # the garbled eq. (45)-(46) condition; it reproduces the IV.1/IV.2 rows of Table I.
     if sin_t <= 0.0:
         return C_IV2
-    kappa = -hb / (rb * sin_t)
-    kappa = min(1.0, max(-1.0, kappa))
+    e2 = _unit(_cross(da, db))
+    e1 = _unit(_axpy(-c, db, da))
+    kappa = min(1.0, max(-1.0, -hb / (rb * sin_t)))
     a0 = math.acos(kappa)
     pe1 = _perp(e1, da)
-    ok = True
     for sgn in (1.0, -1.0):
         al = sgn * a0
         q = _axpy(rb * math.sin(al), e2, _axpy(rb * math.cos(al), pe1, dpc0))
         tang = _axpy(rb * math.cos(al), e2, _scale(pe1, -rb * math.sin(al)))
-        # Direction along the rim towards the above-plane arc (around alpha = pi).
-        towards = _scale(tang, sgn)
-        if _dot(_scale(q, -1.0), towards) <= 0.0:
-            ok = False
-    return C_IV1 if ok else C_IV2
+        if -_dot(q, tang) <= 0.0:
+            return C_IV2
+    return C_IV1
 
 
 @njit(cache=True, fastmath=False)
