@@ -151,7 +151,10 @@ class MicosCorvus(StageController):
 
     def _do_identify(self) -> str:
         self.link.send("0 mode")  # host mode: space-terminated commands, no prompt
-        identity = parse_identity(self.link.query("identify"), self.device)
+        try:
+            identity = parse_identity(self.link.query("identify"), self.device)
+        except ProtocolError as err:  # garbled / wrongly framed: another device or baud rate
+            raise WrongDeviceError(self.device, f"no Corvus identity: {err.cause}") from err
         self.dim = self._query_int("getdim")
         if not 1 <= self.dim <= 3:
             raise ProtocolError(self.device, f"getdim answered {self.dim}, expected 1..3")
@@ -170,7 +173,8 @@ class MicosCorvus(StageController):
         lines = self.link.query_lines("getlimit", self.dim)
         for ch, line in enumerate(lines, start=1):
             lo, hi = parse_floats("getlimit", line, 2, self.device)
-            self._range_nm[ch] = (lo * NM_PER_UM, hi * NM_PER_UM)
+            if lo < hi:  # an empty range (absent axis, unmeasured) tells nothing about limits
+                self._range_nm[ch] = (lo * NM_PER_UM, hi * NM_PER_UM)
         return identity
 
     def _do_poll(self, axis: str) -> AxisReading:

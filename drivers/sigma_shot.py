@@ -25,7 +25,7 @@ import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
-from drivers.errors import DeviceError, ProtocolError, WrongDeviceError
+from drivers.errors import ProtocolError, WrongDeviceError
 from drivers.serial_link import SerialLink
 from drivers.stage import AxisConfig, AxisReading, StageController
 
@@ -186,12 +186,12 @@ class SigmaShot(StageController):
         self.link.close()
 
     def _do_identify(self) -> str:
+        # A reply that is not SHOT's (garbled, wrongly framed, unparsable) means another device
+        # (or a wrong baud rate); a timeout stays a timeout.
         try:
             version = parse_version(self.link.query("?:V"), self.device)
-            self._status()
-        except WrongDeviceError:
-            raise
-        except DeviceError as err:
+            parse_status(self.link.query("Q:"), self.axis_count, self.device)
+        except ProtocolError as err:
             msg = f"not a SHOT controller with {self.axis_count} axes: {err.cause}"
             raise WrongDeviceError(self.device, msg) from err
         return f"SIGMA SHOT {version} ({self.axis_count} axes)"

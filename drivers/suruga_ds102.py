@@ -131,7 +131,10 @@ class SurugaDs102(StageController):
         self.link.close()
 
     def _do_identify(self) -> str:
-        identity = parse_identity(self.link.query("*IDN?"), self.device)
+        try:
+            identity = parse_identity(self.link.query("*IDN?"), self.device)
+        except ProtocolError as err:  # garbled / wrongly framed: another device or baud rate
+            raise WrongDeviceError(self.device, f"no DS1xx identity: {err.cause}") from err
         for name, cfg in self.axes.items():
             ch = cfg.channel
             sb3 = parse_status_word(f"AXI{ch}:SB3?", self.link.query(f"AXI{ch}:SB3?"), self.device)

@@ -1,0 +1,235 @@
+"""``microrig devices ...``: bring-up of stage controllers and cameras on a desk or the rig.
+
+* ``probe``   – open a controller, check its identity, print every axis's native position.
+* ``move``    – relative move of N native steps on one axis, wait, check arrival.
+* ``cameras`` – list GenICam cameras (Aravis) with model and serial.
+* ``emulate`` – serve a controller emulator on a pty and print its path (for ``--port``).
+
+Axes are named by their controller channel (``"1"``, ``"2"``, …) and counted in native steps
+(DS102 / SHOT: pulses; Corvus: nm; CiA 402: encoder increments). Every failure prints one line
+naming the cause and exits non-zero; the JSON results go to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from daemon.cli.main import CliError
+from drivers.errors import (
+    DeviceError,
+    DeviceTimeoutError,
+    DisconnectedError,
+    LimitError,
+    NotConfiguredError,
+    ProtocolError,
+    WrongDeviceError,
+)
+from drivers.stage import AxisConfig, StageController
+
+DRIVERS = ("suruga-ds102", "sigma-shot", "micos-corvus", "cia402")
+SERIAL_DRIVERS = DRIVERS[:3]
+FAULTS = ("garble", "truncate", "no-reply", "reject")
+
+_CAUSE = (
+    (WrongDeviceError, "wrong device"),
+    (DeviceTimeoutError, "timeout"),
+    (LimitError, "limit"),
+    (ProtocolError, "protocol error"),
+    (DisconnectedError, "port unavailable"),
+    (NotConfiguredError, "not configured"),
+    (DeviceError, "device error"),
+)
+
+
+def _cause(err: DeviceError) -> str:
+    label = next(text for cls, text in _CAUSE if isinstance(err, cls))
+    return f"{label}: {err}"
+
+
+def _channels(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated channel numbers, got {text!r}") from None
+    if not values or any(v < 1 for v in values):
+        raise argparse.ArgumentTypeError(f"channels must be >= 1, got {text!r}")
+    return values
+
+
+def _add_link_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--driver", required=True, choices=DRIVERS, help="controller driver")
+    parser.add_argument("--port", required=True, help="serial port, pyserial URL, or CAN channel (cia402)")
+    parser.add_argument("--baudrate", type=int, help="serial baud rate (cia402: CAN bitrate)")
+    parser.add_argument("--channels", type=_channels, help="axes to open, e.g. 1,2 (default: the driver's)")
+    parser.add_argument("--timeout", type=float, default=0.5, help="reply timeout in s (serial drivers)")
+    parser.add_argument("--can-interface", default="socketcan", help="python-can interface (cia402)")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("devices", help="probe, move and emulate stage controllers; list cameras")
+    actions = parser.add_subparsers(dest="devices_action", metavar="ACTION", required=True)
+
+    probe = actions.add_parser("probe", help="identify a controller and print its axes (JSON)")
+    _add_link_arguments(probe)
+    probe.set_defaults(func=_probe)
+
+    move = actions.add_parser("move", help="relative move of N native steps on one axis, checked")
+    _add_link_arguments(move)
+    move.add_argument("--axis", required=True, help="axis channel number, e.g. 1")
+    move.add_argument("--steps", required=True, type=int, help="relative move in native steps")
+    move.add_argument("--move-timeout", type=float, default=60.0, help="seconds allowed for the move")
+    move.set_defaults(func=_move)
+
+    cameras = actions.add_parser("cameras", help="list GenICam cameras with model and serial (JSON)")
+    cameras.set_defaults(func=_cameras)
+
+    emulate = actions.add_parser("emulate", help="serve a controller emulator on a pty and print its path")
+    emulate.add_argument("--driver", required=True, choices=SERIAL_DRIVERS)
+    emulate.add_argument("--channels", type=_channels, default=(1, 2), help="emulated axes (default 1,2)")
+    emulate.add_argument("--fault", action="append", choices=FAULTS, default=[], help="inject a fault")
+    emulate.add_argument("--latency", type=float, default=0.0, help="seconds before each reply")
+    emulate.add_argument("--identity", help="answer the identity query with this text (a wrong device)")
+    emulate.add_argument("--duration", type=float, help="exit after this many seconds")
+    emulate.set_defaults(func=_emulate)
+
+
+# ----------------------------------------------------------------- stage commands
+
+
+@contextmanager
+def _controller(args: argparse.Namespace) -> Iterator[StageController]:
+    from drivers.registry import stage_controller_class
+
+    # The one-line error below is the report; drivers' warnings would repeat it on stderr.
+    logging.getLogger("drivers").addHandler(logging.NullHandler())
+
+    try:
+        cls = stage_controller_class(args.driver)
+    except KeyError as err:
+        raise CliError(str(err.args[0])) from None
+    except ImportError as err:
+        raise CliError(f"driver {args.driver} cannot be loaded: {err}") from None
+    channels = args.channels or cls.DEFAULT_CHANNELS
+    # One native step per "unit" and no soft limits: bring-up works in raw steps.
+    axes = [AxisConfig(str(ch), ch, 1.0) for ch in channels]
+    options: dict[str, Any] = {}
+    if args.driver == "cia402":
+        options["interface"] = args.can_interface
+        if args.baudrate:
+            options["bitrate"] = args.baudrate
+    else:
+        options["timeout"] = args.timeout
+        if args.baudrate:
+            options["baudrate"] = args.baudrate
+    try:
+        controller = cls(args.port, axes, **options)
+    except ValueError as err:
+        raise CliError(str(err)) from None
+    try:
+        controller.configure()
+        yield controller
+    except DeviceError as err:
+        raise CliError(_cause(err)) from None
+    finally:
+        controller.close()
+
+
+def _axes_json(controller: StageController) -> dict[str, dict[str, Any]]:
+    return {
+        name: {"position_steps": s.position_steps, "moving": s.moving, "at_limit": s.at_limit}
+        for name, s in controller.state().axes.items()
+    }
+
+
+def _probe(args: argparse.Namespace) -> int:
+    with _controller(args) as controller:
+        state = controller.state()
+        if state.fault is not None:
+            raise CliError(_cause(state.fault))
+        print(json.dumps({"identity": state.identity, "axes": _axes_json(controller)}))
+    return 0
+
+
+def _move(args: argparse.Namespace) -> int:
+    with _controller(args) as controller:
+        if args.axis not in controller.axes:
+            raise CliError(f"no axis {args.axis!r} on {controller.device}; have {', '.join(controller.axes)}")
+        start = controller.state()
+        if start.fault is not None:
+            raise CliError(_cause(start.fault))
+        origin = start.axes[args.axis].position_steps
+        controller.activate()
+        controller.move_by({args.axis: float(args.steps)})
+        state = controller.wait_until_idle(args.move_timeout)
+        if state.fault is not None:
+            raise CliError(_cause(state.fault))
+        final = state.axes[args.axis]
+        if final.at_limit is not None:
+            where = f"the {final.at_limit} limit at {final.position_steps}"
+            raise CliError(f"limit: axis {args.axis} stopped on {where}")
+        expected = origin + args.steps
+        if abs(final.position_steps - expected) > controller.arrival_tolerance_steps:
+            raise CliError(
+                f"arrival: axis {args.axis} stopped at {final.position_steps} steps, expected {expected}"
+            )
+        print(json.dumps({"axis": args.axis, "position_steps": final.position_steps}))
+    return 0
+
+
+# ----------------------------------------------------------------- cameras
+
+
+def _cameras(args: argparse.Namespace) -> int:
+    try:
+        from drivers.aravis_camera import list_cameras
+    except ImportError as err:
+        raise CliError(f"camera discovery unavailable (Aravis): {err}") from None
+    try:
+        cameras = list_cameras()
+    except DeviceError as err:
+        raise CliError(_cause(err)) from None
+    except Exception as err:  # noqa: BLE001 - GLib errors from discovery become one line
+        raise CliError(f"camera discovery failed: {err}") from None
+    fields = ("vendor", "model", "serial", "protocol", "address", "device_id")
+    print(json.dumps([{f: getattr(cam, f, "") for f in fields} for cam in cameras]))
+    return 0
+
+
+# ----------------------------------------------------------------- emulator
+
+
+def _emulate(args: argparse.Namespace) -> int:
+    from sim_backends.emulators import EmulatorFaults, PtyServer
+    from sim_backends.emulators.catalog import build_emulator, default_axes
+
+    faults = EmulatorFaults(
+        latency=args.latency,
+        garble="garble" in args.fault,
+        truncate="truncate" in args.fault,
+        no_reply="no-reply" in args.fault,
+        reject="reject" in args.fault,
+        identity=args.identity,
+    )
+    try:
+        emulator = build_emulator(args.driver, default_axes(args.driver, args.channels), faults)
+    except ValueError as err:
+        raise CliError(str(err)) from None
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        with PtyServer(emulator) as server:
+            print(server.path, flush=True)
+            try:
+                stop.wait(args.duration)
+            except KeyboardInterrupt:
+                pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    return 0

@@ -1,0 +1,128 @@
+"""``microrig devices``: probe / move against emulators served on a pty by
+``microrig devices emulate`` (separate processes, as on a desk), and the one-line failures."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+# The console script's entry point (``python -m daemon.cli.main`` would import main twice).
+ENTRY = [sys.executable, "-c", "import sys; from daemon.cli.main import main; sys.exit(main())"]
+
+
+def microrig(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [*ENTRY, *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@contextmanager
+def emulator(driver: str, *extra: str) -> Iterator[str]:
+    proc = subprocess.Popen(
+        [*ENTRY, "devices", "emulate", "--driver", driver, "--duration", "120", *extra],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        path = proc.stdout.readline().strip()
+        assert path.startswith("/dev/"), proc.stderr.read() if proc.poll() is not None else path
+        yield path
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+        proc.stdout.close()
+        proc.stderr.close()
+
+
+def one_line_failure(result: subprocess.CompletedProcess[str], *words: str) -> str:
+    assert result.returncode != 0
+    assert result.stdout == ""
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    for word in words:
+        assert word in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    ("driver", "identity", "steps"),
+    [
+        ("suruga-ds102", "SURUGA,DS102", 1000),
+        ("sigma-shot", "SIGMA SHOT V", -700),
+        ("micos-corvus", "Corvus", 250000),
+    ],
+)
+def test_probe_and_move_over_pty(driver: str, identity: str, steps: int):
+    with emulator(driver) as port:
+        link = ("--driver", driver, "--port", port)
+        probe = microrig("devices", "probe", *link, "--channels", "1,2")
+        assert probe.returncode == 0, probe.stderr
+        report = json.loads(probe.stdout)
+        assert report["identity"].startswith(identity)
+        assert report["axes"] == {
+            "1": {"position_steps": 0, "moving": False, "at_limit": None},
+            "2": {"position_steps": 0, "moving": False, "at_limit": None},
+        }
+        move = microrig("devices", "move", *link, "--axis", "2", "--steps", str(steps))
+        assert move.returncode == 0, move.stderr
+        assert json.loads(move.stdout) == {"axis": "2", "position_steps": steps}
+        again = json.loads(microrig("devices", "probe", *link, "--channels", "1,2").stdout)
+        assert again["axes"]["2"]["position_steps"] == steps  # the emulator process kept the move
+
+
+def test_missing_port_is_one_line():
+    result = microrig("devices", "probe", "--driver", "sigma-shot", "--port", "/dev/microrig-no-such-port")
+    one_line_failure(result, "port unavailable", "/dev/microrig-no-such-port")
+
+
+def test_wrong_device_and_limit_and_bad_axis():
+    with emulator("suruga-ds102") as port:
+        shot = ("--driver", "sigma-shot", "--port", port)
+        one_line_failure(microrig("devices", "probe", *shot), "wrong device", "?:V")
+        ds102 = ("--driver", "suruga-ds102", "--port", port)
+        limit = microrig("devices", "move", *ds102, "--axis", "1", "--steps", "-9000")
+        one_line_failure(limit, "limit", "axis 1")
+        one_line_failure(microrig("devices", "move", *ds102, "--axis", "7", "--steps", "1"), "no axis '7'")
+    with emulator("micos-corvus", "--identity", "ACME stage 1.0") as port:
+        corvus = ("--driver", "micos-corvus", "--port", port)
+        one_line_failure(microrig("devices", "probe", *corvus), "wrong device", "ACME")
+
+
+@pytest.mark.parametrize(
+    ("driver", "fault", "words"),
+    [
+        ("sigma-shot", "reject", ("protocol error", "NG")),
+        ("suruga-ds102", "no-reply", ("timeout", "no reply to '*IDN?'")),
+        ("micos-corvus", "garble", ("wrong device", "identify")),
+        ("sigma-shot", "truncate", ("wrong device", "truncated")),
+        ("micos-corvus", "reject", ("protocol error", "1001")),
+    ],
+)
+def test_device_faults_are_one_line(driver: str, fault: str, words: tuple[str, ...]):
+    with emulator(driver, "--fault", fault) as port:
+        args = ("devices", "move", "--driver", driver, "--port", port, "--axis", "1", "--steps", "10")
+        one_line_failure(microrig(*args, "--timeout", "0.2"), *words)
+
+
+def test_cameras_lists_json():
+    result = microrig("devices", "cameras")
+    assert result.returncode == 0, result.stderr
+    cameras = json.loads(result.stdout)
+    assert isinstance(cameras, list)
+    assert all({"model", "serial"} <= set(cam) for cam in cameras)
