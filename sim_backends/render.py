@@ -44,15 +44,15 @@ _NPARAM = 29  # per-cylinder parameter vector, see _cylinder_params
 class RenderParams:
     """Optics and sensor of a simulated camera. Grey levels are given on an 8-bit scale (DN)."""
 
-    background: float = 200.0        #: bright field, DN
-    foreground: float = 30.0         #: fully covered (dark part), DN
-    blur_sigma: float = 0.8          #: in-focus Gaussian PSF sigma, px
+    background: float = 200.0  #: bright field, DN
+    foreground: float = 30.0  #: fully covered (dark part), DN
+    blur_sigma: float = 0.8  #: in-focus Gaussian PSF sigma, px
     defocus_sigma_per_m: float = 7.0e3  #: blur sigma growth per metre of defocus, px/m (~NA/2/pixel)
-    focus_depth: float = 0.0         #: focal plane {q : d . q = focus_depth}, m along the view
-    vignetting: float = 0.15         #: relative fall-off at the sensor corner
-    electrons_per_dn: float = 39.0   #: conversion gain K (shot noise var = I / K)
-    read_noise: float = 0.6          #: DN rms
-    bit_depth: int = 8               #: 8 -> uint8; 9..16 -> uint16 with levels scaled by 2^(b-8)
+    focus_depth: float = 0.0  #: focal plane {q : d . q = focus_depth}, m along the view
+    vignetting: float = 0.15  #: relative fall-off at the sensor corner
+    electrons_per_dn: float = 39.0  #: conversion gain K (shot noise var = I / K)
+    read_noise: float = 0.6  #: DN rms
+    bit_depth: int = 8  #: 8 -> uint8; 9..16 -> uint16 with levels scaled by 2^(b-8)
     noise: bool = True
 
     def __post_init__(self) -> None:
@@ -268,8 +268,9 @@ def _parallelogram_sd(px: float, py: float, c: np.ndarray) -> float:
 
 
 @numba.njit(cache=True)
-def _ellipse_sd_at(px: float, py: float, cx: float, cy: float, c: np.ndarray, limit: float,
-                   far_end: bool) -> tuple[float, bool]:
+def _ellipse_sd_at(
+    px: float, py: float, cx: float, cy: float, c: np.ndarray, limit: float, far_end: bool
+) -> tuple[float, bool]:
     """Signed distance to one end ellipse and whether its closest point lies on the outer arc
     (beyond the chord, so on the silhouette's outline). Returns a bound beyond +-limit when the
     point is certainly farther than ``limit`` from the ellipse (outside or inside)."""
@@ -394,8 +395,7 @@ def _sigma_at(px: float, py: float, c: np.ndarray, blur: float, defocus: float) 
 
 
 @numba.njit(cache=True)
-def _render_kernel(cyl, w, h, blur, defocus, level_bg, level_fg, sig_bg, sig_fg, z, gain, read_var,
-                   top, out):
+def _render_kernel(cyl, w, h, blur, defocus, level_bg, level_fg, sig_bg, sig_fg, z, gain, read_var, top, out):
     """Fill ``out`` (h, w): coverage per pixel (tile-culled), intensity, noise, rounding.
 
     ``level_bg`` / ``level_fg`` (h, w) are the vignetted bright / dark levels and ``sig_bg`` /
@@ -467,8 +467,9 @@ def _render_kernel(cyl, w, h, blur, defocus, level_bg, level_fg, sig_bg, sig_fg,
 _LEVEL_CACHE: dict[tuple, tuple[np.ndarray, ...]] = {}
 
 
-def _levels(cam: CameraModel, roi: Roi, bg: float, fg: float, strength: float, gain: float,
-            read_var: float) -> tuple[np.ndarray, ...]:
+def _levels(
+    cam: CameraModel, roi: Roi, bg: float, fg: float, strength: float, gain: float, read_var: float
+) -> tuple[np.ndarray, ...]:
     """Vignetted bright and dark levels over the ROI and their noise sigmas (cached: a camera
     keeps its ROI for many frames)."""
     key = (cam.width, cam.height, roi, bg, fg, strength, gain, read_var)
@@ -481,8 +482,10 @@ def _levels(cam: CameraModel, roi: Roi, bg: float, fg: float, strength: float, g
         ys = (np.arange(y0, y0 + h, dtype=np.float64) - cy) ** 2
         vig = 1.0 - strength * (ys[:, None] + xs[None, :]) / r2max
         lb, lf = bg * vig, fg * vig
-        v = tuple(a.astype(np.float32) for a in (lb, lf, np.sqrt(lb * gain + read_var),
-                                                   np.sqrt(lf * gain + read_var)))
+        v = tuple(
+            a.astype(np.float32)
+            for a in (lb, lf, np.sqrt(lb * gain + read_var), np.sqrt(lf * gain + read_var))
+        )
         if len(_LEVEL_CACHE) > 16:
             _LEVEL_CACHE.clear()
         _LEVEL_CACHE[key] = v
@@ -503,7 +506,7 @@ class _NoiseBank:
         if n > cls.SIZE:
             return rng.standard_normal(n, dtype=np.float32)
         start = int(rng.integers(0, cls.SIZE - n + 1))
-        return cls._bank[start:start + n]
+        return cls._bank[start : start + n]
 
 
 #: Frames up to this many pixels get fresh noise from the caller's generator; larger ones a
@@ -547,8 +550,9 @@ def render(
     scale = float(2 ** (p.bit_depth - 8))
     gain = scale / p.electrons_per_dn
     read_var = (p.read_noise * scale) ** 2
-    levels = _levels(camera_model, roi_t, p.background * scale, p.foreground * scale, p.vignetting,
-                     gain, read_var)
+    levels = _levels(
+        camera_model, roi_t, p.background * scale, p.foreground * scale, p.vignetting, gain, read_var
+    )
     n = roi_t[2] * roi_t[3]
     if p.noise:
         z = rng.standard_normal(n, dtype=np.float32) if n <= FRESH_NOISE_PIXELS else _NoiseBank.take(n, rng)
@@ -556,6 +560,17 @@ def render(
         z = np.zeros(0, dtype=np.float32)
     out = np.empty((roi_t[3], roi_t[2]), dtype=np.uint8 if p.bit_depth == 8 else np.uint16)
     # Shot noise in electrons scales with the level; read noise in DN scales with the depth.
-    _render_kernel(cyl, roi_t[2], roi_t[3], float(p.blur_sigma), float(p.defocus_sigma_per_m),
-                   *levels, z, gain, read_var, float(2 ** p.bit_depth - 1), out)
+    _render_kernel(
+        cyl,
+        roi_t[2],
+        roi_t[3],
+        float(p.blur_sigma),
+        float(p.defocus_sigma_per_m),
+        *levels,
+        z,
+        gain,
+        read_var,
+        float(2**p.bit_depth - 1),
+        out,
+    )
     return out

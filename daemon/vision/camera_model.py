@@ -97,8 +97,9 @@ class CameraModel:
         return float(math.sqrt(0.5 * (s[0] ** 2 + s[1] ** 2)))
 
     def with_params(self, J: np.ndarray | None = None, c: np.ndarray | None = None) -> CameraModel:
-        return CameraModel(self.name, self.J if J is None else J, self.c if c is None else c,
-                           self.width, self.height)
+        return CameraModel(
+            self.name, self.J if J is None else J, self.c if c is None else c, self.width, self.height
+        )
 
 
 def orthographic_camera(
@@ -141,6 +142,5 @@ def default_rig_cameras(magnification: float = DEFAULT_MAGNIFICATION) -> tuple[C
     Camera i looks along +y with u = +x; camera j looks along +x with u = -y; in both v = -z.
     """
     cam_i = orthographic_camera("i", (0.0, 1.0, 0.0), magnification=magnification, sensor=GC2450)
-    cam_j = orthographic_camera("j", (1.0, 0.0, 0.0), magnification=magnification,
-                                sensor=POINT_GREY_50S5M)
+    cam_j = orthographic_camera("j", (1.0, 0.0, 0.0), magnification=magnification, sensor=POINT_GREY_50S5M)
     return cam_i, cam_j

@@ -44,9 +44,9 @@ def _clean(**kw) -> RenderParams:
 @pytest.mark.parametrize(
     "base, axis, length",
     [
-        ((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0.6e-3),          # upright, finite
-        ((20e-6, 10e-6, 0.0), (0.1, 0.05, 1.0), 0.6e-3),      # tilted ~6 deg, ellipses visible
-        ((0.0, 0.0, 0.0), (0.6, 0.5, 0.62), 0.5e-3),          # strongly oblique to both views
+        ((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0.6e-3),  # upright, finite
+        ((20e-6, 10e-6, 0.0), (0.1, 0.05, 1.0), 0.6e-3),  # tilted ~6 deg, ellipses visible
+        ((0.0, 0.0, 0.0), (0.6, 0.5, 0.62), 0.5e-3),  # strongly oblique to both views
     ],
 )
 def test_noise_free_render_matches_hull_distance(base, axis, length) -> None:
@@ -78,7 +78,7 @@ def test_semi_infinite_runs_out_of_the_roi_and_far_field_is_exact_levels() -> No
     centre_col = img[:, 300]
     end_row = int(cam.project(cyl.base)[1]) - 700
     assert np.all(centre_col[: end_row - 5] == round(p.foreground * 256))
-    assert np.all(centre_col[end_row + 5:] == round(p.background * 256))
+    assert np.all(centre_col[end_row + 5 :] == round(p.background * 256))
 
 
 def test_noise_statistics_follow_the_emva_model() -> None:
@@ -106,8 +106,10 @@ def test_vignetting_darkens_corners_and_defocus_blurs_edges() -> None:
 
 @settings(max_examples=30, deadline=None)
 @given(
-    e0=st.floats(1.0, 300.0), ratio=st.floats(0.01, 1.0),
-    y0=st.floats(-400.0, 400.0), y1=st.floats(-400.0, 400.0),
+    e0=st.floats(1.0, 300.0),
+    ratio=st.floats(0.01, 1.0),
+    y0=st.floats(-400.0, 400.0),
+    y1=st.floats(-400.0, 400.0),
 )
 def test_ellipse_distance_matches_dense_sampling(e0, ratio, y0, y1) -> None:
     from sim_backends.render import _ellipse_distance

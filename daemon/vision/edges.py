@@ -1,0 +1,244 @@
+"""Subpixel edges on 1-D profiles: a batched fit of the blurred-step (erf) model.
+
+A back-lit edge blurred by a Gaussian PSF and integrated over pixels is
+``I(x) = D + (B - D) Phi((x - x0) / s)`` (dark D at x < x0, bright B beyond). Fitting this model
+by Gauss-Newton in a window of +-(3.5 s + 2) samples has no subpixel phase bias, unlike linear or
+least-squares crossings (0.1-0.25 px peak to peak at s ~ 1 px); see the vision notes.
+Profiles are sampled 1 px apart; x is in samples from the profile's start.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+SQRT2 = math.sqrt(2.0)
+INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+
+
+@numba.njit(cache=True)
+def _solve(A: np.ndarray, b: np.ndarray, n: int) -> bool:
+    """In-place Gaussian elimination with partial pivoting on the n x n block; b <- solution."""
+    for i in range(n):
+        p = i
+        for r in range(i + 1, n):
+            if abs(A[r, i]) > abs(A[p, i]):
+                p = r
+        if abs(A[p, i]) < 1e-300:
+            return False
+        if p != i:
+            for k in range(n):
+                A[i, k], A[p, k] = A[p, k], A[i, k]
+            b[i], b[p] = b[p], b[i]
+        for r in range(i + 1, n):
+            f = A[r, i] / A[i, i]
+            for k in range(i, n):
+                A[r, k] -= f * A[i, k]
+            b[r] -= f * b[i]
+    for i in range(n - 1, -1, -1):
+        acc = b[i]
+        for k in range(i + 1, n):
+            acc -= A[i, k] * b[k]
+        b[i] = acc / A[i, i]
+    return True
+
+
+@numba.njit(cache=True)
+def fit_erf_edges(
+    profiles: np.ndarray,
+    x0_init: np.ndarray,
+    s_init: np.ndarray,
+    dark: np.ndarray,
+    bright: np.ndarray,
+    fit_levels: bool,
+    s_max: float,
+) -> np.ndarray:
+    """Fit the erf edge to each profile (rows of ``profiles``, dark side first).
+
+    Args:
+        profiles: (P, n) grey levels sampled 1 px apart.
+        x0_init, s_init: (P,) starting edge position (samples) and blur sigma.
+        dark, bright: (P,) starting (or, with ``fit_levels`` False, fixed) levels.
+        fit_levels: fit D and B too (4 parameters) or only x0 and s.
+        s_max: largest sigma accepted (samples).
+
+    Returns:
+        (P, 6): x0, s, D, B, rms residual, ok (1.0/0.0).
+    """
+    P, n = profiles.shape
+    out = np.zeros((P, 6))
+    A = np.zeros((4, 4))
+    g = np.zeros(4)
+    for p in range(P):
+        x0 = x0_init[p]
+        s = max(s_init[p], 0.4)
+        D = dark[p]
+        B = bright[p]
+        ok = False
+        rms = 0.0
+        npar = 4 if fit_levels else 2
+        lam = 1e-3
+        for _it in range(14):
+            half = 3.5 * s + 2.0
+            lo = max(0, int(math.floor(x0 - half)))
+            hi = min(n - 1, int(math.ceil(x0 + half)))
+            if hi - lo + 1 < npar + 3:
+                break
+            for i in range(4):
+                g[i] = 0.0
+                for k in range(4):
+                    A[i, k] = 0.0
+            sse = 0.0
+            amp = B - D
+            for i in range(lo, hi + 1):
+                z = (i - x0) / s
+                Phi = 0.5 * math.erfc(-z / SQRT2)
+                phi = INV_SQRT_2PI * math.exp(-0.5 * z * z)
+                r = profiles[p, i] - (D + amp * Phi)
+                sse += r * r
+                j0 = -amp * phi / s
+                j1 = -amp * phi * z / s
+                jac = (j0, j1, 1.0 - Phi, Phi)
+                for a in range(npar):
+                    g[a] += jac[a] * r
+                    for b in range(npar):
+                        A[a, b] += jac[a] * jac[b]
+            for a in range(npar):
+                A[a, a] *= 1.0 + lam
+            if not _solve(A, g, npar):
+                break
+            step0 = max(-2.0 * s, min(2.0 * s, g[0]))
+            x0 += step0
+            s = max(0.3, min(s_max * 1.5, s + max(-0.5 * s, min(0.5 * s, g[1]))))
+            if fit_levels:
+                D += g[2]
+                B += g[3]
+            rms = math.sqrt(sse / (hi - lo + 1))
+            if abs(step0) < 1e-5 and abs(g[1]) < 1e-4:
+                ok = True
+                break
+        else:
+            ok = True
+        if not (0.0 <= x0 <= n - 1) or s > s_max or (B - D) <= 0.0:
+            ok = False
+        out[p, 0] = x0
+        out[p, 1] = s
+        out[p, 2] = D
+        out[p, 3] = B
+        out[p, 4] = rms
+        out[p, 5] = 1.0 if ok else 0.0
+    return out
+
+
+def linear_crossings(profiles: np.ndarray, dark: np.ndarray, bright: np.ndarray) -> np.ndarray:
+    """First 50 % crossing per profile by linear interpolation (samples; NaN if none): the
+    starting point of the erf fit."""
+    level = 0.5 * (dark + bright)[:, None]
+    above = profiles >= level
+    first = np.argmax(above, axis=1)
+    valid = above.any(axis=1) & (first > 0)
+    idx = np.clip(first, 1, profiles.shape[1] - 1)
+    rows = np.arange(profiles.shape[0])
+    y0 = profiles[rows, idx - 1]
+    y1 = profiles[rows, idx]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = (level[:, 0] - y0) / (y1 - y0)
+    x = idx - 1 + np.clip(frac, 0.0, 1.0)
+    return np.where(valid, x, np.nan)
+
+
+@numba.njit(cache=True)
+def fit_gap_edges(
+    profiles: np.ndarray,
+    x0_init: np.ndarray,
+    x1_init: np.ndarray,
+    s_init: np.ndarray,
+    dark: np.ndarray,
+    bright: np.ndarray,
+    s_max: float,
+) -> np.ndarray:
+    """Fit a bright gap between two dark parts, ``I = D + (B - D) (Phi((x-x0)/s0) - Phi((x-x1)/s1))``
+    with fixed levels: the end of one part facing the end of the mating part a few pixels away,
+    where both blurred edges fall in one profile. Returns (P, 6): x0, s0, x1, s1, rms, ok."""
+    P, n = profiles.shape
+    out = np.zeros((P, 6))
+    A = np.zeros((4, 4))
+    g = np.zeros(4)
+    for p in range(P):
+        x0 = x0_init[p]
+        x1 = x1_init[p]
+        s0 = max(s_init[p], 0.4)
+        s1 = s0
+        D = dark[p]
+        amp = bright[p] - dark[p]
+        ok = False
+        rms = 0.0
+        lam = 1e-3
+        for _it in range(20):
+            lo = max(0, int(math.floor(x0 - 3.5 * s0 - 2.0)))
+            hi = min(n - 1, int(math.ceil(x1 + 3.5 * s1 + 2.0)))
+            if hi - lo + 1 < 8:
+                break
+            for i in range(4):
+                g[i] = 0.0
+                for k in range(4):
+                    A[i, k] = 0.0
+            sse = 0.0
+            for i in range(lo, hi + 1):
+                z0 = (i - x0) / s0
+                z1 = (i - x1) / s1
+                P0 = 0.5 * math.erfc(-z0 / SQRT2)
+                P1 = 0.5 * math.erfc(-z1 / SQRT2)
+                f0 = INV_SQRT_2PI * math.exp(-0.5 * z0 * z0)
+                f1 = INV_SQRT_2PI * math.exp(-0.5 * z1 * z1)
+                r = profiles[p, i] - (D + amp * (P0 - P1))
+                sse += r * r
+                jac = (-amp * f0 / s0, -amp * f0 * z0 / s0, amp * f1 / s1, amp * f1 * z1 / s1)
+                for a in range(4):
+                    g[a] += jac[a] * r
+                    for b in range(4):
+                        A[a, b] += jac[a] * jac[b]
+            for a in range(4):
+                A[a, a] *= 1.0 + lam
+            if not _solve(A, g, 4):
+                break
+            st0 = max(-s0, min(s0, g[0]))
+            st2 = max(-s1, min(s1, g[2]))
+            x0 += st0
+            s0 = max(0.3, min(s_max * 1.5, s0 + max(-0.5 * s0, min(0.5 * s0, g[1]))))
+            x1 += st2
+            s1 = max(0.3, min(s_max * 1.5, s1 + max(-0.5 * s1, min(0.5 * s1, g[3]))))
+            rms = math.sqrt(sse / (hi - lo + 1))
+            if abs(st0) < 1e-5 and abs(st2) < 1e-5 and abs(g[1]) < 1e-4 and abs(g[3]) < 1e-4:
+                ok = True
+                break
+        if not (0.0 <= x0 < x1 <= n - 1) or s0 > s_max:
+            ok = False
+        out[p, 0] = x0
+        out[p, 1] = s0
+        out[p, 2] = x1
+        out[p, 3] = s1
+        out[p, 4] = rms
+        out[p, 5] = 1.0 if ok else 0.0
+    return out
+
+
+def falling_crossings(
+    profiles: np.ndarray, start: np.ndarray, dark: np.ndarray, bright: np.ndarray
+) -> np.ndarray:
+    """First 50 % crossing back to dark after sample ``start`` per profile (NaN if none)."""
+    level = 0.5 * (dark + bright)[:, None]
+    idx = np.arange(profiles.shape[1])[None, :]
+    below = (profiles < level) & (idx > np.nan_to_num(start, nan=1e9)[:, None] + 1)
+    first = np.argmax(below, axis=1)
+    valid = below.any(axis=1)
+    rows = np.arange(profiles.shape[0])
+    i1 = np.clip(first, 1, profiles.shape[1] - 1)
+    y0 = profiles[rows, i1 - 1]
+    y1 = profiles[rows, i1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = (y0 - level[:, 0]) / (y0 - y1)
+    x = i1 - 1 + np.clip(frac, 0.0, 1.0)
+    return np.where(valid, x, np.nan)
