@@ -364,6 +364,7 @@ class Camera(ABC):
                     raise DeviceTimeoutError(self.device_label, f"no frame within {timeout:g} s")
                 self._cond.wait(remaining)
             self._grabbed = self._slot.received
+            self._cond.notify_all()  # a lock-step source (replay) waits for its frame to be taken
             assert self._slot.frame is not None
             return self._slot.frame
 
@@ -386,10 +387,15 @@ class Camera(ABC):
 
     def _report_lost(self, count: int = 1, frame_id: int | None = None) -> None:
         """For drivers: ``count`` frames were lost (incomplete buffer, underrun). Pass the
-        lost frame's id if known so that it is not counted again as a gap."""
+        lost frame's id if known, so that it is counted once: not again as a gap after it, and
+        not at all if a later frame already arrived (its gap counted it; an incomplete GigE
+        frame is often given up only after newer frames completed)."""
         with self._cond:
+            last = self._slot.last_id
+            if frame_id is not None and last is not None and frame_id <= last:
+                return
             self._slot.dropped += count
-            if frame_id is not None and (self._slot.last_id is None or frame_id > self._slot.last_id):
+            if frame_id is not None:
                 self._slot.last_id = frame_id
 
     def _acquisition_loop(self) -> None:

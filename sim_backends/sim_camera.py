@@ -181,13 +181,13 @@ class SimCamera(Camera):
             return None  # the id is consumed: the next frame shows the gap
         roi = self.effective_roi()
         if self.frozen and self._last_image is not None and self._last_image_key == (roi, settings.binning):
-            image = self._last_image
+            image = self._last_image.copy()  # each frame owns its pixels
         else:
             image = self._render(roi, settings)
             self._last_image = image
             self._last_image_key = (roi, settings.binning)
         return Frame(
-            image=image.copy(),
+            image=image,
             frame_id=frame_id,
             device_timestamp_ns=max(stamp_ns, 0),
             host_timestamp=time.monotonic(),

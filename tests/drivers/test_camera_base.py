@@ -164,6 +164,21 @@ def test_reported_losses_are_not_counted_twice():
         assert cam.dropped_frames == 1
 
 
+def test_a_late_loss_report_of_a_gap_is_not_counted_twice():
+    cam = ScriptedCamera()
+    with cam:
+        cam.feed.put(frame(1))
+        cam.grab(2.0)
+        cam.feed.put(frame(3))  # 2 is missing: counted as a gap
+        cam.grab(2.0)
+        cam._report_lost(1, frame_id=2)  # the driver gives up on 2 only now
+        assert cam.dropped_frames == 1
+        cam._report_lost(1, frame_id=4)
+        cam.feed.put(frame(5))
+        cam.grab(2.0)
+        assert cam.dropped_frames == 2
+
+
 def test_acquisition_fault_is_raised_by_grab_after_pending_frames():
     cam = ScriptedCamera()
     with cam:
