@@ -280,7 +280,8 @@ def _refine(lo, hi, glo, ghi, x, cr, u, v, rx, cy, dy, ly, ry):
     bf = FEAT_INSIDE
     for _ in range(100):
         d2, g, gp, p, q, feat = _rim_eval(math.cos(x), math.sin(x), cr, u, v, rx, cy, dy, ly, ry)
-        if d2 < best:
+        # '<=': later iterates are the converged ones; d2 is flat to rounding there.
+        if d2 <= best:
             best, bp, bq, bf = d2, p, q, feat
             if d2 == 0.0:
                 break
@@ -295,15 +296,16 @@ def _refine(lo, hi, glo, ghi, x, cr, u, v, rx, cy, dy, ly, ry):
         newton_ok = False
         if gp > 0.0:
             step = -g / gp
+            if abs(step) <= 1e-10:
+                # Converged: one last step puts x within ~1 ulp of the root.
+                x = x + step
+                d2, g, gp, p, q, feat = _rim_eval(math.cos(x), math.sin(x), cr, u, v, rx, cy, dy, ly, ry)
+                if d2 <= best:
+                    best, bp, bq, bf = d2, p, q, feat
+                break
             xn = x + step
             if lo < xn < hi:
                 newton_ok = True
-                if abs(step) <= 1e-10:
-                    x = xn
-                    d2, g, gp, p, q, feat = _rim_eval(math.cos(x), math.sin(x), cr, u, v, rx, cy, dy, ly, ry)
-                    if d2 < best:
-                        best, bp, bq, bf = d2, p, q, feat
-                    break
                 x = xn
         if not newton_ok:
             xs = lo - glo * (hi - lo) / (ghi - glo)
@@ -354,7 +356,7 @@ def _rim_min(cr, dx, rx, cy, dy, ly, ry, nsamp, bound):
             if lower < bound and (lower <= 0.0 or lower * lower < best):
                 x0 = (k - 1) * h if d2_prev <= d2 else k * h
                 r2, rp, rq, rf = _refine((k - 1) * h, k * h, g_prev, g, x0, cr, u, v, rx, cy, dy, ly, ry)
-                if r2 < best:
+                if r2 <= best:
                     best, bp, bq, bf = r2, rp, rq, rf
                     if r2 == 0.0:
                         return 0.0, rp, rq, FEAT_INSIDE
@@ -677,6 +679,21 @@ def _finite_case(feat_a, feat_b):
 
 
 @njit(cache=True, fastmath=False)
+def _outward(q, feat, cy, dy, ly):
+    """Outward unit normal of the solid y at its surface point q (shell: radial, disk: -+d),
+    or a zero vector on a rim. Taken from the feature, not from the tiny gap vector, whose
+    direction is only accurate to eps * |q| / gap."""
+    if feat == FEAT_SHELL:
+        return _unit(_perp(_sub(q, cy), dy))
+    if feat == FEAT_DISK:
+        t = _dot(_sub(q, cy), dy)
+        if ly == INF or t <= 0.5 * ly:
+            return _scale(dy, -1.0)
+        return dy
+    return (0.0, 0.0, 0.0)
+
+
+@njit(cache=True, fastmath=False)
 def _search(ca, da, la, ra, cb, db, lb, rb, nsamp, out):
     """Primal search. Returns True with a witness inside both in ``out[OUT_PA]`` if it finds an
     overlap; else writes the best separated pair and returns False."""
@@ -685,6 +702,7 @@ def _search(ca, da, la, ra, cb, db, lb, rb, nsamp, out):
     pb = cb
     fa = FEAT_SHELL
     fb = FEAT_SHELL
+    best_n = (0.0, 0.0, 0.0)
     ok, dist, ffa, ffb, nrm = _shell_shell(ca, da, la, ra, cb, db, lb, rb)
     if ok:
         gap = dist - ra - rb
@@ -695,6 +713,7 @@ def _search(ca, da, la, ra, cb, db, lb, rb, nsamp, out):
         best = gap
         pa = _axpy(ra, nrm, ffa)
         pb = _axpy(-rb, nrm, ffb)
+        best_n = nrm
     # Rims in order of their lower bound dist(rim centre, other) - r, so that the best
     # candidate comes early and prunes the rest.
     ea = _axpy(la, da, ca) if la != INF else ca
@@ -737,9 +756,14 @@ def _search(ca, da, la, ra, cb, db, lb, rb, nsamp, out):
             best = math.sqrt(d2)
             if rim < 2:
                 pa, pb, fa, fb = p, q, FEAT_RIM, feat
+                best_n = _scale(_outward(q, feat, cb, db, lb), -1.0)
             else:
                 pa, pb, fa, fb = q, p, feat, FEAT_RIM
+                best_n = _outward(q, feat, ca, da, la)
+            if best_n[0] == 0.0 and best_n[1] == 0.0 and best_n[2] == 0.0:
+                best_n = _unit(_sub(pb, pa))
     out[OUT_DISTANCE] = best
+    out[OUT_NORMAL], out[OUT_NORMAL + 1], out[OUT_NORMAL + 2] = best_n[0], best_n[1], best_n[2]
     out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2] = pa[0], pa[1], pa[2]
     out[OUT_PB], out[OUT_PB + 1], out[OUT_PB + 2] = pb[0], pb[1], pb[2]
     out[OUT_CASE] = _finite_case(fa, fb)
@@ -771,6 +795,7 @@ def solve_into(ca, da, la, ra, cb, db, lb, rb, out):
         best_pa = ca
         best_pb = cb
         best_case = C_F_SHELL_SHELL
+        best_n = da
         certified = False
         for npass in range(3):
             nsamp = NSAMP_FAST if npass == 0 else (NSAMP_DENSE if npass == 1 else NSAMP_DENSE * 8)
@@ -783,7 +808,8 @@ def solve_into(ca, da, la, ra, cb, db, lb, rb, out):
                 best_pa = (out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2])
                 best_pb = (out[OUT_PB], out[OUT_PB + 1], out[OUT_PB + 2])
                 best_case = out[OUT_CASE]
-            n = _unit(_sub(best_pb, best_pa))
+                best_n = (out[OUT_NORMAL], out[OUT_NORMAL + 1], out[OUT_NORMAL + 2])
+            n = best_n
             if -_sep_value(n, ca, da, la, ra, cb, db, lb, rb) >= best_d - tol:
                 certified = True
                 break
