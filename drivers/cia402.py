@@ -31,8 +31,10 @@ Sequence (per node):
   reached (= idle), bit 13 = following error (a fault).
 * command_velocity (the 50 Hz servo form): profile velocity mode ``0x6060 = 3`` and target
   velocity ``0x60FF``; moving while ``0x606C`` velocity actual is non-zero.
-* stop: profile position → controlword halt (bit 8, ``0x010F``, decelerates with the profile
-  deceleration); profile velocity → ``0x60FF = 0``.
+* stop (enabled drives only): profile position → controlword halt (bit 8, ``0x010F``,
+  decelerates with the profile deceleration); profile velocity → ``0x60FF = 0``.
+* deactivate: ``0x0006`` shutdown (power stage off), or ``0x0000`` disable voltage from QUICK
+  STOP ACTIVE, which has no shutdown transition.
 * emergency_stop: controlword ``0x0002`` (quick stop) on every node → QUICK STOP ACTIVE. The
   next motion command re-enables the drive (disable voltage, then the walk above).
 * home (only when asked): ``0x6098`` homing method (option ``homing_method``), ``0x6060 = 6``,
@@ -468,7 +470,10 @@ class Cia402(StageController):
 
     def _do_deactivate(self) -> None:
         for name in self.axes:
-            self.write(name, 0x6040, 0, CW_SHUTDOWN)
+            # Shutdown (power stage off, READY TO SWITCH ON); QUICK STOP ACTIVE has no shutdown
+            # transition, only disable voltage (-> SWITCH ON DISABLED).
+            quick_stopped = self.statusword(name).state is DriveState.QUICK_STOP_ACTIVE
+            self.write(name, 0x6040, 0, CW_DISABLE_VOLTAGE if quick_stopped else CW_SHUTDOWN)
 
     def _do_poll(self, axis: str) -> AxisReading:
         sw = self.statusword(axis)
@@ -492,8 +497,11 @@ class Cia402(StageController):
             moving = not (sw.bit12 and sw.target_reached)
             if sw.bit13:
                 error = DeviceError(self.device, f"{self._label(axis)}: homing error")
-            elif not moving:
+                moving = False
+            if not moving:
+                # Done (or failed): end the homing operation and return to profile position.
                 self.write(axis, 0x6040, 0, CW_ENABLE_OPERATION)
+                self._set_mode(axis, MODE_PROFILE_POSITION)
         else:
             moving = not sw.target_reached
             if sw.bit13:
@@ -551,8 +559,11 @@ class Cia402(StageController):
 
     def _do_stop(self, axes: list[str]) -> None:
         for name in axes:
-            mode = self._mode[name]
-            if mode == MODE_PROFILE_VELOCITY:
+            # Only an enabled drive is moving; any controlword with the enable-operation bits
+            # would re-enable one that is quick-stopped (transition 16), so leave those alone.
+            if self.statusword(name).state is not DriveState.OPERATION_ENABLED:
+                continue
+            if self._mode[name] == MODE_PROFILE_VELOCITY:
                 self.write(name, 0x60FF, 0, 0)
             else:
                 self.write(name, 0x6040, 0, CW_ENABLE_OPERATION | CW_HALT)

@@ -195,6 +195,21 @@ def test_stop_in_profile_position_mode_sets_halt(rig):
     assert 0 < state.axes["ax5"].position < 0.0018
 
 
+def test_stop_and_deactivate_after_emergency_stop_do_not_re_enable(rig):
+    rig.ctl.configure()
+    rig.ctl.activate()
+    rig.ctl.emergency_stop()
+    wait_for(lambda: rig.drives[5].state is DriveState.QUICK_STOP_ACTIVE)
+    sent = len(rig.drives[5].writes)
+    rig.ctl.stop()
+    rig.ctl.wait_until_idle(5.0)
+    assert rig.drives[5].state is DriveState.QUICK_STOP_ACTIVE
+    rig.ctl.deactivate()
+    # Quick stop has no shutdown transition: disable voltage powers the drive off.
+    assert [v for i, _, v in rig.drives[5].writes[sent:] if i == 0x6040] == [CW_DISABLE_VOLTAGE]
+    assert rig.drives[5].state is DriveState.SWITCH_ON_DISABLED
+
+
 def test_emergency_stop_quick_stops_every_node_and_the_next_move_re_enables():
     r = Rig(nodes=(3, 4))
     try:
@@ -299,7 +314,8 @@ def test_home_on_the_negative_limit_switch():
             return axis.at_limit == "min" and not axis.moving and axis.position_steps == 0
 
         wait_for(homed)
-        assert (0x6098, 0, 17) in r.drives[5].writes and r.drives[5].mode == 6
+        assert (0x6098, 0, 17) in r.drives[5].writes
+        wait_for(lambda: r.drives[5].mode == 1)  # homing ended, back to profile position
         assert r.axes[5].position == pytest.approx(DYN.hard_min)  # zero is at the switch
         assert r.ctl.state().axes["ax5"].at_limit == "min"
         assert isinstance(r.ctl.state().fault, LimitError)  # the switch latches; acknowledge it
