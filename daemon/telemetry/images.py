@@ -11,6 +11,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import replace
 
+import cv2
 import numpy as np
 
 from drivers.camera import Frame
@@ -32,9 +33,9 @@ def downsample(frame: Frame, max_side: int | None) -> Frame:
     h, w = height // k, width // k
     if h == 0 or w == 0:
         raise ValueError(f"frame {width}x{height} is too thin to shrink by {k}")
-    blocks = frame.image[: h * k, : w * k].reshape(h, k, w, k)
-    small = blocks.mean(axis=(1, 3), dtype=np.float64)
-    image = np.rint(small).astype(frame.image.dtype)
+    # INTER_AREA with an integer factor is the k x k block mean (OpenCV, off the GIL).
+    cropped = np.ascontiguousarray(frame.image[: h * k, : w * k])
+    image = cv2.resize(cropped, (w, h), interpolation=cv2.INTER_AREA)
     return replace(frame, image=image, binning=(frame.binning[0] * k, frame.binning[1] * k))
 
 
