@@ -31,7 +31,7 @@ def test_downsample_is_a_block_mean_with_binning_folded_in(h, w, max_side, dtype
     hh, ww = small.image.shape
     assert (hh, ww) == (h // k, w // k)
     ref = image[: hh * k, : ww * k].astype(float).reshape(hh, k, ww, k).mean(axis=(1, 3))
-    assert np.abs(small.image.astype(float) - ref).max() <= 0.5 + 1e-9
+    assert np.abs(small.image.astype(float) - ref).max() <= 1.0  # OpenCV sums in float32: within a count
 
 
 def test_downsample_limits():
