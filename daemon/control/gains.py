@@ -107,9 +107,7 @@ class ControlGains:
         clearance = 0.4 * margin if self.barrier_clearance is None else self.barrier_clearance
         clearance = _positive(clearance, "barrier_clearance", allow_zero=True)
         if clearance >= margin:
-            raise ValueError(
-                f"ControlGains.barrier_clearance: must be < margin ({margin}), got {clearance}"
-            )
+            raise ValueError(f"ControlGains.barrier_clearance: must be < margin ({margin}), got {clearance}")
         object.__setattr__(self, "barrier_clearance", clearance)
         object.__setattr__(self, "detach_speed", _positive(self.detach_speed, "detach_speed"))
         object.__setattr__(self, "detach_gain", _positive(self.detach_gain, "detach_gain", allow_zero=True))

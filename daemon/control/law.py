@@ -45,9 +45,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from daemon.control import _kernel as _k
 from daemon.control.errors import ControlInputError
 from daemon.control.gains import ControlGains
-from daemon.control.pose import axis_from_angles, point_velocity, wrap_angle
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,28 +125,55 @@ class BatchControlOutput:
         return self.u_a + self.u_r + self.u_s + self.u_d
 
 
-def _unit(v: np.ndarray, eps: float = 1e-300) -> tuple[np.ndarray, np.ndarray]:
-    n = np.linalg.norm(v, axis=-1)
-    return v / np.maximum(n, eps)[..., None], n
-
-
-def _check_finite(name: str, value: np.ndarray, mask: np.ndarray | None = None) -> None:
-    bad = ~np.isfinite(value)
-    if mask is not None:
-        bad &= mask.reshape(mask.shape + (1,) * (value.ndim - mask.ndim))
-    if np.any(bad):
-        index = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ControlInputError(f"{name}: not finite at index {index}: {value[index]!r}")
-
-
-def _check_shape(name: str, value: np.ndarray, shape: tuple[int, ...]) -> None:
-    if value.shape != shape:
-        raise ControlInputError(f"{name}: expected shape {shape}, got {value.shape}")
-
-
 _OBSTACLE_FIELDS = (
     "distance", "penetration", "normal", "point_b", "point_obstacle", "axis", "base", "velocity",
-)
+)  # fmt: skip
+
+
+_PARAM_CACHE: dict[int, tuple[ControlGains, float, np.ndarray]] = {}
+
+
+def _params(gains: ControlGains, dt: float) -> np.ndarray:
+    """The kernel's parameter vector (cached per gains object and dt: the 50 Hz loop asks for
+    the same one every period)."""
+    hit = _PARAM_CACHE.get(id(gains))
+    if hit is not None and hit[0] is gains and hit[1] == dt:
+        return hit[2]
+    p = _build_params(gains, dt)
+    p.flags.writeable = False
+    if len(_PARAM_CACHE) > 64:
+        _PARAM_CACHE.clear()
+    _PARAM_CACHE[id(gains)] = (gains, dt, p)
+    return p
+
+
+def _build_params(gains: ControlGains, dt: float) -> np.ndarray:
+    p = np.empty(_k.N_PARAMS)
+    st = gains.stuck
+    p[_k.P_MARGIN] = gains.margin
+    p[_k.P_EPS_S] = gains.eps_s
+    p[_k.P_KAPPA] = gains.barrier_rate
+    p[_k.P_DELTA] = gains.barrier_clearance
+    p[_k.P_DETACH_V] = gains.detach_speed
+    p[_k.P_DETACH_K] = gains.detach_gain
+    p[_k.P_MAX_SPEED] = -1.0 if gains.max_speed is None else gains.max_speed
+    p[_k.P_CONTACT] = gains.contact_tolerance
+    p[_k.P_COS_PAR] = np.cos(st.parallel_angle)
+    p[_k.P_STILL] = st.still_fraction
+    p[_k.P_WINDOW] = st.progress_window
+    p[_k.P_PROGRESS] = st.progress_fraction
+    p[_k.P_FAR] = st.far_factor
+    p[_k.P_ON] = st.on_time
+    p[_k.P_OFF] = st.off_time
+    p[_k.P_DT] = dt
+    return p
+
+
+def _as(value: object, shape: tuple[int, ...], name: str, dtype: type = np.float64) -> np.ndarray:
+    a = np.ascontiguousarray(value, dtype=dtype)
+    if a.shape != shape:
+        raise ControlInputError(f"{name}: expected shape {shape}, got {a.shape}")
+    return a
 
 
 def control_batch(
@@ -171,161 +198,63 @@ def control_batch(
         The four parts and the new memory.
 
     Raises:
-        ControlInputError: a non-finite or mis-shaped input.
+        ControlInputError: a non-finite or mis-shaped input (naming the field and index).
     """
-    state = np.asarray(state, dtype=float)
-    rate = np.asarray(rate, dtype=float)
-    goal = np.asarray(goal, dtype=float)
+    state = np.ascontiguousarray(state, dtype=np.float64)
     if state.ndim != 2 or state.shape[1] != 5:
         raise ControlInputError(f"state: expected shape (M, 5), got {state.shape}")
     M = state.shape[0]
-    K = obstacles.distance.shape[1] if obstacles.distance.ndim == 2 else -1
-    _check_shape("rate", rate, (M, 5))
-    _check_shape("goal", goal, (M, 5))
-    for name, shape in (
-        ("distance", (M, K)), ("penetration", (M, K)), ("valid", (M, K)),
-        ("normal", (M, K, 3)), ("point_b", (M, K, 3)), ("point_obstacle", (M, K, 3)),
-        ("axis", (M, K, 3)), ("base", (M, K, 3)), ("velocity", (M, K, 3)),
-    ):
-        _check_shape(f"obstacles.{name}", np.asarray(getattr(obstacles, name)), shape)
+    dist = np.ascontiguousarray(obstacles.distance, dtype=np.float64)
+    if dist.ndim != 2 or dist.shape[0] != M:
+        raise ControlInputError(f"obstacles.distance: expected shape ({M}, K), got {dist.shape}")
+    K = dist.shape[1]
     if not (np.isfinite(dt) and dt > 0.0):
         raise ControlInputError(f"dt: expected a finite time > 0 s, got {dt!r}")
-    _check_finite("state", state)
-    _check_finite("rate", rate)
-    _check_finite("goal", goal)
-    valid = np.asarray(obstacles.valid, dtype=bool)
-    for name in _OBSTACLE_FIELDS:
-        _check_finite(f"obstacles.{name}", np.asarray(getattr(obstacles, name), dtype=float), valid)
-
-    r = gains.margin
-    st = gains.stuck
-
-    # --- attraction (eq. 55)
-    err = state - goal
-    err[:, 3:5] = wrap_angle(err[:, 3:5])
-    u_a = -err @ gains.K_pp.T - rate @ gains.K_pd.T
-    if gains.max_speed is not None:
-        speed = np.linalg.norm(u_a[:, :3], axis=1)
-        scale = np.minimum(1.0, gains.max_speed / np.maximum(speed, 1e-300))
-        u_a[:, :3] *= scale[:, None]
-    ua3 = u_a[:, :3]
-    ua_speed = np.linalg.norm(ua3, axis=1)
-
-    # --- per-obstacle geometry (invalid slots neutralised)
-    s = np.where(valid, obstacles.clearance, np.inf)
-    pen = np.where(valid, obstacles.penetration, 0.0)
-    n = np.where(valid[..., None], obstacles.normal, 0.0)
-    n, n_len = _unit(n)
-    d_k = np.where(valid[..., None], obstacles.axis, 0.0)
-    pb = np.where(valid[..., None], obstacles.point_b, 0.0)
-    po = np.where(valid[..., None], obstacles.point_obstacle, 0.0)
-    v_obs = np.where(valid[..., None], obstacles.velocity, 0.0)
-    state_k = np.broadcast_to(state[:, None, :], (M, max(K, 0), 5))
-    rate_k = np.broadcast_to(rate[:, None, :], (M, max(K, 0), 5))
-    in_region = valid & (s <= r)
-    repulsion_active = np.any(in_region, axis=1)
-
-    # --- repulsion spring + damper (eqs. 53-54)
-    p_dot = point_velocity(state_k, rate_k, pb) - v_obs  # rate of the distance vector
-    spring = (r - s)[..., None] * n
-    spring = np.where(in_region[..., None], spring @ gains.K_rs.T, 0.0)
-    damper = np.where(in_region[..., None], -(p_dot @ gains.K_rd.T), 0.0)
-    u_r3 = spring.sum(axis=1) + damper.sum(axis=1)
-
-    # --- stuck detection with hysteresis (eq. 56)
-    cos_par = np.cos(st.parallel_angle)
-    into = np.einsum("mj,mkj->mk", ua3, n) < -cos_par * ua_speed[:, None]
-    opposed = np.any(in_region & into, axis=1)
-    still = repulsion_active & (np.linalg.norm(rate[:, :3], axis=1) < st.still_fraction * ua_speed)
-    pos_err = np.linalg.norm(err[:, :3], axis=1)
-    improved = pos_err < memory.best_error * (1.0 - st.progress_fraction)
-    best_error = np.where(improved, pos_err, memory.best_error)
-    since_progress = np.where(improved, 0.0, memory.since_progress + dt)
-    near = np.any(valid & (s <= 2.0 * r), axis=1)
-    no_progress = (since_progress >= st.progress_window) & (pos_err > st.far_factor * r) & near
-    blocked = (repulsion_active & (opposed | still)) | no_progress
-    blocked_time = np.where(blocked, memory.blocked_time + dt, 0.0)
-    was = memory.stuck
-    switch_on = ~was & (blocked_time >= st.on_time)
-    free_time = np.where(was & ~blocked, memory.free_time + dt, 0.0)
-    switch_off = was & (free_time >= st.off_time)
-    stuck = (was | switch_on) & ~switch_off
-    # A fresh stuck episode restarts the progress window, so one stall triggers one episode.
-    since_progress = np.where(switch_on, 0.0, since_progress)
-    best_error = np.where(switch_on, pos_err, best_error)
-
-    tangent = np.cross(ua3[:, None, :], d_k)
-    t_unit, t_len = _unit(tangent)
-    radial = state[:, None, :3] - obstacles.base * valid[..., None]
-    radial = radial - np.einsum("mkj,mkj->mk", radial, d_k)[..., None] * d_k
-    r_unit, r_len = _unit(radial)
-    fallback = _any_perpendicular(d_k)
-    use_tangent = t_len > 0.2 * ua_speed[:, None]
-    use_radial = ~use_tangent & (r_len > 1e-9)
-    t_dir = np.where(use_tangent[..., None], t_unit, np.where(use_radial[..., None], r_unit, fallback))
-    stuck_reach = valid & (s <= 2.0 * r)
-    u_s3 = np.where((stuck[:, None] & stuck_reach)[..., None], t_dir, 0.0).sum(axis=1)
-    u_s3 = gains.eps_s * ua_speed[:, None] * u_s3
-
-    # --- detach
-    contact_k = valid & (s <= gains.contact_tolerance)
-    contact = np.any(contact_k, axis=1)
-    detach_dir = _detach_direction(n, n_len, pb - po, state, d_k)
-    detach_speed = gains.detach_speed + gains.detach_gain * pen
-    u_d3 = np.where(contact_k[..., None], detach_speed[..., None] * detach_dir, 0.0).sum(axis=1)
-
-    # --- approach limit (the barrier part of the repulsion)
-    total = u_a.copy()
-    total[:, :3] += u_r3 + u_s3 + u_d3
-    barrier = np.zeros((M, 3))
-    limit = gains.barrier_rate * (s - gains.barrier_clearance)  # allowed approach speed
-    n_barrier = np.where(valid[..., None], np.where(n_len[..., None] > 0, n, detach_dir), 0.0)
-    for _ in range(3):  # a few sweeps: corrections for one obstacle may disturb another
-        for k in range(max(K, 0)):
-            vk = point_velocity(state, total, pb[:, k]) - v_obs[:, k]
-            approach = -np.einsum("mj,mj->m", vk, n_barrier[:, k])
-            deficit = np.where(valid[:, k], np.maximum(approach - limit[:, k], 0.0), 0.0)
-            corr = deficit[:, None] * n_barrier[:, k]
-            barrier += corr
-            total[:, :3] += corr
-    u_r3 = u_r3 + barrier
-
-    def pad(v3: np.ndarray) -> np.ndarray:
-        out = np.zeros((M, 5))
-        out[:, :3] = v3
-        return out
-
-    out = BatchControlOutput(
-        u_a=u_a, u_r=pad(u_r3), u_s=pad(u_s3), u_d=pad(u_d3),
-        repulsion_active=repulsion_active, stuck=stuck, contact=contact,
-    )
-    mem = ControlMemory(stuck, blocked_time, free_time, best_error, since_progress)
-    return out, mem
+    x3 = np.empty((3, M, 5))
+    x3[0] = state
+    x3[1] = _as(rate, (M, 5), "rate")
+    x3[2] = _as(goal, (M, 5), "goal")
+    dp = np.empty((2, M, K))
+    dp[0] = dist
+    dp[1] = _as(obstacles.penetration, (M, K), "obstacles.penetration")
+    valid = _as(obstacles.valid, (M, K), "obstacles.valid", np.bool_)
+    vecs = np.empty((6, M, K, 3))
+    for i, f in enumerate(("normal", "point_b", "point_obstacle", "axis", "base", "velocity")):
+        vecs[i] = _as(getattr(obstacles, f), (M, K, 3), f"obstacles.{f}")
+    mem_stuck = _as(memory.stuck, (M,), "memory.stuck", np.bool_)
+    mem_f = np.empty((4, M))
+    for i, f in enumerate(("blocked_time", "free_time", "best_error", "since_progress")):
+        mem_f[i] = _as(getattr(memory, f), (M,), f"memory.{f}")
+    return _invoke(x3, dp, vecs, valid, gains, mem_stuck, mem_f, dt)
 
 
-def _any_perpendicular(d: np.ndarray) -> np.ndarray:
-    """A unit vector perpendicular to each d (..., 3) (d itself may be zero: then x)."""
-    x_ok = (np.abs(d[..., 0]) < 0.9)[..., None]
-    helper = np.where(x_ok, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
-    p = np.cross(d, helper)
-    p_unit, p_len = _unit(p)
-    return np.where((p_len > 1e-12)[..., None], p_unit, np.array([1.0, 0.0, 0.0]))
-
-
-def _detach_direction(
-    n: np.ndarray, n_len: np.ndarray, witness: np.ndarray, state: np.ndarray, d_k: np.ndarray
-) -> np.ndarray:
-    """Unit push direction for b per (run, obstacle): the penetration normal, else the contact
-    points' direction, else backing out along b's axis (see the module docstring)."""
-    w_unit, w_len = _unit(witness)
-    d_b = axis_from_angles(state[:, 3:5])[:, None, :]
-    d_b = np.broadcast_to(d_b, d_k.shape)
-    cos = np.einsum("mkj,mkj->mk", d_b, d_k)
-    a_unit, a_len = _unit(np.cross(d_b, np.cross(d_k, d_b)))
-    back = np.where((np.abs(cos) > 0.7)[..., None] | (a_len[..., None] < 1e-9), -d_b, a_unit)
-    return np.where(
-        (n_len > 0.5)[..., None], n, np.where((w_len > 1e-12)[..., None], w_unit, back)
-    )
+def _invoke(
+    x3: np.ndarray,
+    dp: np.ndarray,
+    vecs: np.ndarray,
+    valid: np.ndarray,
+    gains: ControlGains,
+    mem_stuck: np.ndarray,
+    mem_f: np.ndarray,
+    dt: float,
+) -> tuple[BatchControlOutput, ControlMemory]:
+    """Run the kernel on packed, checked, contiguous arrays (see ``_kernel.law_kernel``)."""
+    M = x3.shape[1]
+    u = np.empty((4, M, 5))
+    flags = np.empty((4, M), dtype=np.bool_)
+    new = np.empty((4, M))
+    error = np.empty(3, dtype=np.int64)
+    error[0] = -1
+    _k.law_kernel(
+        x3, dp, vecs, valid, gains.K_pp, gains.K_pd, gains.K_rs, gains.K_rd, _params(gains, dt),
+        mem_stuck, mem_f, u, flags, new, error,
+    )  # fmt: skip
+    if error[0] >= 0:
+        field, m, k = (int(e) for e in error)
+        where = f"run {m}" + (f", obstacle {k}" if k >= 0 else "")
+        raise ControlInputError(f"{_k.FIELDS[field]}: not finite ({where})")
+    out = BatchControlOutput(u[0], u[1], u[2], u[3], flags[0], flags[1], flags[2])
+    return out, ControlMemory(flags[3], new[0], new[1], new[2], new[3])
 
 
 @dataclass(frozen=True, eq=False)
@@ -386,6 +315,19 @@ def obstacles_to_arrays(obstacles: Sequence[Obstacle]) -> ObstacleArrays:
     )
 
 
+_ONES: dict[int, np.ndarray] = {}
+
+
+def _ones(K: int) -> np.ndarray:
+    """A read-only (1, K) all-valid mask (cached: the loop asks for the same one each period)."""
+    mask = _ONES.get(K)
+    if mask is None:
+        mask = np.ones((1, K), dtype=np.bool_)
+        mask.flags.writeable = False
+        _ONES[K] = mask
+    return mask
+
+
 def control_step(
     state: np.ndarray,
     rate: np.ndarray,
@@ -397,21 +339,47 @@ def control_step(
 ) -> tuple[ControlOutput, ControlMemory]:
     """One control step for one rig: ``(5,)`` state, rate and goal (SI), the other bodies as
     :class:`Obstacle` values; returns the four parts and the memory to pass in next time."""
-    state = np.asarray(state, dtype=float)
-    rate = np.asarray(rate, dtype=float)
-    goal = np.asarray(goal, dtype=float)
-    for name, value in (("state", state), ("rate", rate), ("goal", goal)):
-        if value.shape != (5,):
-            raise ControlInputError(f"{name}: expected 5 numbers, got shape {value.shape}")
-    out, mem = control_batch(
-        state[None], rate[None], goal[None], obstacles_to_arrays(obstacles), gains,
-        ControlMemory.initial(1) if memory is None else memory, dt,
-    )
+    x3 = np.empty((3, 1, 5))
+    for i, (name, value) in enumerate((("state", state), ("rate", rate), ("goal", goal))):
+        if not (isinstance(value, np.ndarray) and value.shape == (5,)) and np.shape(value) != (5,):
+            raise ControlInputError(f"{name}: expected 5 numbers, got shape {np.shape(value)}")
+        x3[i, 0] = value
+    if not (dt > 0.0 and np.isfinite(dt)):
+        raise ControlInputError(f"dt: expected a finite time > 0 s, got {dt!r}")
+    K = len(obstacles)
+    dp = np.empty((2, 1, K))
+    vecs = np.zeros((6, 1, K, 3))  # normal, point_b, point_obstacle, axis, base, velocity
+    for k, o in enumerate(obstacles):
+        sep = o.separation
+        dp[0, 0, k] = sep.distance  # type: ignore[attr-defined]
+        dp[1, 0, k] = sep.penetration  # type: ignore[attr-defined]
+        vecs[0, 0, k] = sep.normal  # type: ignore[attr-defined]
+        vecs[1, 0, k] = sep.point_b  # type: ignore[attr-defined]
+        vecs[2, 0, k] = sep.point_a  # type: ignore[attr-defined]
+        vecs[3, 0, k] = o.axis
+        vecs[4, 0, k] = o.base
+        if o.velocity is not None:
+            vecs[5, 0, k] = o.velocity
+    if memory is None:
+        memory = ControlMemory.initial(1)
+    if memory.stuck.shape != (1,):
+        raise ControlInputError(f"memory: expected the memory of one run, got {memory.stuck.shape[0]} runs")
+    mem_f = np.empty((4, 1))
+    mem_f[0] = memory.blocked_time
+    mem_f[1] = memory.free_time
+    mem_f[2] = memory.best_error
+    mem_f[3] = memory.since_progress
+    stuck = np.ascontiguousarray(memory.stuck, dtype=np.bool_)
+    out, new = _invoke(x3, dp, vecs, _ones(K), gains, stuck, mem_f, dt)
     return (
         ControlOutput(
-            u_a=out.u_a[0], u_r=out.u_r[0], u_s=out.u_s[0], u_d=out.u_d[0],
-            repulsion_active=bool(out.repulsion_active[0]), stuck=bool(out.stuck[0]),
+            u_a=out.u_a[0],
+            u_r=out.u_r[0],
+            u_s=out.u_s[0],
+            u_d=out.u_d[0],
+            repulsion_active=bool(out.repulsion_active[0]),
+            stuck=bool(out.stuck[0]),
             contact=bool(out.contact[0]),
         ),
-        mem,
+        new,
     )

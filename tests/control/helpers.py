@@ -53,7 +53,13 @@ def circle_obstacle_arrays(center_o: np.ndarray, radius_o: float, center_b: np.n
         return v[:, None, ...]
 
     return ObstacleArrays(
-        distance=k(np.maximum(gap, 0.0)), penetration=k(np.maximum(-gap, 0.0)), normal=k(n),
-        point_b=k(p_b), point_obstacle=k(p_o), axis=k(np.tile([0.0, 0.0, -1.0], (M, 1))),
-        base=k(center_o.copy()), velocity=np.zeros((M, 1, 3)), valid=np.ones((M, 1), dtype=bool),
+        distance=k(np.maximum(gap, 0.0)),
+        penetration=k(np.maximum(-gap, 0.0)),
+        normal=k(n),
+        point_b=k(p_b),
+        point_obstacle=k(p_o),
+        axis=k(np.tile([0.0, 0.0, -1.0], (M, 1))),
+        base=k(center_o.copy()),
+        velocity=np.zeros((M, 1, 3)),
+        valid=np.ones((M, 1), dtype=bool),
     )

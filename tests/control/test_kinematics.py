@@ -88,6 +88,7 @@ def test_point_velocity_matches_finite_differences() -> None:
         rate = rng.normal(size=5) * np.array([1e-4, 1e-4, 1e-4, 0.1, 0.1])
         offset = rng.normal(size=3) * 1e-3  # point in b's body, relative to the disk centre
         d0 = axis_from_angles(x[3:5])
+
         # b turns by the smallest rotation taking its axis along, which carries the point along
         def point_at(state, d0=d0, offset=offset):
             return state[:3] + rotate_like(d0, axis_from_angles(state[3:5]), offset)

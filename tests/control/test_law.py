@@ -160,8 +160,15 @@ def test_brief_blocking_does_not_trigger_stuck() -> None:
         for _ in range(2):
             out, mem = control_step(x, np.zeros(5), goal, obstacles, gains, mem, DT)
             assert not out.stuck
-        out, mem = control_step(free, np.array([3e-3, 0, 0, 0, 0]), free + [1e-2, 0, 0, 0, 0],
-                                [circle_obstacle([0, 0, 0], R_A, free[:3], R_B)], gains, mem, DT)
+        out, mem = control_step(
+            free,
+            np.array([3e-3, 0, 0, 0, 0]),
+            free + [1e-2, 0, 0, 0, 0],
+            [circle_obstacle([0, 0, 0], R_A, free[:3], R_B)],
+            gains,
+            mem,
+            DT,
+        )
         assert not out.stuck
 
 
