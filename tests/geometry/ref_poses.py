@@ -68,7 +68,22 @@ def _as_solid(p: Pose) -> Solid:
     return Solid(np.asarray(p.base, float), unit(p.axis), p.length, 0.5 * p.diameter)
 
 
-CONTACT_KINDS = ("generic", "shell-a", "face-a", "shell-shell", "face-face", "shell-face", "parallel-shells")
+CONTACT_KINDS = (
+    "generic",
+    "shell-a",
+    "face-a",
+    "shell-shell",
+    "face-face",
+    "shell-face",
+    "parallel-shells",
+    "near-parallel-shells",
+)
+
+
+def rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues rotation of v about the unit ``axis``."""
+    c, s = math.cos(angle), math.sin(angle)
+    return v * c + np.cross(axis, v) * s + axis * (axis @ v) * (1 - c)
 
 
 def touching_pair(
@@ -79,7 +94,7 @@ def touching_pair(
     da = unit(a.axis)
     if kind in ("generic",):
         n = random_unit(rng)
-    elif kind in ("shell-a", "shell-shell", "shell-face", "parallel-shells"):
+    elif kind in ("shell-a", "shell-shell", "shell-face", "parallel-shells", "near-parallel-shells"):
         n = perpendicular_unit(rng, da)
     elif kind in ("face-a", "face-face"):
         n = -da if (not finite_a or rng.random() < 0.5) else da
@@ -93,10 +108,12 @@ def touching_pair(
         db = n.copy() if (not finite_b or rng.random() < 0.5) else -n
     elif kind == "parallel-shells":
         db = da.copy() if rng.random() < 0.5 else -da
+    elif kind == "near-parallel-shells":  # tilted about n, so n stays perpendicular to d_b
+        db = rotate(da if rng.random() < 0.5 else -da, n, float(10.0 ** rng.uniform(-9, -1)))
     else:
         db = random_unit(rng)
     if not finite_b and n @ db < 0:
-        db = db - 2 * (n @ db) * n if kind not in ("parallel-shells",) else -db
+        db = db - 2 * (n @ db) * n if "parallel" not in kind else -db
     diameter_b = float(rng.uniform(0.5, 1.5) * SCALE)
     b0 = Pose(np.zeros(3), db, _length(rng, finite_b, diameter_b), diameter_b)
     p = support_point(_as_solid(a), n)[0]
@@ -187,3 +204,31 @@ def degenerate_pair(
     else:
         raise ValueError(f"family: unknown {family!r}, expected one of {DEGENERATE_FAMILIES}")
     return a, Pose(base, db, lb, db_d)
+
+
+HARD_FAMILIES = ("near-parallel", "thin-disk-rod", "tilted-caps")
+
+
+def hard_pair(rng: np.random.Generator, family: str, finite_a: bool, finite_b: bool) -> tuple[Pose, Pose]:
+    """Stress poses: axes 1e-9 .. 1e-1 rad from (anti)parallel; thin disks (L 0.02-0.3 D)
+    against rods; finite cylinders whose end caps face each other tilted (rim against rim)."""
+    a = random_pose(rng, finite_a, centre_spread=1.0)
+    da = unit(a.axis)
+    diameter_b = float(rng.uniform(0.5, 1.5) * SCALE)
+    if family == "near-parallel":
+        tilt = perpendicular_unit(rng, da)
+        db = rotate(da if rng.random() < 0.5 else -da, tilt, float(10.0 ** rng.uniform(-9, -1)))
+        base = a.base + rng.uniform(-2, 2, 3) * SCALE
+        return a, Pose(base, db, _length(rng, finite_b, diameter_b), diameter_b)
+    if family == "thin-disk-rod":
+        length = float(rng.uniform(0.02, 0.3) * diameter_b)
+        base = a.base + rng.uniform(-1.5, 1.5, 3) * SCALE
+        return a, Pose(base, random_unit(rng), length, diameter_b)
+    if family == "tilted-caps":
+        # b's base cap faces a's base cap across a small gap, both tilted by up to 30 deg.
+        db = rotate(-da, perpendicular_unit(rng, da), float(rng.uniform(0, 0.5)))
+        gap = float(10.0 ** rng.uniform(-6, 0)) * SCALE
+        side = rng.uniform(-0.5, 0.5) * a.diameter * perpendicular_unit(rng, da)
+        base = a.base - (gap + 0.5 * a.diameter) * da + side
+        return a, Pose(base, db, _length(rng, finite_b, diameter_b), diameter_b)
+    raise ValueError(f"family: unknown {family!r}, expected one of {HARD_FAMILIES}")

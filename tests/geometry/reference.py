@@ -291,7 +291,7 @@ def snapped_normals(a: Solid, b: Solid, n: np.ndarray) -> np.ndarray:
     pa = n - (n @ da) * da
     pb = n - (n @ db) * db
     out += [pa, pb]
-    c = cross(da, db)
+    c = cross(da, db - da if da @ db > 0 else db + da)
     if c @ c > 0:
         out.append(c * math.copysign(1.0, float(c @ n)))
     out += [da * math.copysign(1.0, float(n @ da)), db * math.copysign(1.0, float(n @ db))]
@@ -355,7 +355,9 @@ def _circle_search(a: Solid, b: Solid, d: np.ndarray, m: int = 720, n_refine: in
         left = mtd_function(a, b, circle(x1)) <= mtd_function(a, b, circle(x2))
         hi = np.where(left, x2, hi)
         lo = np.where(left, lo, x1)
-    cand = np.concatenate([psi[idx], 0.5 * (lo + hi)])
+    # keep both ends of the final bracket: a minimum on the edge of a semi-infinite body's
+    # feasible arc is approached from the finite side
+    cand = np.concatenate([psi[idx], 0.5 * (lo + hi), lo, hi])
     pts = circle(cand)
     return pts, mtd_function(a, b, pts)
 
@@ -367,7 +369,12 @@ def structured_directions(a: Solid, b: Solid, extra: np.ndarray | None = None) -
         w = w + 0.5 * b.length * db
     if a.finite:
         w = w - 0.5 * a.length * da
-    rows = [da, db, cross(da, db), w, w - (w @ da) * da, w - (w @ db) * db]
+    rows = [da, db, w, w - (w @ da) * da, w - (w @ db) * db]
+    # d_a x d_b, the vertex of the kink circles, computed as d_a x (d_b -+ d_a): for nearly
+    # (anti)parallel axes the plain cross product leaves n.d ~ 1e-15, enough for a
+    # semi-infinite body's support to read +inf there.
+    near = db - da if da @ db > 0 else db + da
+    rows.append(cross(da, near))
     rows = [r for r in rows if np.linalg.norm(r) > 1e-300]
     rows = rows + [-r for r in rows]
     if extra is not None:
@@ -462,6 +469,11 @@ class Reference:
         return self.upper - self.lower
 
 
+def coordinate_scale(*points: np.ndarray) -> float:
+    """Largest coordinate magnitude among points (relative to a's base): the rounding scale."""
+    return float(max(np.max(np.abs(p)) for p in points))
+
+
 def reference(a_cyl: object, b_cyl: object) -> Reference:
     """Certified signed distance of two cylinder-like objects (see the module docstring)."""
     a0, b0 = solid(a_cyl), solid(b_cyl)
@@ -469,9 +481,10 @@ def reference(a_cyl: object, b_cyl: object) -> Reference:
     a, b = _shifted(a0, origin), _shifted(b0, origin)
     scale = max(a.radius, b.radius) * 2.0
     pr = primal(a, b)
-    # Certification tolerance: 1e-12 D, plus a few ulps of the distance itself (at 1e4 D apart
-    # the rounding of the coordinates alone is ~1e-12 D).
-    tol = 1e-12 * scale + 1e-15 * pr.value
+    # Certification tolerance: 1e-12 D, plus a few ulps of the distance and of the coordinates
+    # involved (at 1e4 D apart, or with near-parallel axes meeting 1e5 D away, rounding alone is
+    # ~1e-12 D).
+    tol = 1e-12 * scale + 1e-15 * pr.value + 1e-15 * coordinate_scale(pr.point_a, pr.point_b, b.base)
     pa, pb = pr.point_a + origin, pr.point_b + origin
     if not pr.contact and pr.value > 0:
         lb, n = certify_separation(a, b, pr.point_a, pr.point_b)

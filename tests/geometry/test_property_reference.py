@@ -15,8 +15,10 @@ from hypothesis import strategies as st
 from tests.geometry.ref_poses import (
     CONTACT_KINDS,
     DEGENERATE_FAMILIES,
+    HARD_FAMILIES,
     Pose,
     degenerate_pair,
+    hard_pair,
     overlapping_pair,
     random_pair,
     touching_pair,
@@ -24,6 +26,7 @@ from tests.geometry.ref_poses import (
 from tests.geometry.ref_strategies import CI, FINITENESS, SEEDS, pairs
 from tests.geometry.reference import (
     Solid,
+    coordinate_scale,
     fibonacci_sphere,
     minimise_mtd_function,
     mtd_function,
@@ -150,3 +153,37 @@ def test_degenerate_families_are_certified(seed: int, fin: tuple[bool, bool], fa
         assert ref.certified, (family, ref)
     if family == "touching":
         assert abs(ref.signed_distance) <= 1e-12 * D
+
+
+@CI
+@given(SEEDS, FINITENESS, st.sampled_from(HARD_FAMILIES))
+def test_hard_families_are_certified(seed: int, fin: tuple[bool, bool], family: str) -> None:
+    """Near-parallel axes (1e-9 .. 1e-1 rad), thin disks against rods, tilted facing caps."""
+    a, b = hard_pair(np.random.default_rng(seed), family, *fin)
+    ref = reference(a, b)
+    D = _scale(a, b)
+    if abs(ref.signed_distance) > 1e-12 * D:
+        assert ref.certified, (family, ref)
+    if ref.signed_distance > 0:
+        rounding = 1e-15 * coordinate_scale(ref.point_a - a.base, ref.point_b - a.base, b.base - a.base)
+        assert abs(ref.gap) <= 1e-12 * D + 1e-15 * ref.distance + rounding
+
+
+@CI
+@given(SEEDS, FINITENESS)
+def test_penetration_no_worse_than_the_common_perpendicular_push(seed: int, fin: tuple[bool, bool]) -> None:
+    """With nearly parallel axes the feasible directions of two semi-infinite bodies form a lune
+    a few 1e-4 rad wide that no sphere sampling resolves; the push along +-(d_a x d_b) is
+    closed form (both supports are generator lines: F = n.(C0_a - C0_b) + r_a + r_b) and bounds
+    the depth from above."""
+    a, b = hard_pair(np.random.default_rng(seed), "near-parallel", *fin)
+    ref = reference(a, b)
+    if ref.penetration == 0.0:
+        return
+    c = np.cross(np.asarray(a.axis), np.asarray(b.axis))
+    if np.linalg.norm(c) < 1e-6:  # too parallel to form d_a x d_b in closed form reliably here
+        return
+    c /= np.linalg.norm(c)
+    w = np.asarray(a.base) - np.asarray(b.base)
+    push = min(float(n @ w) for n in (c, -c)) + 0.5 * (a.diameter + b.diameter)
+    assert ref.penetration <= push + 1e-15 * _scale(a, b)

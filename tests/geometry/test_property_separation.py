@@ -8,18 +8,21 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from daemon.geometry import CASE_LABELS, separation, separation_batch
+from daemon.geometry import CASE_LABELS, Body, body_separations, separation, separation_batch
 from tests.geometry.ref_checks import TOL_REL, check_separation, cylinder, scale
 from tests.geometry.ref_poses import (
     CONTACT_KINDS,
     DEGENERATE_FAMILIES,
+    HARD_FAMILIES,
     Pose,
     degenerate_pair,
+    hard_pair,
     overlapping_pair,
     random_pair,
     touching_pair,
 )
 from tests.geometry.ref_strategies import CI, FINITENESS, SEEDS, pairs
+from tests.geometry.reference import reference
 
 
 @CI
@@ -111,3 +114,31 @@ def test_batch_gives_the_scalar_answers(seed: int) -> None:
         np.testing.assert_allclose(batch.point_b[i], one.point_b, rtol=0, atol=tol)
         np.testing.assert_allclose(batch.normal[i], one.normal, rtol=0, atol=1e-12)
         assert CASE_LABELS[int(batch.case_id[i])] == one.case
+
+
+@CI
+@given(SEEDS, FINITENESS, st.sampled_from(HARD_FAMILIES))
+def test_hard_families_match_the_reference(seed: int, fin: tuple[bool, bool], family: str) -> None:
+    """Near-parallel axes (1e-9 .. 1e-1 rad), thin disks against rods, tilted facing caps."""
+    a, b = hard_pair(np.random.default_rng(seed), family, *fin)
+    check_separation(a, b, separation(cylinder(a), cylinder(b)))
+
+
+@CI
+@given(SEEDS)
+def test_body_separations_take_the_closest_cylinder_pair(seed: int) -> None:
+    """Three bodies of one or two cylinders: for each pair of bodies i < j the answer is the
+    closest over all their cylinder pairs (by the reference), deepest first when overlapping."""
+    rng = np.random.default_rng(seed)
+    poses = [[random_pair(rng, bool(rng.random() < 0.5), True)[0] for _ in range(int(rng.integers(1, 3)))]
+             for _ in range(3)]
+    bodies = [Body(f"body{k}", tuple(cylinder(p) for p in ps)) for k, ps in enumerate(poses)]
+    got = body_separations(bodies)
+    assert [(r.i, r.j, r.body_a, r.body_b) for r in got] == [
+        (0, 1, "body0", "body1"), (0, 2, "body0", "body2"), (1, 2, "body1", "body2")]
+    for r in got:
+        refs = [reference(pa, pb) for pa in poses[r.i] for pb in poses[r.j]]
+        best = min(refs, key=lambda x: x.signed_distance)
+        D = max(p.diameter for p in poses[r.i] + poses[r.j])
+        assert abs(r.separation.distance - best.distance) <= TOL_REL * D
+        assert abs(r.separation.penetration - best.penetration) <= TOL_REL * D
