@@ -157,7 +157,8 @@ def _unit_rows(axis: np.ndarray, name: str) -> np.ndarray:
     if np.any(bad):
         i = int(np.argmax(bad))
         raise ValueError(f"{name}[{i}]: must be a non-zero finite vector, got {axis[i].tolist()}")
-    return axis / norm[:, None]
+    # Rows already unit to rounding keep their bits (as in Cylinder).
+    return np.where((np.abs(norm - 1.0) <= 4.0 * 2.220446049250313e-16)[:, None], axis, axis / norm[:, None])
 
 
 def separation_batch(

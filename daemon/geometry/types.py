@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+_EPS = 2.220446049250313e-16
+
 
 def _vector3(value: object, name: str) -> np.ndarray:
     try:
@@ -56,7 +58,9 @@ class Cylinder:
         if not math.isfinite(diameter) or diameter <= 0.0:
             raise ValueError(f"diameter: must be finite and > 0, got {self.diameter!r}")
         base.flags.writeable = False
-        unit = axis / norm
+        # Already unit (to rounding): keep the bits, so normalising is idempotent and a
+        # Cylinder's axis fed back into any entry point gives the same answer.
+        unit = axis.copy() if abs(norm - 1.0) <= 4.0 * _EPS else axis / norm
         unit.flags.writeable = False
         object.__setattr__(self, "base", base)
         object.__setattr__(self, "axis", unit)
