@@ -315,8 +315,8 @@ class AravisCamera(Camera):
                 raise LimitError(self.device_label, f"pixel format {self.pixel_format} not offered")
             self._call("set PixelFormat", self._cam.set_pixel_format_from_string, self.pixel_format)
             self._control_lost.clear()
-            if self._cam.is_gv_device():
-                self._signal_id = self._dev.connect("control-lost", lambda *_: self._control_lost.set())
+            # ArvDevice emits it for GigE (heartbeat failure) and USB3 (unplugged) alike.
+            self._signal_id = self._dev.connect("control-lost", lambda *_: self._control_lost.set())
         except BaseException:
             self._release()
             raise

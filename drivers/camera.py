@@ -504,3 +504,31 @@ class Camera(ABC):
         if self._state not in states:
             wanted = " or ".join(s.value for s in states)
             raise NotConfiguredError(self.device_label, f"needs state {wanted}, is {self._state.value}")
+
+
+#: Camera drivers by configuration name (``"sim"`` lives in sim_backends: the composition root
+#: builds it). Imported lazily, so a missing Aravis only affects ``"aravis"``.
+CAMERA_DRIVERS: dict[str, str] = {
+    "aravis": "drivers.aravis_camera:AravisCamera",
+    "replay": "drivers.replay_camera:ReplayCamera",
+}
+
+
+def create_camera(
+    driver: str, name: str, device: str, settings: CameraSettings | None = None, **options: object
+) -> Camera:
+    """Build (not configure) a camera from configuration: ``aravis`` opens the camera whose
+    serial number is ``device`` (found by discovery, or at ``options["address"]``); ``replay``
+    serves the recording at path ``device`` (options ``speed``, ``loop``)."""
+    import importlib
+
+    try:
+        target = CAMERA_DRIVERS[driver]
+    except KeyError:
+        known = ", ".join(sorted(CAMERA_DRIVERS))
+        raise KeyError(f"camera {name}: unknown camera driver {driver!r}; known: {known}") from None
+    module_name, _, class_name = target.partition(":")
+    cls = getattr(importlib.import_module(module_name), class_name)
+    if driver == "aravis":
+        return cls(name, serial=device, settings=settings, **options)
+    return cls(device, name, settings=settings, **options)

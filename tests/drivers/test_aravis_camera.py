@@ -120,6 +120,14 @@ def test_discovery_lists_the_fake_and_it_opens_by_device_id(fake):
     cam.close()
 
 
+def test_opens_by_serial_through_discovery(fake):
+    cam = AravisCamera("cam0", serial=SERIAL)
+    with cam:
+        assert cam.info.address == f"Aravis-Fake-{SERIAL}" and cam.grab(5.0).frame_id > 0
+    with pytest.raises(DisconnectedError, match="no camera with serial 'NOPE'.*found: .*" + SERIAL):
+        AravisCamera("cam0", serial="NOPE").configure()
+
+
 def test_wrong_serial_vendor_or_model_is_refused(fake):
     for kwargs, field in (({"serial": "NOT" + SERIAL}, "serial"), ({"vendor": "Prosilica"}, "vendor"),
                           ({"model": "GC2450"}, "model")):

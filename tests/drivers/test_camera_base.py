@@ -216,3 +216,18 @@ def test_frame_roi_accounts_for_binning_and_rejects_bad_images():
         Frame(np.zeros((2, 2, 3), np.uint8), 1, 0, 0.0)
     with pytest.raises(ValueError, match="2-D uint8 or uint16"):
         Frame(np.zeros((2, 2), np.float32), 1, 0, 0.0)
+
+
+def test_create_camera_builds_the_configured_driver(tmp_path):
+    from drivers.aravis_camera import AravisCamera
+    from drivers.camera import create_camera
+    from drivers.replay_camera import ReplayCamera
+
+    settings = CameraSettings(roi=Roi(0, 0, 64, 32), exposure=2e-3)
+    cam = create_camera("aravis", "cam0", "12345678", settings, address="10.0.0.5")
+    assert isinstance(cam, AravisCamera) and cam.serial == "12345678" and cam.address == "10.0.0.5"
+    assert cam.settings is settings
+    replay = create_camera("replay", "cam1", str(tmp_path / "r.mcap"), speed=None, loop=True)
+    assert isinstance(replay, ReplayCamera) and replay.loop and replay.topic == "/camera/cam1/image"
+    with pytest.raises(KeyError, match="unknown camera driver 'sim'"):
+        create_camera("sim", "cam0", "x")
