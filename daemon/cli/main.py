@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "daemon.cli.client_cmd",
     "daemon.cli.replay_cmd",
     "daemon.cli.devices_cmd",
+    "daemon.cli.vision_cmd",
 )
 
 
