@@ -20,7 +20,7 @@ GenICam features used (SFNC names, with the older names the GC2450 uses):
 * Exposure: ``ExposureTime`` if it is a float feature (SFNC, FLIR), else ``ExposureTimeAbs``
   (Prosilica GC, Aravis fake); both in µs.
 * Gain: ``Gain`` (float, dB) if present, else ``GainRaw`` (integer; dB on Prosilica GC,
-  device units elsewhere).
+  device units elsewhere). ``ExposureAuto`` / ``GainAuto`` are switched ``Off`` first.
 * Trigger: ``TriggerSelector = FrameStart``, ``TriggerMode = On``, ``TriggerSource = Software |
   LineN``, ``TriggerActivation = RisingEdge`` (``arv_camera_set_trigger``); free-run clears
   every trigger; software trigger executes ``TriggerSoftware``.
@@ -116,8 +116,10 @@ def frame_rate_plan(vendor: str, hz: float, has: Callable[[str], bool]) -> list[
     if any(lowered.startswith(v) for v in PROSILICA_VENDORS) and has("AcquisitionFrameRateAbs"):
         return [("AcquisitionFrameRateAbs", hz)]
     if any(lowered.startswith(v) for v in POINT_GREY_VENDORS):
-        if enable:
-            plan.append((enable, True))
+        # Older Point Grey firmware spells it "...Enabled" (Aravis prefers that one too).
+        pg_enable = "AcquisitionFrameRateEnabled" if has("AcquisitionFrameRateEnabled") else enable
+        if pg_enable:
+            plan.append((pg_enable, True))
         if has("AcquisitionFrameRateAuto"):
             plan.append(("AcquisitionFrameRateAuto", "Off"))
         plan.append(("AcquisitionFrameRate", hz))
@@ -339,11 +341,13 @@ class AravisCamera(Camera):
         if changed & {"roi", "binning"}:
             self._apply_region(settings)
         if "exposure" in changed:
+            self._auto_off("ExposureAuto")  # FLIR ships with auto exposure on; it would override us
             feature = exposure_feature(self._is_float)
             us = settings.exposure * 1e6
             self._check_in("exposure", us, *self._float_bounds(feature), "us")
             self._write(feature, us)
         if "gain" in changed:
+            self._auto_off("GainAuto")
             if self._is_float("Gain"):
                 self._check_in("gain", settings.gain, *self._float_bounds("Gain"), "dB")
                 self._write("Gain", settings.gain)
@@ -381,6 +385,10 @@ class AravisCamera(Camera):
         for feature, value in (("Width", w), ("Height", h), ("OffsetX", x), ("OffsetY", y)):
             self._write_checked_int(feature, value)
         self._layout = _Layout(w, h, _PIXEL_FORMATS[self.pixel_format], (bh, bv))
+
+    def _auto_off(self, feature: str) -> None:
+        if self._has(feature) and self._dev.get_string_feature_value(feature) != "Off":
+            self._write(feature, "Off")
 
     def _write_checked_int(self, feature: str, value: int) -> None:
         self._check_in(feature, value, *self._int_bounds(feature), "px (binned)")

@@ -150,6 +150,7 @@ def test_roi_exposure_frame_rate_and_streaming(fake):
         assert dev.get_float_feature_value("ExposureTimeAbs") == pytest.approx(1000.0)
         assert dev.get_float_feature_value("AcquisitionFrameRate") == pytest.approx(50.0)
         assert dev.get_integer_feature_value("GainRaw") == 3
+        assert dev.get_string_feature_value("GainAuto") == "Off"
         frames = []
         while len(frames) < 8:
             frames.append(cam.grab(5.0))
@@ -295,7 +296,7 @@ def test_frame_rate_plans_per_vendor():
         ("AcquisitionFrameRateAuto", "Off"),
         ("AcquisitionFrameRate", 50.0),
     ]
-    old_pg = {"AcquisitionFrameRateEnabled", "AcquisitionFrameRate"}
+    old_pg = {"AcquisitionFrameRateEnabled", "AcquisitionFrameRateEnable", "AcquisitionFrameRate"}
     assert frame_rate_plan("FLIR", 20.0, old_pg.__contains__)[0] == ("AcquisitionFrameRateEnabled", True)
     generic = {"AcquisitionFrameRate"}
     assert frame_rate_plan("Aravis", 30.0, generic.__contains__) == [("AcquisitionFrameRate", 30.0)]
