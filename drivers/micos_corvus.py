@@ -107,7 +107,7 @@ def error_for_code(code: int, device: str = DEVICE) -> DeviceError | None:
 
 class MicosCorvus(StageController):
     """Corvus / Corvus eco. Options: ``baudrate`` (57600), ``timeout`` (s, 0.5),
-    ``servo_lead`` (s, 0.2: the most displacement ``v * servo_lead`` an increment may carry)."""
+    ``servo_lead`` (s, 0.5: the most displacement ``v * servo_lead`` an increment may carry)."""
 
     driver_name = DEVICE
     DEFAULT_CHANNELS = (1, 2, 3)
@@ -120,7 +120,7 @@ class MicosCorvus(StageController):
         *,
         baudrate: int = 57600,
         timeout: float = 0.5,
-        servo_lead: float = 0.2,
+        servo_lead: float = 0.5,
         **options: float,
     ) -> None:
         super().__init__(port, axes, **options)
@@ -177,13 +177,24 @@ class MicosCorvus(StageController):
                 self._range_nm[ch] = (lo * NM_PER_UM, hi * NM_PER_UM)
         return identity
 
-    def _do_poll(self, axis: str) -> AxisReading:
-        ch = self.axes[axis].channel
+    def _do_poll_all(self) -> dict[str, AxisReading]:
+        # ``pos`` answers every axis and ``st`` / ``ge`` are controller-wide: one poll for all.
         with self.link.transaction():
-            positions = parse_floats("pos", self.link.query("pos"), self.dim, self.device)
+            # Status before position: "idle" then guarantees the position read after it is final.
             status = self._query_int("st")
+            positions = parse_floats("pos", self.link.query("pos"), self.dim, self.device)
             error = error_for_code(self._query_int("ge"), self.device)
         self._controller_busy = bool(status & 0x01)
+        readings = {}
+        for n, axis in enumerate(self.axes):
+            readings[axis] = self._reading(axis, positions, error if n == 0 else None)
+        return readings
+
+    def _do_poll(self, axis: str) -> AxisReading:
+        return self._do_poll_all()[axis]
+
+    def _reading(self, axis: str, positions: tuple[float, ...], error: DeviceError | None) -> AxisReading:
+        ch = self.axes[axis].channel
         pos_nm = positions[ch - 1] * NM_PER_UM
         limit = None
         lo, hi = self._range_nm.get(ch, (-math.inf, math.inf))

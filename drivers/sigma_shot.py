@@ -196,9 +196,15 @@ class SigmaShot(StageController):
             raise WrongDeviceError(self.device, msg) from err
         return f"SIGMA SHOT {version} ({self.axis_count} axes)"
 
+    def _do_poll_all(self) -> dict[str, AxisReading]:
+        status = self._status()  # one Q: line holds every axis
+        return {axis: self._reading(axis, status) for axis in self.axes}
+
     def _do_poll(self, axis: str) -> AxisReading:
+        return self._reading(axis, self._status())
+
+    def _reading(self, axis: str, status: ShotStatus) -> AxisReading:
         cfg = self.axes[axis]
-        status = self._status()
         limit = None
         if status.limits[cfg.channel - 1]:
             pos = status.positions[cfg.channel - 1]

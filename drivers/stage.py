@@ -253,8 +253,7 @@ class StageController(abc.ABC):
         try:
             self._do_open()
             self._identity = self._do_identify()
-            for name in self.axes:
-                self._store_reading(name, self._do_poll(name))
+            self._poll_all_axes()
         except BaseException:
             self._safe_close()
             raise
@@ -439,6 +438,11 @@ class StageController(abc.ABC):
     @abc.abstractmethod
     def _do_poll(self, axis: str) -> AxisReading:
         """Read one axis's position, busy flag and limit switches."""
+
+    def _do_poll_all(self) -> Mapping[str, AxisReading] | None:
+        """Read every axis in one go if the protocol allows it (one status line for all);
+        None (the default) makes the worker poll the axes one by one, round-robin."""
+        return None
 
     @abc.abstractmethod
     def _do_move_to(self, targets: Mapping[str, int]) -> None:
@@ -725,11 +729,23 @@ class StageController(abc.ABC):
             self._last_servo = 0.0
 
     def _poll_next(self) -> None:
-        names = list(self.axes)
-        name = names[self._rr % len(names)]
-        self._rr += 1
-        self._store_reading(name, self._do_poll(name))
+        readings = self._do_poll_all()
+        if readings is not None:
+            for name, reading in readings.items():
+                self._store_reading(name, reading)
+        else:
+            names = list(self.axes)
+            name = names[self._rr % len(names)]
+            self._rr += 1
+            self._store_reading(name, self._do_poll(name))
         self._publish()
+
+    def _poll_all_axes(self) -> None:
+        readings = self._do_poll_all()
+        if readings is None:
+            readings = {name: self._do_poll(name) for name in self.axes}
+        for name, reading in readings.items():
+            self._store_reading(name, reading)
 
     def _link_lost(self, err: DeviceError) -> None:
         _logger.warning("%s: link lost (%s); reconnecting", self.device, err)

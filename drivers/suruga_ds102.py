@@ -149,8 +149,9 @@ class SurugaDs102(StageController):
     def _do_poll(self, axis: str) -> AxisReading:
         ch = self._ch(axis)
         with self.link.transaction():
-            pos = self._query_int(f"AXI{ch}:POS?")
+            # Status before position: "idle" then guarantees the position read after it is final.
             sb1 = parse_status_word(f"AXI{ch}:SB1?", self.link.query(f"AXI{ch}:SB1?"), self.device)
+            pos = self._query_int(f"AXI{ch}:POS?")
             limit = None
             if sb1 & (SB1_LIMIT_CW | SB1_LIMIT_CCW):
                 sb2 = parse_status_word(f"AXI{ch}:SB2?", self.link.query(f"AXI{ch}:SB2?"), self.device)
