@@ -37,8 +37,13 @@ ROTARY_AXES: frozenset[str] = frozenset({"arx", "ary", "arz"})
 AXIS_STEPS: Mapping[str, float] = {
     # Resolutions of the paper's stages (m or rad per step); the rotary ones are assumed
     # (no datasheet was found: 0.0025 deg/pulse as the Sigma/Suruga goniometers' full step).
-    "bx": 0.5e-6, "by": 0.5e-6, "bz": 0.5e-6, "az": 0.1e-6,
-    "arx": np.deg2rad(0.0025), "ary": np.deg2rad(0.0025), "arz": np.deg2rad(0.0025),
+    "bx": 0.5e-6,
+    "by": 0.5e-6,
+    "bz": 0.5e-6,
+    "az": 0.1e-6,
+    "arx": np.deg2rad(0.0025),
+    "ary": np.deg2rad(0.0025),
+    "arz": np.deg2rad(0.0025),
 }
 
 
@@ -129,8 +134,9 @@ class RigKinematics:
         rel = R.T @ (c.base - self.platform_origin(axis_positions))
         return np.concatenate([rel, angles_from_axis(R.T @ c.axis)])
 
-    def axis_positions_for(self, state: np.ndarray, rotation: Mapping[str, float] | None = None,
-                           az: float = 0.0) -> dict[str, float]:
+    def axis_positions_for(
+        self, state: np.ndarray, rotation: Mapping[str, float] | None = None, az: float = 0.0
+    ) -> dict[str, float]:
         """Axis positions that put b at platform-frame ``state`` (5,), the inverse of
         :meth:`relative_state`. The platform's tilt is solved from the posture (arz as given
         in ``rotation``, default 0); raises ValueError if b's fixed axis cannot reach it."""
@@ -157,8 +163,15 @@ class RigKinematics:
         v = rot_x(arx) @ d_rel
         ary = np.arctan2(w[0], w[2]) - np.arctan2(v[0], v[2])
         ary = (ary + np.pi) % (2 * np.pi) - np.pi
-        q = {"bx": 0.0, "by": 0.0, "bz": 0.0, "az": float(az), "arx": float(arx), "ary": float(ary),
-             "arz": arz}
+        q = {
+            "bx": 0.0,
+            "by": 0.0,
+            "bz": 0.0,
+            "az": float(az),
+            "arx": float(arx),
+            "ary": float(ary),
+            "arz": arz,
+        }
         R = self.platform_rotation(q)
         c_world = self.platform_origin(q) + R @ state[:3]
         offset = c_world - self.body_b.cylinders[0].base
@@ -193,8 +206,15 @@ class RigKinematics:
         rates, *_ = np.linalg.lstsq(A, np.cross(omega, d_b), rcond=None)
         omega_act = col_x * rates[0] + col_y * rates[1]
         v_b = R @ u[:3] + np.cross(omega_act, c_b - self.platform_origin(q))
-        return {"bx": float(v_b[0]), "by": float(v_b[1]), "bz": float(v_b[2]), "az": 0.0,
-                "arx": float(rates[0]), "ary": float(rates[1]), "arz": 0.0}
+        return {
+            "bx": float(v_b[0]),
+            "by": float(v_b[1]),
+            "bz": float(v_b[2]),
+            "az": 0.0,
+            "arx": float(rates[0]),
+            "ary": float(rates[1]),
+            "arz": 0.0,
+        }
 
     def state_rate(
         self, axis_velocities: Mapping[str, float], axis_positions: Mapping[str, float]
@@ -211,12 +231,18 @@ class RigKinematics:
         return diff / (2 * h)
 
 
-def default_rig(diameter_a: float = 985e-6, diameter_b: float = 985e-6, length: float = 10e-3,
-                pivot_depth: float = 5e-3, gap: float = 3e-3) -> RigKinematics:
+def default_rig(
+    diameter_a: float = 985e-6,
+    diameter_b: float = 985e-6,
+    length: float = 10e-3,
+    pivot_depth: float = 5e-3,
+    gap: float = 3e-3,
+) -> RigKinematics:
     """The rig of section V-B. Rig origin: a's disk centre at zero axis positions. a stands
     vertical (axis -z) with its disk ``pivot_depth`` above the lower arm's centre of rotation
     (assumed); b hangs vertical (axis +z) with its disk ``gap`` above a's disk."""
-    a = Body("a", (Cylinder(np.array([0.0, 0.0, pivot_depth]), np.array([0.0, 0.0, -1.0]), length,
-                            diameter_a),))
+    a = Body(
+        "a", (Cylinder(np.array([0.0, 0.0, pivot_depth]), np.array([0.0, 0.0, -1.0]), length, diameter_a),)
+    )
     b = Body("b", (Cylinder(np.array([0.0, 0.0, gap]), np.array([0.0, 0.0, 1.0]), length, diameter_b),))
     return RigKinematics(a, b, np.array([0.0, 0.0, -pivot_depth]))
