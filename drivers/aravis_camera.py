@@ -359,10 +359,16 @@ class AravisCamera(Camera):
                 raise LimitError(self.device_label, "no Gain/GainRaw feature")
         if "trigger" in changed:
             self._apply_trigger(settings.trigger)
-        if changed & {"frame_rate", "trigger"} and settings.trigger is TriggerMode.FREE_RUN:
+        # The maximum rate depends on the ROI height (CCD readout): re-check after ROI changes.
+        if changed & {"frame_rate", "trigger", "roi", "binning"} and settings.trigger is TriggerMode.FREE_RUN:
             plan = frame_rate_plan(self.info.vendor, settings.frame_rate, self._has)
-            rate_feature = plan[-1][0]
-            self._check_in("frame rate", settings.frame_rate, *self._float_bounds(rate_feature), "Hz")
+            low, high = self._float_bounds(plan[-1][0])
+            if not low <= settings.frame_rate <= high:
+                raise LimitError(
+                    self.device_label,
+                    f"frame rate {settings.frame_rate:g} Hz outside [{low:g}, {high:g}] Hz at this ROI "
+                    "(a smaller ROI height or vertical binning raises the maximum)",
+                )
             for feature, value in plan:
                 self._write(feature, value)
 

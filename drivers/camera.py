@@ -474,7 +474,16 @@ class Camera(ABC):
             if restart:
                 self.stop()
             try:
-                self._apply(new, changed)
+                try:
+                    self._apply(new, changed)
+                except DeviceError:
+                    # Part of the change may have reached the device: put the old values back
+                    # (best effort) so that device and ``settings`` agree.
+                    try:
+                        self._apply(self._settings, changed)
+                    except DeviceError:
+                        pass
+                    raise
                 self._settings = new
             finally:
                 if restart:

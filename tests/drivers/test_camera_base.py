@@ -126,6 +126,24 @@ def test_bad_settings_are_refused_and_not_applied(call, error):
     cam.close()
 
 
+def test_a_refused_change_is_rolled_back_on_the_device():
+    cam = ScriptedCamera()
+    cam.configure()
+    cam.set_exposure(1e-3)
+
+    def refuse_big_exposures(settings, changed):
+        cam.applied.append((settings, changed, cam.streaming))
+        if settings.exposure > 5e-3:
+            raise LimitError("scripted", "exposure too long for this frame rate")
+
+    cam._apply = refuse_big_exposures
+    with pytest.raises(LimitError):
+        cam.set_exposure(10e-3)
+    assert cam.settings.exposure == 1e-3
+    assert cam.applied[-1][0].exposure == 1e-3  # the old value was sent again
+    cam.close()
+
+
 def test_roi_must_be_a_multiple_of_binning():
     cam = ScriptedCamera()
     cam.configure()
