@@ -70,14 +70,14 @@ class ReplayCamera(Camera):
         return f"replay camera {self.name} ({self.path})"
 
     # ------------------------------------------------------------------ reading
-    def _iter_frames(self) -> Iterator[Frame]:
+    def _iter_frames(self, reverse: bool = False) -> Iterator[Frame]:
         from mcap.exceptions import McapError
         from mcap.reader import make_reader
 
         with open(self.path, "rb") as stream:
             try:
                 reader = make_reader(stream)
-                for _schema, _channel, message in reader.iter_messages(topics=[self.topic]):
+                for _schema, _channel, message in reader.iter_messages(topics=[self.topic], reverse=reverse):
                     try:
                         yield decode_frame(message.data)
                     except ImageMessageError as err:
@@ -88,12 +88,14 @@ class ReplayCamera(Camera):
                 raise ProtocolError(self.device_label, f"not a readable MCAP file: {err}") from err
 
     def _scan(self) -> None:
-        """First and last frame (the recording's span), read once at open."""
-        first = last = None
-        for frame in self._iter_frames():
-            if first is None:
-                first = frame
-            last = frame
+        """First and last frame (the recording's span), read once at open through the MCAP
+        index (two messages decoded, however long the recording)."""
+        forward, backward = self._iter_frames(), self._iter_frames(reverse=True)
+        try:
+            first, last = next(forward, None), next(backward, None)
+        finally:
+            forward.close()  # generators: closing them closes the file
+            backward.close()
         if first is None or last is None:
             raise DisconnectedError(self.device_label, f"no messages on topic {self.topic}")
         self._first, self._last = first, last
