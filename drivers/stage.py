@@ -111,8 +111,9 @@ class AxisState:
     """Last polled state of one axis.
 
     ``position`` in SI (m or rad), ``position_steps`` native; ``at_limit`` is the side of the
-    rig coordinate on which a limit switch is active; ``timestamp`` is ``time.monotonic()`` at
-    the end of the poll that produced it, so ``time.monotonic() - timestamp`` is its age.
+    rig coordinate on which a limit switch is active; ``timestamp`` is ``time.monotonic()`` when
+    the poll that produced it began (the state is no older), so ``time.monotonic() - timestamp``
+    bounds its age.
     """
 
     position: float
@@ -542,9 +543,11 @@ class StageController(abc.ABC):
         except Exception as err:  # noqa: BLE001 - closing a dead link must not mask the cause
             _logger.debug("%s: close: %s", self.device, err)
 
-    def _store_reading(self, name: str, reading: AxisReading) -> None:
+    def _store_reading(self, name: str, reading: AxisReading, sampled: float) -> None:
+        """``sampled``: monotonic time the poll began; the reading is no older than that, and
+        a status sampled within ``busy_grace`` of a command cannot prove the axis idle."""
         cfg = self.axes[name]
-        now = time.monotonic()
+        now = sampled
         limit = reading.at_limit
         if limit is not None and cfg.direction < 0:
             limit = "min" if limit == "max" else "max"
@@ -729,23 +732,25 @@ class StageController(abc.ABC):
             self._last_servo = 0.0
 
     def _poll_next(self) -> None:
+        sampled = time.monotonic()
         readings = self._do_poll_all()
         if readings is not None:
             for name, reading in readings.items():
-                self._store_reading(name, reading)
+                self._store_reading(name, reading, sampled)
         else:
             names = list(self.axes)
             name = names[self._rr % len(names)]
             self._rr += 1
-            self._store_reading(name, self._do_poll(name))
+            self._store_reading(name, self._do_poll(name), sampled)
         self._publish()
 
     def _poll_all_axes(self) -> None:
+        sampled = time.monotonic()
         readings = self._do_poll_all()
         if readings is None:
             readings = {name: self._do_poll(name) for name in self.axes}
         for name, reading in readings.items():
-            self._store_reading(name, reading)
+            self._store_reading(name, reading, sampled)
 
     def _link_lost(self, err: DeviceError) -> None:
         _logger.warning("%s: link lost (%s); reconnecting", self.device, err)

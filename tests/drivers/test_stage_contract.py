@@ -100,6 +100,16 @@ class StageContract:
         assert not active.sim[1].moving
         assert self.world(active, "a") == pytest.approx(2 * MM, abs=1e-8)
 
+    def test_moves_arrive_with_slow_replies(self, active: EmulatedStage):
+        # Status and position come from separate round trips on some controllers: an "idle"
+        # status must never be paired with a position read before the axis arrived.
+        active.emulator.faults.latency = 0.04
+        for target in (1.2 * MM, -0.4 * MM):
+            active.controller.move_to({"a": target})
+            st = active.controller.wait_until_idle(10.0)
+            assert st.fault is None
+            assert st.axes["a"].position == pytest.approx(target, abs=1e-8)
+
     def test_soft_limits_refuse_without_moving(self, active: EmulatedStage):
         ctl = active.controller
         n = len(active.emulator.received)
