@@ -293,14 +293,15 @@ class AravisCamera(Camera):
         self._cam = self._call("open", arv.Camera.new, target)
         self._dev = self._cam.get_device()
         try:
+            cam = self._cam
             info = CameraInfo(
-                vendor=self._cam.get_vendor_name() or "",
-                model=self._cam.get_model_name() or "",
-                serial=self._cam.get_device_serial_number() or "",
+                vendor=self._call("read DeviceVendorName", cam.get_vendor_name) or "",
+                model=self._call("read DeviceModelName", cam.get_model_name) or "",
+                serial=self._call("read DeviceSerialNumber", cam.get_device_serial_number) or "",
                 protocol="GigEVision" if self._cam.is_gv_device() else (
                     "USB3Vision" if self._cam.is_uv_device() else "other"),
                 address=target,
-                device_id=self._cam.get_device_id() or "",
+                device_id=self._call("read DeviceID", cam.get_device_id) or "",
             )
             for field, expected in (("serial", self.serial), ("vendor", self.expected_vendor),
                                     ("model", self.expected_model)):
@@ -311,7 +312,7 @@ class AravisCamera(Camera):
                         f"{field} is {actual!r}, expected {expected!r} (device {info.vendor} {info.model} "
                         f"serial {info.serial})",
                     )
-            sensor = self._cam.get_sensor_size()
+            sensor = self._call("read SensorWidth/Height", cam.get_sensor_size)
             size = (int(sensor[0]), int(sensor[1]))
             if self.pixel_format not in (self._cam.dup_available_pixel_formats_as_strings() or []):
                 raise LimitError(self.device_label, f"pixel format {self.pixel_format} not offered")
