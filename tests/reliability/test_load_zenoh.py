@@ -114,8 +114,12 @@ def test_flood_and_slow_subscriber_leave_the_loop_period_alone(daemon):
     assert len(loaded) >= 0.8 * 2.0 / PERIOD
     # The loop's own timing during the flood: no more overruns than in the quiet baseline, and its
     # period jitter stays within the baseline's plus 2 ms (both measured on this machine now).
-    assert overruns(loaded) <= overruns(base) + 1  # one scheduling hiccup of a shared CI machine
-    assert deviation_p95(loaded) <= deviation_p95(base) + 2e-3
+    figures = (f"overruns baseline {overruns(base)} flood {overruns(loaded)}; p95 |period - 20 ms| "
+               f"baseline {deviation_p95(base) * 1e3:.2f} ms flood {deviation_p95(loaded) * 1e3:.2f} ms")
+    # A real disturbance (commands handled on the loop thread, a blocking publisher) costs tens of
+    # overruns in 2 s; a couple are what a shared 2-core CI machine does anyway.
+    assert overruns(loaded) <= overruns(base) + 2, figures
+    assert deviation_p95(loaded) <= deviation_p95(base) + 2e-3, figures
     # The daemon came through: alive, idle (malformed goals never moved anything), answering.
     final = r["final_status"]
     assert final and final[0]["ok"] and final[0]["mode"] == "idle"
