@@ -28,10 +28,7 @@ from daemon import units
 from daemon.cli.main import CliError
 from daemon.config import ConfigError, load_config
 from daemon.config_schema import RigConfig
-from daemon.control import ControlGains
-from daemon.geometry import body_separations
-from daemon.runtime.assemble import RigStartError, loop_settings, rig_axes
-from daemon.runtime.control_adapter import PaperControl
+from daemon.runtime.assemble import RigStartError, build_loop, loop_settings
 from daemon.runtime.loop import ControlLoop, LoopSettings
 from daemon.runtime.sdnotify import SdNotifier
 from daemon.runtime.sinks import SinkDispatcher
@@ -83,12 +80,6 @@ def run(args: argparse.Namespace) -> int:
     notifier = SdNotifier()
     with ExitStack() as stack:
         rig = _start_rig(config, stack)
-        control = PaperControl(
-            rig.kinematics,
-            _gains(config),
-            controlled=loop_settings(config).controlled_body,
-            control_posture=config.control.control_posture and {"arx", "ary"} <= set(config.axes),
-        )
         inbox = CommandInbox()
         events = _Events()
         sinks: list[Any] = [events]
@@ -99,13 +90,12 @@ def run(args: argparse.Namespace) -> int:
             sinks.append(_recorder(config, record_path, _image_sources(rig)))
         dispatcher = SinkDispatcher(sinks)
         settings = loop_settings(config)
-        loop = ControlLoop(
+        loop = build_loop(
+            config,
             rig.cameras,
             rig.vision,
-            body_separations,
-            control,
-            rig_axes(config, rig.controllers),
-            settings,
+            rig.kinematics,
+            rig.controllers,
             inbox,
             dispatcher,
             on_healthy_cycle=_Healthy(notifier, config.rig_name).cycle,
@@ -148,18 +138,6 @@ def _start_rig(config: RigConfig, stack: ExitStack) -> Any:
     raise CliError(
         f"{config.source}: the hardware rig needs daemon.vision's pose estimation from camera "
         "images, which is not wired into `microrig run` yet; run the simulated rig (no --config)"
-    )
-
-
-def _gains(config: RigConfig) -> ControlGains:
-    c = config.control
-    return ControlGains(
-        K_pp=np.diag(c.K_pp),
-        K_pd=np.diag(c.K_pd),
-        K_rs=np.diag(c.K_rs),
-        K_rd=np.diag(c.K_rd),
-        margin=c.margin_m,
-        eps_s=c.stuck_gain,
     )
 
 

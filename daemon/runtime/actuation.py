@@ -19,7 +19,8 @@ from daemon.runtime.snapshot import AxisSample
 
 
 class StageLike(Protocol):
-    """The part of :class:`drivers.stage.StageController` the loop uses (all non-blocking)."""
+    """The part of :class:`drivers.stage.StageController` the loop uses (all non-blocking;
+    ``clear_fault()`` is used too when present)."""
 
     def state(self) -> Any: ...
 
@@ -41,6 +42,14 @@ class AxisBinding:
     soft_min: float
     soft_max: float
     max_velocity: float
+
+
+@dataclass
+class _Follow:
+    start: float
+    position: float
+    last: float
+    expected: float
 
 
 @dataclass(frozen=True)
@@ -67,6 +76,7 @@ class RigAxes:
         bindings: Mapping[str, AxisBinding],
         stale_after_s: float = 0.5,
         approach_time_s: float = 0.1,
+        follow_window_s: float = 0.5,
     ) -> None:
         for b in bindings.values():
             if b.controller not in controllers:
@@ -80,6 +90,9 @@ class RigAxes:
             self._by_controller.setdefault(b.controller, []).append(b)
         self._positions: dict[str, float] = {}
         self.limited_commands = 0
+        self.follow_window_s = follow_window_s
+        self._follow: dict[str, _Follow] = {}
+        self._commanded: dict[str, float] = {}
 
     def read(self, now: float) -> AxesReadout:
         """Positions of every axis (from the latest state) and this cycle's hazards: a device
@@ -91,6 +104,10 @@ class RigAxes:
             fault = getattr(state, "fault", None)
             if fault is not None:
                 hazards.append(Hazard("device_fault", f"device fault on {name}: {fault}", latched=True))
+            elif not getattr(state, "connected", True):
+                hazards.append(
+                    Hazard("device_fault", f"device fault on {name}: link down (reconnecting)", True)
+                )
             for b in bound:
                 axis = state.axes.get(b.controller_axis)
                 if axis is None:
@@ -99,6 +116,9 @@ class RigAxes:
                     )
                     continue
                 positions[b.name] = float(axis.position)
+                stuck = self._check_following(b, positions[b.name], now)
+                if stuck is not None:
+                    hazards.append(Hazard("stuck_axis", stuck, latched=True))
                 age = now - float(axis.timestamp)
                 if age > self.stale_after_s:
                     hazards.append(
@@ -141,18 +161,53 @@ class RigAxes:
                 if limited:
                     self.limited_commands += 1
                 out[b.controller_axis] = v
+                self._commanded[b.name] = v
                 samples[b.name] = AxisSample(self._positions.get(b.name), v, limited)
             self.controllers[name].command_velocity(out)
         return samples
 
+    def _check_following(self, b: AxisBinding, position: float, now: float) -> str | None:
+        """Following check: over each ``follow_window_s`` the axis must cover at least a quarter
+        of the distance its velocity commands asked for (once that is more than 5 % of full
+        speed on average). A stuck axis, a slipping motor or a controller that ignores its
+        commands fails it."""
+        f = self._follow.get(b.name)
+        if f is None:
+            self._follow[b.name] = _Follow(now, position, now, 0.0)
+            return None
+        f.expected += abs(self._commanded.get(b.name, 0.0)) * (now - f.last)
+        f.last = now
+        if now - f.start < self.follow_window_s:
+            return None
+        moved = abs(position - f.position)
+        expected, window = f.expected, now - f.start
+        self._follow[b.name] = _Follow(now, position, now, 0.0)
+        if expected > 0.05 * b.max_velocity * window and moved < 0.25 * expected:
+            return (
+                f"axis {b.name} does not follow its commands (asked for {expected:.3g}, moved "
+                f"{moved:.3g} in {window:.2f} s): stuck?"
+            )
+        return None
+
     def idle_samples(self) -> dict[str, AxisSample]:
         return {n: AxisSample(self._positions.get(n), 0.0) for n in self.bindings}
 
+    def acknowledge_faults(self) -> None:
+        """The operator's acknowledgement (on resume): clear every controller's latched fault, so
+        that only a fault that is still there (it latches again) keeps the rig in hold."""
+        for c in self.controllers.values():
+            clear = getattr(c, "clear_fault", None)
+            if clear is not None and getattr(c.state(), "fault", None) is not None:
+                clear()
+        self._follow.clear()
+
     def stop(self) -> None:
         """Decelerate every axis (each controller's stop is non-blocking)."""
+        self._commanded.clear()
         for c in self.controllers.values():
             c.stop()
 
     def emergency_stop(self) -> None:
+        self._commanded.clear()
         for c in self.controllers.values():
             c.emergency_stop()

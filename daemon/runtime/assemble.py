@@ -8,10 +8,20 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Mapping
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
 
 from daemon.config_schema import RigConfig, StageSettings
+from daemon.control import ControlGains
+from daemon.geometry import body_separations
+from daemon.kinematics import RigKinematics
 from daemon.runtime.actuation import AxisBinding, RigAxes
-from daemon.runtime.loop import LoopSettings
+from daemon.runtime.control_adapter import PaperControl
+from daemon.runtime.loop import ControlLoop, LoopSettings
+from daemon.runtime.ports import FrameSource, PoseEstimator
+from daemon.runtime.snapshot import CommandInbox
 from drivers.errors import DeviceError
 from drivers.registry import create_stage_controller
 from drivers.stage import AxisConfig, StageController
@@ -102,4 +112,52 @@ def loop_settings(config: RigConfig) -> LoopSettings:
         auto_resume_s=config.limits.auto_resume_s,
         realtime_priority=config.loop.realtime_priority,
         controlled_body=controlled,
+    )
+
+
+def gains(config: RigConfig) -> ControlGains:
+    """The controller's gains from ``[control]`` (diagonal matrices)."""
+    c = config.control
+    return ControlGains(
+        K_pp=np.diag(c.K_pp),
+        K_pd=np.diag(c.K_pd),
+        K_rs=np.diag(c.K_rs),
+        K_rd=np.diag(c.K_rd),
+        margin=c.margin_m,
+        eps_s=c.stuck_gain,
+    )
+
+
+def build_loop(
+    config: RigConfig,
+    cameras: Mapping[str, FrameSource],
+    vision: PoseEstimator,
+    kinematics: RigKinematics,
+    controllers: Mapping[str, StageController],
+    inbox: CommandInbox,
+    sink: Any,
+    on_healthy_cycle: Callable[[], None] | None = None,
+    realtime: bool = True,
+) -> ControlLoop:
+    """The loop of a started rig: the paper's controller over ``kinematics``, the geometry's
+    ``body_separations``, the rig axes with their limits, the config's thresholds."""
+    settings = loop_settings(config)
+    if not realtime:
+        settings = replace(settings, realtime_priority=None)
+    control = PaperControl(
+        kinematics,
+        gains(config),
+        controlled=settings.controlled_body,
+        control_posture=config.control.control_posture and {"arx", "ary"} <= set(config.axes),
+    )
+    return ControlLoop(
+        cameras,
+        vision,
+        body_separations,
+        control,
+        rig_axes(config, controllers),
+        settings,
+        inbox,
+        sink,
+        on_healthy_cycle=on_healthy_cycle,
     )

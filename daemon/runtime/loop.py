@@ -57,6 +57,9 @@ from daemon.runtime.snapshot import (
 
 _logger = logging.getLogger(__name__)
 
+#: Hazards read from the stage controllers (re-read after an operator's acknowledgement).
+_DEVICE_HAZARDS = frozenset({"device_fault", "limit_switch", "stuck_axis", "stale_stage"})
+
 
 @dataclass(frozen=True)
 class LoopSettings:
@@ -393,6 +396,12 @@ class ControlLoop:
             self._apply(self.modes.on_stop(), now)
             return ok_reply(mode=self.modes.mode.value)
         if isinstance(command, Resume):
+            # The operator acknowledges device faults; only those that persist still count.
+            self.axes.acknowledge_faults()
+            fresh = self.axes.read(now).hazards
+            hazards[:] = [
+                h for h in hazards if h.kind not in _DEVICE_HAZARDS
+            ] + fresh  # this cycle's view too
             self._apply(self.modes.on_resume(hazards), now)
             return ok_reply(mode=self.modes.mode.value)
         if isinstance(command, SetGoal):

@@ -280,3 +280,15 @@ class _Tied:
     def __call__(self) -> float:
         self.fake.t = self.time.monotonic()
         return self.fake.t
+
+
+def test_stuck_axis_latches() -> None:
+    h = running_harness()
+    h.command(SetGoal((0.0, 5e-3, 3e-3)))  # far: full speed on by
+    h.stage.velocity_ignored = True
+    h.stage.velocity = dict.fromkeys(h.stage.velocity, 0.0)
+    for _ in range(60):
+        if h.tick().mode == "hold":
+            break
+    assert h.loop.modes.mode == "hold"
+    assert "axis by does not follow its commands" in h.sink.events[-1].reason

@@ -84,6 +84,7 @@ class FakeStage:
         self.at_limit: dict[str, str | None] = {a: None for a in axes}
         self.fault: Exception | None = None
         self.frozen_state = False
+        self.velocity_ignored = False  # a stuck axis: commands accepted, nothing moves
         self._t = clock.t
         self._state_time = clock.t
         self.calls: list[str] = []
@@ -107,7 +108,8 @@ class FakeStage:
     def command_velocity(self, velocities: Mapping[str, float]) -> None:
         self._advance()
         self.calls.append("velocity")
-        self.velocity.update(velocities)
+        if not self.velocity_ignored:
+            self.velocity.update(velocities)
 
     def stop(self) -> None:
         self._advance()

@@ -1,0 +1,253 @@
+"""Fault injection over the simulated rig (issue 7): the real drivers talk to the wire-level
+emulators, the loop runs in its own thread in real time; each test injects one fault while b
+moves toward its goal and asserts the safe behaviour: hold (stages stopped) in the very cycle
+the fault is first seen, an event naming it, no collision, then recovery (by itself for
+measurement faults, after an operator resume for device faults)."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+
+import pytest
+
+from daemon.config import load_config
+from daemon.runtime.assemble import build_loop
+from daemon.runtime.snapshot import CommandInbox, CycleSnapshot, ModeEvent, Resume, SetGoal
+from sim_backends.sim_rig import SimRig
+
+GOAL = (1619e-6, 1314e-6, -500e-6)
+OUT_OF_VIEW_GOAL = (3.5e-3, 0.0, 1.0e-3)  # the cameras' ROIs end at x = +2.76 mm
+
+
+class Capture:
+    """Keeps every snapshot and event (the loop's sink; appends are cheap and thread-safe)."""
+
+    def __init__(self) -> None:
+        self.snapshots: list[CycleSnapshot] = []
+        self.events: list[ModeEvent] = []
+
+    def offer(self, snapshot: CycleSnapshot) -> None:
+        self.snapshots.append(snapshot)
+
+    def event(self, event: ModeEvent) -> None:
+        self.events.append(event)
+
+
+class Rig:
+    def __init__(self) -> None:
+        self.config = load_config()
+        self.sim = SimRig(self.config)
+        self.sim.start()
+        self.inbox = CommandInbox()
+        self.capture = Capture()
+        self.loop = build_loop(
+            self.config,
+            self.sim.cameras,
+            self.sim.vision,
+            self.sim.kinematics,
+            self.sim.controllers,
+            self.inbox,
+            self.capture,
+            realtime=False,
+        )
+        self.loop.warm_up()
+        self.loop.start()
+
+    def command(self, cmd) -> dict:
+        return self.inbox.submit(cmd).result(timeout=5)
+
+    def wait(self, what: str, pred: Callable[[CycleSnapshot], bool], timeout: float = 10.0) -> CycleSnapshot:
+        end = time.monotonic() + timeout
+        seen = len(self.capture.snapshots)
+        while time.monotonic() < end:
+            snaps = self.capture.snapshots
+            for snap in snaps[seen:]:
+                if pred(snap):
+                    return snap
+            seen = len(snaps)
+            time.sleep(0.02)
+        last = self.capture.snapshots[-1]
+        events = [f"{e.old_mode}->{e.new_mode}: {e.reason}" for e in self.capture.events[-3:]]
+        raise AssertionError(
+            f"timed out waiting for {what}; last: mode {last.mode}, faults {last.faults}; {events}"
+        )
+
+    def start_moving(self, goal=GOAL) -> None:
+        self.wait("b measured", lambda s: "b" in s.bodies)
+        assert self.command(SetGoal(goal))["ok"]
+        self.wait("running and moving", lambda s: s.mode == "running" and max(abs(x) for x in s.u[:3]) > 5e-5)
+
+    def close(self) -> None:
+        self.loop.request_stop()
+        self.loop.join(10)
+        self.sim.close()
+
+
+@pytest.fixture
+def rig():
+    r = Rig()
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def assert_safe_hold(rig: Rig, needle: str, timeout: float = 10.0, at_rest: bool = True) -> CycleSnapshot:
+    """The first cycle whose faults mention ``needle`` is already in hold, with no velocity
+    commanded; an event says why; (``at_rest``) the axes come to rest; no collision."""
+    first = rig.wait(f"a fault mentioning {needle!r}", lambda s: any(needle in f for f in s.faults), timeout)
+    assert first.mode == "hold", (first.mode, first.faults)
+    assert all(a.velocity_command == 0.0 for a in first.axes.values())
+    assert any(e.new_mode == "hold" and needle in e.reason for e in rig.capture.events), rig.capture.events
+    if at_rest:
+        wait_at_rest(rig, first)
+    return first
+
+
+def wait_at_rest(rig: Rig, after: CycleSnapshot) -> None:
+    rig.wait(
+        "axes at rest",
+        lambda s: s.cycle > after.cycle + 10 and not any(rig.sim.axes[n].moving for n in ("bx", "by", "bz")),
+    )
+    assert_no_collision(rig)
+
+
+def assert_no_collision(rig: Rig) -> None:
+    distances = [s.min_distance_m for s in rig.capture.snapshots if s.min_distance_m is not None]
+    assert distances and min(distances) > rig.config.limits.hard_min_separation_m
+
+
+def resume_when_clear(rig: Rig, timeout: float = 10.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        reply = rig.command(Resume())
+        if reply["ok"]:
+            assert reply["mode"] == "running"
+            rig.wait("running again", lambda s: s.mode == "running")
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"resume still refused: {reply}")
+
+
+def goal_error(s: CycleSnapshot) -> float:
+    return sum((p - g) ** 2 for p, g in zip(s.bodies["b"].base_m, GOAL, strict=True)) ** 0.5
+
+
+def moves_on(rig: Rig) -> None:
+    """Running again: b gets closer to the goal over the next half second, no collision."""
+    start = rig.wait("running", lambda s: s.mode == "running" and "b" in s.bodies)
+    later = rig.wait("half a second later", lambda s: s.t > start.t + 0.5 and "b" in s.bodies)
+    assert later.mode == "running"
+    assert goal_error(later) < goal_error(start) - 10e-6
+    assert_no_collision(rig)
+
+
+# --- stage controller faults (latched: an operator resume is needed) -----------------------
+
+
+@pytest.mark.parametrize(
+    "knob",
+    [
+        "no_reply",  # serial timeout
+        "garble",
+        "truncate",
+        "reject",  # the controller answers NG / '?'
+    ],
+)
+def test_fault_stage_link_holds_then_resumes(rig: Rig, knob: str) -> None:
+    rig.start_moving()
+    setattr(rig.sim.emulators["upper"].faults, knob, True)
+    assert_safe_hold(rig, "device fault on upper")
+    setattr(rig.sim.emulators["upper"].faults, knob, False)
+    time.sleep(0.3)
+    assert rig.loop.modes.mode == "hold"  # latched: no automatic restart after a device fault
+    resume_when_clear(rig)
+    moves_on(rig)
+
+
+def test_fault_controller_disconnect_and_reconnect(rig: Rig) -> None:
+    rig.start_moving()
+    rig.sim.emulators["upper"].faults.disconnected = True
+    first = assert_safe_hold(rig, "device fault on upper", at_rest=False)
+    # Unplugged, the controller goes on with the last jog it heard: nothing the host sends can
+    # stop it (on the rig a hardware e-stop must cover this). Plugged back in, the driver
+    # reconnects and stops the jog, and the operator resumes.
+    time.sleep(0.2)
+    rig.sim.emulators["upper"].faults.disconnected = False
+    wait_at_rest(rig, first)
+    resume_when_clear(rig, timeout=15.0)
+    moves_on(rig)
+
+
+def test_fault_limit_switch_hit(rig: Rig) -> None:
+    rig.start_moving()
+    bz = rig.sim.axes["bz"]  # descending toward the goal
+    # A lower switch mis-set inside the travel (or a part fouling it) 30 um below b: the axis
+    # runs onto it and stops there, and the controller reports the switch.
+    bz.limits = dataclasses.replace(bz.limits, hard_min=bz.position - 30e-6)
+    assert_safe_hold(rig, "axis bz hit its min limit switch")
+    assert rig.command(Resume())["ok"] is False  # refused while the switch is pressed
+
+
+def test_fault_stuck_axis(rig: Rig) -> None:
+    rig.start_moving()
+    rig.sim.axes["by"].stuck = True
+    assert_safe_hold(rig, "does not follow its commands")
+    rig.sim.axes["by"].stuck = False
+    resume_when_clear(rig)
+    moves_on(rig)
+
+
+# --- measurement faults (transient: the rig resumes by itself once healthy) ----------------
+
+
+def test_fault_camera_frame_timeout(rig: Rig) -> None:
+    rig.start_moving()
+    rig.sim.cameras["j"].stopped = True
+    assert_safe_hold(rig, "stale frame from camera j")
+    rig.sim.cameras["j"].stopped = False
+    rig.wait("automatic resume", lambda s: s.mode == "running")
+    assert rig.capture.events[-1].reason.startswith("recovered")
+    moves_on(rig)
+
+
+def test_fault_frozen_frame(rig: Rig) -> None:
+    rig.start_moving()
+    rig.sim.cameras["i"].frozen = True
+    assert_safe_hold(rig, "frozen frame from camera i")
+    rig.sim.cameras["i"].frozen = False
+    moves_on(rig)
+
+
+def test_fault_dropped_frames_are_tolerated_and_counted(rig: Rig) -> None:
+    rig.start_moving()
+    cam = rig.sim.cameras["i"]
+    cam.drop_every = 3  # one frame in three lost: the newest frame is never older than 2 periods
+    time.sleep(1.0)
+    assert cam.dropped_frames > 10
+    assert all(s.mode == "running" for s in rig.capture.snapshots[-40:])
+    moves_on(rig)
+
+
+def test_fault_pose_jump(rig: Rig) -> None:
+    rig.start_moving()
+    rig.sim.vision.knobs.jump = (400e-6, 0.0, 0.0)
+    assert_safe_hold(rig, "pose jump of body b")
+    moves_on(rig)
+
+
+def test_fault_rejected_measurement(rig: Rig) -> None:
+    rig.start_moving()
+    rig.sim.vision.knobs.reject = "b: edge-fit residual 0.9 px in camera i"
+    assert_safe_hold(rig, "rejected measurement: b: edge-fit residual")
+    rig.sim.vision.knobs.reject = None
+    moves_on(rig)
+
+
+def test_fault_body_leaves_the_view(rig: Rig) -> None:
+    rig.start_moving(OUT_OF_VIEW_GOAL)
+    assert_safe_hold(rig, "body b not measured", timeout=30.0)
+    time.sleep(1.0)
+    assert rig.loop.modes.mode == "hold"  # b stays out of view: the rig stays in hold
