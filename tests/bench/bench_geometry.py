@@ -157,6 +157,13 @@ def _fcl(pairs: list[tuple[Pose, Pose]]) -> tuple[list[Callable[[], object]], Ca
     return calls, answer
 
 
+_FAILED: Answer = (math.nan, np.full(3, math.nan), np.full(3, math.nan))
+
+
+def _full(p: Pose) -> str:
+    return f"({list(map(float, p.base))}, {list(map(float, p.axis))}, {p.length!r}, {p.diameter!r})"
+
+
 def _time(calls: list[Callable[[], object]]) -> tuple[np.ndarray, list[object]]:
     """Best of REPS wall times per call (µs) and the last result of each call."""
     times = np.empty(len(calls))
@@ -166,7 +173,10 @@ def _time(calls: list[Callable[[], object]]) -> tuple[np.ndarray, list[object]]:
         best = math.inf
         for _ in range(REPS):
             t0 = clock()
-            out = call()
+            try:
+                out = call()
+            except Exception as err:  # noqa: BLE001 - a library failure is a result here
+                out = err
             best = min(best, clock() - t0)
         times[i] = best / 1e3
         outs.append(out)
@@ -254,7 +264,7 @@ def main() -> None:
                "coal tight": lambda p: _coal(p, True), "python-fcl": lambda p: _fcl(p)}
     header = (f"{'family':<16} {'method':<13} {'n':>4} {'med us':>8} {'p99 us':>8} {'mean us':>8} "
               f"{'dist err/D':>10} {'pts err/D':>10} {'pen err/D':>10} {'false pen':>9} "
-              f"{'missed':>6} {'nan':>4}")
+              f"{'missed':>6} {'fail':>4}")
     print(header)
     print("-" * len(header))
     overall: dict[str, list[np.ndarray]] = {m: [] for m in methods}
@@ -264,16 +274,21 @@ def main() -> None:
             calls, answer = make(pairs)
             times, outs = _time(calls)
             overall[mname].append(times)
-            s = _score(pairs, refs[name], [answer(o) for o in outs])
+            s = _score(pairs, refs[name], [_FAILED if isinstance(o, Exception) else answer(o) for o in outs])
+            for (a, b), o in zip(pairs, outs, strict=True):
+                if isinstance(o, Exception):
+                    print(f"  {mname} raised {type(o).__name__}: {o} for a={_full(a)} b={_full(b)}")
             if s["worst"][0] > worst_all[mname][0]:
                 worst_all[mname] = (s["worst"][0], s["worst"][1], name)
             med, p99 = np.median(times), np.percentile(times, 99)
             print(f"{name:<16} {mname:<13} {len(pairs):>4} {med:8.2f} {p99:8.2f} {np.mean(times):8.2f} "
                   f"{s['dist']:10.2e} {s['witness']:10.2e} {s['pen']:10.2e} {s['false_pen']:>9} "
                   f"{s['missed']:>6} {s['bad']:>4}")
-        per_pair = _batch_per_pair(pairs)
-        print(f"{name:<16} {'mrig batch':<13} {len(pairs):>4} {'':>8} {'':>8} {per_pair:8.2f}  "
-              "(batch time / pairs)")
+        try:
+            per_pair = f"{_batch_per_pair(pairs):8.2f}  (batch time / pairs)"
+        except Exception as err:  # noqa: BLE001 - reported, the table goes on
+            per_pair = f"raised {type(err).__name__}: {err}"
+        print(f"{name:<16} {'mrig batch':<13} {len(pairs):>4} {'':>8} {'':>8} {per_pair}")
     print("-" * len(header))
     for mname, chunks in overall.items():
         t = np.concatenate(chunks)
