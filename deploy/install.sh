@@ -73,7 +73,11 @@ group_owner "$destdir/etc/microrig" "$destdir/etc/microrig/zenoh"
 install_keep "$here/microrig.toml" /etc/microrig/microrig.toml 0640
 install_keep "$here/zenoh/daemon.json5" /etc/microrig/zenoh/daemon.json5 0640
 install_keep "$here/zenoh/credentials.example" /etc/microrig/zenoh/credentials.example 0640
-group_owner "$destdir/etc/microrig/microrig.toml" "$destdir/etc/microrig/zenoh/daemon.json5"
+# The mutual-TLS alternative (certificates by deploy/zenoh/make-certs.sh /etc/microrig/zenoh/tls).
+install_keep "$here/zenoh/daemon-mtls.json5" /etc/microrig/zenoh/daemon-mtls.json5 0640
+install_keep "$here/zenoh/client-mtls.json5.example" /etc/microrig/zenoh/client-mtls.json5.example 0644
+group_owner "$destdir/etc/microrig/microrig.toml" "$destdir/etc/microrig/zenoh/daemon.json5" \
+    "$destdir/etc/microrig/zenoh/daemon-mtls.json5"
 creds="$destdir/etc/microrig/zenoh/credentials"
 if [ ! -e "$creds" ]; then
     umask 077

@@ -58,7 +58,12 @@ class RigClient:
         try:
             self.session = zenoh.open(config)
         except zenoh.ZError as err:
-            hint = "wrong user/password?" if user is not None else "the daemon may require --user/--password"
+            if user is not None:
+                hint = "wrong user/password?"
+            elif security_file is not None:
+                hint = "certificate or credentials in the zenoh config refused?"
+            else:
+                hint = "the daemon may require --user/--password or a certificate"
             raise ClientError(f"daemon at {connect} refused the session ({hint})") from err
         self.connect = connect
 
