@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.geometry import Cylinder, separation, separation_batch
@@ -20,7 +20,7 @@ Z = np.array([0.0, 0.0, 1.0])
 INF = math.inf
 
 
-@CI
+@settings(CI, max_examples=300)  # 8 families x 4 finiteness x (aligned or rotated axes)
 @given(SEEDS, FINITENESS, st.sampled_from(DEGENERATE_FAMILIES))
 def test_degenerate_families_match_the_reference(seed: int, fin: tuple[bool, bool], family: str) -> None:
     a, b = degenerate_pair(np.random.default_rng(seed), family, *fin)
@@ -138,6 +138,11 @@ FINDING_POSES = {
            [0.31360064423863165, 0.9423713564457284, 0.1165798545365064], INF, 0.0010407036736836239),
         _p([-0.0015135597783507634, -0.0017301678604969243, -0.0012670484987047565],
            [-0.31360064423863165, -0.9423713564457284, -0.1165798545365064], INF, 0.0010471268050439631)),
+    "F7 coaxial semi-infinite, same direction": (
+        _p([0.0027601385497882545, 0.0007397551327224816, 0.00073342253893337],
+           [0.9946593677976583, -0.0978538974021053, -0.03282311404454168], INF, 0.0013782405115302994),
+        _p([0.0020164033481312104, 0.0008129232850301643, 0.000757965318233766],
+           [0.9946593677976583, -0.0978538974021053, -0.03282311404454168], INF, 0.0009395691585797099)),
 }
 
 
