@@ -38,6 +38,7 @@ from daemon.vision.camera_model import CameraModel, default_rig_cameras
 from drivers.camera import Frame
 from drivers.stage import StageController
 from sim_backends.emulators.base import EmulatorFaults, LineEmulator
+from sim_backends.emulators.catalog import EMULATORS
 from sim_backends.emulators.transport import register_url, unregister_url
 from sim_backends.motion import AxisDynamics, SimAxis
 
@@ -51,15 +52,10 @@ ROTARY_OVERTRAVEL = math.radians(2.0)
 
 
 def _emulator_class(driver: str) -> type[LineEmulator]:
-    if driver == "suruga-ds102":
-        from sim_backends.emulators.ds102 import Ds102Emulator
-
-        return Ds102Emulator
-    if driver == "sigma-shot":
-        from sim_backends.emulators.shot import ShotEmulator
-
-        return ShotEmulator
-    raise ValueError(f"no emulator for stage driver {driver!r} in the simulated rig")
+    try:
+        return EMULATORS[driver]
+    except KeyError:
+        raise ValueError(f"no emulator for stage driver {driver!r} in the simulated rig") from None
 
 
 class _FixedAxis:
