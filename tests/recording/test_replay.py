@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -62,9 +63,17 @@ def make_recording(path: Path, law: MemoryLaw, modes: list[str]) -> list[CycleSn
         bodies_json = {"a": BodyPose(a.base_m, a.axis, (a,)), "b": BodyPose(b.base_m, b.axis, (b,))}
         bodies = {n: body_from_json(n, p.to_json_dict()) for n, p in bodies_json.items()}
         pairs = body_separations(list(bodies.values()))
-        seps = tuple(PairSeparation(p.body_a, p.body_b, float(p.separation.distance),
-                                    tuple(float(x) for x in p.separation.vector),
-                                    float(p.separation.penetration), str(p.separation.case)) for p in pairs)
+        seps = tuple(
+            PairSeparation(
+                p.body_a,
+                p.body_b,
+                float(p.separation.distance),
+                tuple(float(x) for x in p.separation.vector),
+                float(p.separation.penetration),
+                str(p.separation.case),
+            )
+            for p in pairs
+        )
         if mode != "running" or prev_mode != "running":
             law.reset()
         forces = [(0.0,) * 5] * 5
@@ -73,12 +82,25 @@ def make_recording(path: Path, law: MemoryLaw, modes: list[str]) -> list[CycleSn
             step = law.step(bodies, pairs, goal, period, {"bx": bx})
             forces = [tuple(float(x) for x in getattr(step, n)) for n in ("u_a", "u_r", "u_s", "u_d", "u")]
         prev_mode = mode
-        snaps.append(CycleSnapshot(
-            t=cycle * 0.02, wall_time_ns=1_700_000_000_000_000_000 + cycle * 20_000_000, cycle=cycle,
-            mode=mode, goal=goal, bodies=bodies_json, min_distance_m=seps[0].distance_m, separations=seps,
-            u_a=forces[0], u_r=forces[1], u_s=forces[2], u_d=forces[3], u=forces[4],
-            loop=LoopTiming(period, 1e-3, 0), axes={"bx": AxisSample(bx, 0.0)},
-        ))
+        snaps.append(
+            CycleSnapshot(
+                t=cycle * 0.02,
+                wall_time_ns=1_700_000_000_000_000_000 + cycle * 20_000_000,
+                cycle=cycle,
+                mode=mode,
+                goal=goal,
+                bodies=bodies_json,
+                min_distance_m=seps[0].distance_m,
+                separations=seps,
+                u_a=forces[0],
+                u_r=forces[1],
+                u_s=forces[2],
+                u_d=forces[3],
+                u=forces[4],
+                loop=LoopTiming(period, 1e-3, 0),
+                axes={"bx": AxisSample(bx, 0.0)},
+            )
+        )
     with McapRecorder(path, options=RecorderOptions(image_period_s=None)) as rec:
         for s in snaps:
             rec.publish(s)
@@ -152,3 +174,54 @@ def test_cut_off_recording_replays_up_to_last_flush(tmp_path):
     assert report.ok and report.states == len(MODES)
     assert any("torn" in n for n in report.notes)
     assert json.loads(json.dumps(report.to_json_dict()))["ok"] is True
+
+
+def test_vision_is_re_measured_from_recorded_frames(tmp_path):
+    """With an estimator, each recorded frame set is measured again and compared with the next
+    recorded state's bodies; an estimator that is off by 10 um is reported."""
+    from daemon.runtime.ports import Measurement
+    from drivers.image_channel import decode_frame
+    from tests.telemetry.fakes import make_frame, make_snapshot
+
+    path = tmp_path / "v.mcap"
+    n = {"frame": 0}
+
+    def camera():
+        n["frame"] += 1
+        return make_frame(n["frame"], 30, 40)
+
+    with McapRecorder(path, {"i": camera, "j": camera}, RecorderOptions(image_period_s=1e-6)) as rec:
+        for cycle in range(30):
+            rec.publish(make_snapshot(cycle))
+            time.sleep(0.003)
+
+    class Estimator:
+        def __init__(self, offset: float) -> None:
+            self.offset = offset
+            self.calls = 0
+
+        def estimate(self, frames):
+            assert set(frames) == {"i", "j"} and all(f.image.shape == (30, 40) for f in frames.values())
+            self.calls += 1
+            bodies = {
+                name: body_from_json(name, pose.to_json_dict())
+                for name, pose in make_snapshot(0).bodies.items()
+            }
+            shifted = {}
+            for name, body in bodies.items():
+                c = body.cylinders[0]
+                shifted[name] = type(body)(
+                    name, (type(c)(c.base + [self.offset, 0, 0], c.axis, c.length, c.diameter),)
+                )
+            return Measurement(shifted, 0.0)
+
+    good = Estimator(0.0)
+    report = replay_file(path, Replayer(body_separations, None, good, decode_frame))
+    # (make_snapshot's separations are made up, so only the vision check is looked at here)
+    assert good.calls > 0 and report.checks["vision"].compared == 2 * good.calls
+    assert report.checks["vision"].differing == 0
+    off = Estimator(10e-6)
+    report = replay_file(path, Replayer(body_separations, None, off, decode_frame, max_differences=1000))
+    assert report.checks["vision"].differing == 2 * off.calls
+    vision = [d for d in report.differences if d.check == "vision"]
+    assert vision and all(d.error == pytest.approx(10e-6) for d in vision)
