@@ -182,7 +182,9 @@ class MicosCorvus(StageController):
         with self.link.transaction():
             # Status before position: "idle" then guarantees the position read after it is final.
             status = self._query_int("st")
+            self._checkpoint()
             positions = parse_floats("pos", self.link.query("pos"), self.dim, self.device)
+            self._checkpoint()
             error = error_for_code(self._query_int("ge"), self.device)
         self._controller_busy = bool(status & 0x01)
         readings = {}

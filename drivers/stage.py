@@ -474,6 +474,22 @@ class StageController(abc.ABC):
     def _do_home(self, axes: list[str]) -> None:
         """Start the origin search of the named axes."""
 
+    def _checkpoint(self) -> None:
+        """Drivers call this between the round trips of a multi-query poll: a pending
+        emergency stop, else one queued command, goes out now instead of after the whole poll
+        (worker thread only). Readings sampled before a command never count as its outcome."""
+        if not self._connected or self._lifecycle is Lifecycle.UNCONFIGURED:
+            return
+        if self._estop.is_set():
+            self._estop.clear()
+            self._velocity.clear()
+            self._mark_commanded(self.axes)
+            self._do_emergency_stop()
+            return
+        cmd = self._pop()
+        if cmd is not None:
+            self._execute(cmd)
+
     # ----------------------------------------------------------------- internals
 
     def _axis(self, name: str) -> AxisConfig:
@@ -618,10 +634,7 @@ class StageController(abc.ABC):
                     self._try_reconnect()
                     continue
                 if self._estop.is_set():
-                    self._estop.clear()
-                    self._velocity.clear()
-                    self._mark_commanded(self.axes)
-                    self._do_emergency_stop()
+                    self._checkpoint()  # runs the emergency stop
                     continue
                 cmd = self._pop()
                 if cmd is not None:

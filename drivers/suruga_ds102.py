@@ -151,9 +151,11 @@ class SurugaDs102(StageController):
         with self.link.transaction():
             # Status before position: "idle" then guarantees the position read after it is final.
             sb1 = parse_status_word(f"AXI{ch}:SB1?", self.link.query(f"AXI{ch}:SB1?"), self.device)
+            self._checkpoint()
             pos = self._query_int(f"AXI{ch}:POS?")
             limit = None
             if sb1 & (SB1_LIMIT_CW | SB1_LIMIT_CCW):
+                self._checkpoint()
                 sb2 = parse_status_word(f"AXI{ch}:SB2?", self.link.query(f"AXI{ch}:SB2?"), self.device)
                 limit = decode_limit(sb2, f"AXI{ch}:SB2?", self.device)
         return AxisReading(pos, bool(sb1 & SB1_BUSY), limit)

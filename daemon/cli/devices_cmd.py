@@ -107,8 +107,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _controller(args: argparse.Namespace) -> Iterator[StageController]:
     from drivers.registry import stage_controller_class
 
-    # The one-line error below is the report; drivers' warnings would repeat it on stderr.
-    logging.getLogger("drivers").addHandler(logging.NullHandler())
+    # The one-line error below is the report; library warnings (drivers, canopen) printed by
+    # logging's last-resort handler would repeat it on stderr.
+    logging.getLogger().addHandler(logging.NullHandler())
 
     try:
         cls = stage_controller_class(args.driver)

@@ -88,6 +88,14 @@ def bench_driver(driver: str, latency: float) -> dict[str, float]:
             moved = sim[1].position - start
             ctl.command_velocity({"a": 0.0})
             ctl.wait_until_idle(5.0)
+            # Emergency stop: call -> the world axis stands still.
+            ctl.move_to({"a": 3.5 * MM})
+            _wait(lambda: sim[1].moving)
+            time.sleep(0.05)
+            t0 = time.monotonic()
+            ctl.emergency_stop()
+            estop = _wait(lambda: not sim[1].moving)
+            ctl.wait_until_idle(5.0)
         finally:
             ctl.close()
     # Reconnect after an unplug (URL transport: the port really disappears).
@@ -112,6 +120,7 @@ def bench_driver(driver: str, latency: float) -> dict[str, float]:
         "cmd_to_state_ms": to_state * 1e3,
         "servo_mean_mm_s": -moved / MM,
         "reconnect_ms": reconnect * 1e3,
+        "estop_ms": estop * 1e3,
     }
 
 
@@ -125,6 +134,7 @@ def main() -> None:
         "cmd_to_state_ms",
         "servo_mean_mm_s",
         "reconnect_ms",
+        "estop_ms",
     )
     print("per-axis refresh (median), call costs, latencies;")
     print("servo: 1.000 mm/s commanded, mean world speed over 1-2 s after the command")
