@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "daemon.cli.replay_cmd",
     "daemon.cli.devices_cmd",
     "daemon.cli.vision_cmd",
+    "daemon.cli.calibrate_cmd",
 )
 
 

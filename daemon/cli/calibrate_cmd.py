@@ -1,0 +1,166 @@
+"""``microrig calibrate [--config PATH] [--output PATH] [--yes] [--check CALIB]``.
+
+With no ``--config`` (or a config with ``[sim]``) it calibrates the simulated rig: stage
+emulators behind the real drivers and rendering cameras with a randomly perturbed true
+calibration (``--seed``). With a hardware config it opens the configured stages and cameras.
+
+Interactive by default: it asks before moving and before saving (``--yes``: no questions).
+``--check CALIB`` moves through a small grid and reports the drift of an existing calibration
+(exit 0 OK, 4 drifted). A refused calibration exits 3 and names the camera/axis and why.
+Ctrl-C or any error stops every axis first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from daemon.cli.main import CliError
+from daemon.units import LENGTH, UnitError, parse_quantity
+
+
+class ConsoleUi:
+    """Progress on stdout, questions answered on stdin (``assume_yes``: never asks)."""
+
+    def __init__(self, assume_yes: bool) -> None:
+        self.assume_yes = assume_yes
+
+    def info(self, message: str) -> None:
+        print(message, flush=True)
+
+    def progress(self, done: int, total: int, message: str) -> None:
+        if done == total or done % max(1, total // 10) == 0:
+            print(f"[{done:>4}/{total}] {message}", flush=True)
+
+    def confirm(self, question: str) -> bool:
+        if self.assume_yes:
+            print(f"{question} [y/N] y (--yes)", flush=True)
+            return True
+        print(f"{question} [y/N] ", end="", flush=True)
+        line = sys.stdin.readline()
+        if not line:
+            print("(no answer: no)", flush=True)
+            return False
+        return line.strip().lower() in ("y", "yes")
+
+
+def _open_rig(args: argparse.Namespace):  # noqa: ANN202 - returns (context, controllers, cameras, settings)
+    from calibration.wizard import WizardSettings
+    from daemon.config import load_config
+    from daemon.config_schema import ConfigError
+
+    try:
+        config = load_config(args.config)
+    except ConfigError as e:
+        raise CliError(str(e), 2) from None
+    span = args.span
+    upper = next(b for b in config.bodies.values() if b.arm == "upper")
+    # b hangs from above: from its free end the body runs up the image (v is downward).
+    angles = {name: -math.pi / 2 for name in config.cameras}
+    if config.sim is not None:
+        from sim_backends.calibration_rig import CalibrationSimRig
+
+        rig = CalibrationSimRig(config, seed=args.seed)
+        rig.start()
+        settings = WizardSettings(
+            point_at_zero=tuple(rig.point_at_zero),
+            half_span=span,
+            points_per_axis=args.grid,
+            diameter=upper.diameter_m,
+            expected_angles=angles,
+        )
+        return rig, rig.controllers, rig.cameras, settings, config.rig_name
+    from daemon.runtime.assemble import close_stages, open_stages
+    from drivers.camera import CameraSettings, Roi, TriggerMode, create_camera
+
+    controllers = open_stages(config)
+    cameras = {}
+    try:
+        for name, c in config.cameras.items():
+            cs = CameraSettings(
+                roi=Roi(*c.roi) if c.roi else None,
+                binning=c.binning,
+                exposure=c.exposure_s,
+                gain=c.gain_db,
+                trigger=TriggerMode.parse(c.trigger),
+                frame_rate=c.frame_rate_hz,
+            )
+            cam = create_camera(c.driver, name, c.device, cs)
+            cam.configure()
+            cam.activate()
+            cameras[name] = cam
+    except BaseException:
+        for cam in cameras.values():
+            cam.close()
+        close_stages(controllers)
+        raise
+
+    class _Hardware:
+        def close(self) -> None:
+            for cam in cameras.values():
+                cam.close()
+            close_stages(controllers)
+
+    settings = WizardSettings(
+        half_span=span, points_per_axis=args.grid, diameter=upper.diameter_m, expected_angles=angles
+    )
+    return _Hardware(), controllers, cameras, settings, config.rig_name
+
+
+def _run(args: argparse.Namespace) -> int:
+    from calibration.wizard import CalibrationRefusedError, Wizard
+    from daemon.vision.calibration_file import CalibrationFileError, load_calibration, save_calibration
+
+    try:
+        args.span = parse_quantity(args.span, LENGTH, "--span")
+    except UnitError as e:
+        raise CliError(str(e), 2) from None
+    if not 1e-6 <= args.span <= 1e-3:
+        raise CliError(f"--span: expected 1 um to 1 mm, got {args.span * 1e6:g} um", 2)
+    if args.grid < 2:
+        raise CliError("--grid: expected at least 2 points per axis", 2)
+    existing = None
+    if args.check:
+        try:
+            existing = load_calibration(args.check)
+        except CalibrationFileError as e:
+            raise CliError(str(e), 2) from None
+    ui = ConsoleUi(args.yes)
+    rig, controllers, cameras, settings, rig_name = _open_rig(args)
+    try:
+        wizard = Wizard(controllers, cameras, settings, ui, rig_name=rig_name)
+        if existing is not None:
+            if not ui.confirm(
+                f"Move {', '.join(settings.linear_axes)} through a check grid of "
+                f"+-{settings.half_span * 1e6:.0f} um?"
+            ):
+                raise CliError("cancelled", 1)
+            report = wizard.check(existing)
+            return 0 if report.ok else 4
+        try:
+            result = wizard.run()
+        except CalibrationRefusedError as e:
+            raise CliError(f"calibration refused: {e}", 3) from None
+        out = Path(args.output)
+        if not ui.confirm(f"Save the calibration to {out}?"):
+            print("not saved")
+            return 1
+        save_calibration(result.calibration, out)
+        print(f"saved {out}")
+        return 0
+    finally:
+        rig.close()
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # noqa: SLF001
+    p = sub.add_parser("calibrate", help="calibrate the cameras against the stages (wizard)")
+    p.add_argument("--config", help="rig config TOML (default: the simulated rig)")
+    p.add_argument("--output", default="calibration.toml", help="where to save (default: %(default)s)")
+    p.add_argument("--yes", action="store_true", help="no questions: move and save")
+    p.add_argument("--check", metavar="CALIB", help="validate an existing calibration, report drift")
+    p.add_argument("--grid", type=int, default=5, help="grid points per axis (default: %(default)s)")
+    p.add_argument("--span", default="100 um", help="grid half-span per axis (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=1, help="simulated rig: seed of the true calibration")
+    p.set_defaults(func=_run)
