@@ -40,6 +40,7 @@ Sequence (per node):
 * home (only when asked): ``0x6098`` homing method (option ``homing_method``), ``0x6060 = 6``,
   controlword ``0x001F`` (bit 4 starts homing); done when statusword bit 12 (homing attained)
   and bit 10 are set, bit 13 = homing error.
+* EMCY (0x80 + node id) messages latch the axis's fault as soon as they arrive.
 * poll: ``0x6041`` statusword, ``0x6064`` position actual, ``0x60FD`` digital inputs (bit 0
   negative limit switch, bit 1 positive); in FAULT the error code ``0x603F`` is read and
   reported as the axis's error. A drive in FAULT stays refused until ``deactivate()`` +
@@ -97,6 +98,8 @@ OBJECTS: dict[tuple[int, int], tuple[str, str]] = {
 }
 
 DEVICE_PROFILE_402 = 402
+#: CiA 402 error code of a following error (0x603F / EMCY).
+FOLLOWING_ERROR_CODE = 0x8611
 
 # Controlword commands (bits 0..3 and 7).
 CW_SHUTDOWN = 0x0006
@@ -423,9 +426,27 @@ class Cia402(StageController):
         for name, cfg in self.axes.items():
             node = canopen.RemoteNode(cfg.channel, canopen.ObjectDictionary())
             node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
+            node.emcy.add_callback(self._emcy_handler(name))
             network.add_node(node)
             self._nodes[name] = node
         self._mode = dict.fromkeys(self.axes)
+
+    def _emcy_handler(self, axis: str) -> Callable[[Any], None]:
+        """A drive's EMCY message latches its fault at once (from canopen's receive thread),
+        before the next poll reads the statusword. Error code 0 means "error reset"."""
+
+        def on_emcy(entry: Any) -> None:
+            if not entry.code:
+                return
+            extra = " (following error)" if entry.code == FOLLOWING_ERROR_CODE else ""
+            err = DeviceError(
+                self.device, f"{self._label(axis)}: EMCY error code 0x{entry.code:04X}{extra}"
+            )
+            with self._state_lock:
+                self._latch(err)
+                self._publish_locked()
+
+        return on_emcy
 
     def _do_close(self) -> None:
         network, self._network = self._network, None

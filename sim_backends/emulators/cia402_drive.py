@@ -40,6 +40,7 @@ from drivers.cia402 import (
     CW_NEW_SET_POINT,
     CW_RELATIVE,
     DEVICE_PROFILE_402,
+    FOLLOWING_ERROR_CODE,
     INPUT_NEGATIVE_LIMIT,
     INPUT_POSITIVE_LIMIT,
     MODE_HOMING,
@@ -60,7 +61,6 @@ from sim_backends.motion import SimAxis
 _TYPES = {"<I": datatypes.UNSIGNED32, "<H": datatypes.UNSIGNED16, "<h": datatypes.INTEGER16,
           "<i": datatypes.INTEGER32, "<b": datatypes.INTEGER8}
 _READ_ONLY = {0x1000, 0x1018, 0x603F, 0x6041, 0x6061, 0x6064, 0x606C, 0x60FD, 0x6502}
-FOLLOWING_ERROR_CODE = 0x8611
 
 
 def build_object_dictionary() -> od.ObjectDictionary:

@@ -241,7 +241,8 @@ def test_following_error_is_latched_and_needs_an_explicit_reset(rig):
     rig.drives[5].inject_following_error()
     wait_for(lambda: rig.ctl.state().fault is not None)
     fault = rig.ctl.state().fault
-    assert "FAULT" in str(fault) and "0x8611" in str(fault) and "following error" in str(fault)
+    # Latched by the EMCY message or by the next poll, whichever came first: both name it.
+    assert "error code 0x8611" in str(fault) and "following error" in str(fault)
     rig.ctl.clear_fault()
     sent = len(rig.drives[5].writes)
     rig.ctl.move_to({"ax5": 0.0})
@@ -267,6 +268,19 @@ def test_drive_fault_code_is_reported(rig):
     wait_for(lambda: rig.ctl.state().fault is not None)
     assert "error code 0x2310" in str(rig.ctl.state().fault)
     assert "following" not in str(rig.ctl.state().fault)
+
+
+def test_emcy_latches_the_fault_before_the_next_poll():
+    r = Rig(poll_interval=5.0)  # the worker idles 5 s between polls: only EMCY can be this fast
+    try:
+        r.ctl.configure()
+        r.ctl.activate()
+        time.sleep(0.05)  # let the worker finish its post-activate poll and go idle
+        r.drives[5].inject_fault(0x7500)
+        wait_for(lambda: r.ctl.state().fault is not None, timeout=2.0)
+        assert "EMCY error code 0x7500" in str(r.ctl.state().fault)
+    finally:
+        r.close()
 
 
 def test_silent_drive_becomes_a_lost_link_and_reconnects(rig):
