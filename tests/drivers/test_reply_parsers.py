@@ -18,7 +18,8 @@ near_ascii = st.binary(max_size=80) | st.text(
     alphabet="0123456789+-., KXLMWBRVOGN?SURGA\r\n\t\x00\xff", max_size=60
 ).map(lambda s: s.encode("latin-1"))
 
-fuzz = settings(max_examples=300, deadline=200)
+# No per-example deadline (CI is a loaded 2-core box); pytest-timeout still catches a hang.
+fuzz = settings(max_examples=300, deadline=None)
 
 
 def _check(exc: DeviceError, device: str, command: str | None = None) -> None:
@@ -92,6 +93,7 @@ def test_corvus_parsers_total(raw: bytes, count: int):
         _check(exc, "dev", "identify")
 
 
+@settings(deadline=None)
 @given(st.integers(-999_999_999, 999_999_999), st.integers(-999_999_999, 999_999_999))
 def test_shot_status_round_trip(p1: int, p2: int):
     dyn = AxisDynamics(max_velocity=1.0, max_acceleration=1.0, step=1.0, hard_min=-1e9, hard_max=1e9)

@@ -7,6 +7,8 @@ import threading
 import time
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drivers.errors import DeviceError, DeviceTimeoutError, DisconnectedError, LimitError, NotConfiguredError
 from drivers.stage import AxisConfig, AxisReading, Lifecycle, StageController
@@ -230,3 +232,16 @@ def test_wait_until_idle_times_out_while_moving():
             c.wait_until_idle(0.1)
     finally:
         c.close()
+
+
+@settings(deadline=None)
+@given(
+    st.floats(-1.0, 1.0, allow_nan=False),
+    st.floats(1.0, 1e9),
+    st.sampled_from([1, -1]),
+)
+def test_axis_config_step_round_trip(value: float, spu: float, direction: int):
+    cfg = AxisConfig("x", 1, spu, direction)
+    steps = cfg.to_steps(value)
+    assert abs(cfg.from_steps(steps) - value) <= 0.5 / spu + 1e-12 * abs(value)
+    assert (steps == 0) or (steps > 0) == (value * direction > 0)
