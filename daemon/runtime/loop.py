@@ -100,6 +100,7 @@ class LoopStats:
     max_compute_s: float = 0.0
     holds: int = 0
     events: int = 0
+    thread_cpu_s: float = 0.0  # CPU time of the loop thread (s), set when the thread ends
     compute_s: list[float] = field(default_factory=list)
     period_s: list[float] = field(default_factory=list)
 
@@ -504,6 +505,7 @@ class ControlLoop:
 
     def _run(self) -> None:
         self.realtime = _try_realtime(self.settings.realtime_priority)
+        cpu0 = time.thread_time()
         period = self.settings.period_s
         deadline = self.clock()
         try:
@@ -518,6 +520,7 @@ class ControlLoop:
         finally:
             self.axes.stop()
             self.inbox.close("daemon is stopping")
+            self.stats.thread_cpu_s = time.thread_time() - cpu0
 
 
 def next_deadline(deadline: float, now: float, period: float) -> tuple[float, int]:

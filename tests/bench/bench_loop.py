@@ -1,0 +1,74 @@
+"""The 50 Hz loop on the embedded simulated rig (real drivers over the emulators): compute time
+per cycle, period jitter, overruns and CPU share while b runs the demo goal around a.
+
+``MICRORIG_BENCH_LOOP_S`` sets the run length (default 60 s; the issue's 10-minute figure is
+``MICRORIG_BENCH_LOOP_S=600``)."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from daemon.config import load_config
+from daemon.runtime.assemble import build_loop
+from daemon.runtime.snapshot import CommandInbox, SetGoal
+from sim_backends.sim_rig import SimRig
+
+GOAL = (1619e-6, 1314e-6, -500e-6)
+
+
+class _Counter:
+    def __init__(self) -> None:
+        self.snapshots = 0
+        self.events: list[str] = []
+
+    def offer(self, snapshot) -> None:
+        self.snapshots += 1
+
+    def event(self, event) -> None:
+        self.events.append(f"{event.old_mode}->{event.new_mode}: {event.reason}")
+
+
+def main() -> None:
+    duration = float(os.environ.get("MICRORIG_BENCH_LOOP_S", "60"))
+    config = load_config()
+    sim = SimRig(config)
+    sim.start()
+    inbox = CommandInbox()
+    sink = _Counter()
+    loop = build_loop(config, sim.cameras, sim.vision, sim.kinematics, sim.controllers, inbox, sink)
+    try:
+        loop.warm_up()
+        wall0, cpu0 = time.monotonic(), time.process_time()
+        loop.start()
+        while loop.last_snapshot is None or "b" not in loop.last_snapshot.bodies:
+            time.sleep(0.02)
+        reply = inbox.submit(SetGoal(GOAL)).result(timeout=5)
+        loop.run_until_stopped(duration)
+        wall, cpu = time.monotonic() - wall0, time.process_time() - cpu0
+    finally:
+        sim.close()
+    s = loop.stats
+    compute = np.array(s.compute_s) * 1e3
+    period = np.array(s.period_s[1:]) * 1e3
+    dev = np.abs(period - config.loop.period_s * 1e3)
+    rois = ", ".join(f"{n} {c.roi}" for n, c in config.cameras.items())
+    print(f"rig {config.rig_name}: {duration:.0f} s at {1 / config.loop.period_s:.0f} Hz, {loop.realtime}")
+    print(f"vision: {sim.vision_source}; ROIs {rois}")
+    print(f"goal reply: {reply}")
+    print(f"cycles {s.cycles}, overruns {s.overruns}, holds {s.holds}, events {sink.events}")
+    p50, p99 = np.percentile(compute, [50, 99])
+    print(f"compute per cycle: p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {compute.max():.2f} ms")
+    print(
+        f"period: mean {period.mean():.3f} ms, std {period.std():.3f} ms, "
+        f"|dev| p99 {np.percentile(dev, 99):.3f} ms, max {dev.max():.3f} ms"
+    )
+    loop_share, process_share = 100 * s.thread_cpu_s / wall, 100 * cpu / wall
+    print(f"CPU share: loop thread {loop_share:.1f} %, whole process {process_share:.1f} % of one core")
+    print(f"minimum distance {s.min_distance_m * 1e6:.1f} um")
+
+
+if __name__ == "__main__":
+    main()
