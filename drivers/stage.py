@@ -276,7 +276,7 @@ class StageController(abc.ABC):
         self._require(Lifecycle.ACTIVE, "deactivate()")
         self._lifecycle = Lifecycle.INACTIVE
         with self._state_lock:
-            self._queue.clear()
+            self._drop_motion_locked()
         self._run_on_worker(self._stop_and_deactivate)
 
     def _stop_and_deactivate(self) -> None:
@@ -382,14 +382,14 @@ class StageController(abc.ABC):
         """Decelerate every axis; drops queued commands and the velocity command."""
         self._require(Lifecycle.ACTIVE, "stop()")
         with self._changed:
-            self._queue.clear()
+            self._drop_motion_locked()
         self._enqueue(_Command("stop"))
 
     def emergency_stop(self) -> None:
         """Immediate stop of every axis, ahead of anything queued. Allowed in any configured
         state; never raises."""
         with self._changed:
-            self._queue.clear()
+            self._drop_motion_locked()
             self._estop.set()
             self._changed.notify_all()
 
@@ -511,7 +511,15 @@ class StageController(abc.ABC):
                 self.device, f"{what} needs state {state.value}, not {self._lifecycle.value}"
             )
 
+    def _drop_motion_locked(self) -> None:
+        """Forget queued motion; synchronous requests (activate/deactivate) stay queued."""
+        kept = [c for c in self._queue if c.kind == "call"]
+        self._queue.clear()
+        self._queue.extend(kept)
+
     def _enqueue(self, cmd: _Command) -> None:
+        if not cmd.payload and cmd.kind != "stop":
+            return  # an empty mapping commands nothing
         with self._changed:
             if cmd.kind == "velocity" and self._queue and self._queue[-1].kind == "velocity":
                 # Latest wins: merge into the not-yet-sent servo command.
