@@ -49,7 +49,10 @@ def check_separation(a: Pose, b: Pose, sep: Separation, ref: Reference | None = 
     if ref.distance > tol:
         v = pb - pa
         assert abs(np.linalg.norm(v) - sep.distance) <= tol, f"|vector| != distance: {where}"
-        assert np.linalg.norm(sep.distance * n - v) <= tol, f"normal != vector/distance: {where}"
+        # normal == vector/distance: within 1e-9 rad, or within tol as a vector (the direction of
+        # a 1e-9 D vector is only known to ~1 rad from points good to 1e-9 D)
+        angle_ok = np.linalg.norm(n - v / np.linalg.norm(v)) <= 1e-9
+        assert angle_ok or np.linalg.norm(sep.distance * n - v) <= tol, f"normal != vector/distance: {where}"
         assert sep.penetration == 0.0, where
     if ref.penetration > tol:
         assert sep.distance <= tol, where

@@ -5,7 +5,7 @@ construction from 1e-9 D to 1e4 D, batch == scalar, symmetry."""
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.geometry import CASE_LABELS, Body, body_separations, separation, separation_batch
@@ -124,7 +124,7 @@ def test_hard_families_match_the_reference(seed: int, fin: tuple[bool, bool], fa
     check_separation(a, b, separation(cylinder(a), cylinder(b)))
 
 
-@CI
+@settings(CI, max_examples=30)  # up to 12 reference calls per example
 @given(SEEDS)
 def test_body_separations_take_the_closest_cylinder_pair(seed: int) -> None:
     """Three bodies of one or two cylinders: for each pair of bodies i < j the answer is the
