@@ -25,7 +25,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -99,11 +99,11 @@ class TruthCamera:
 
     def latest(self) -> Frame | None:
         now = self.clock()
-        if self.stopped or (self.frozen and self._last is not None):
-            if self.frozen and self._last is not None:
-                last = self._last
-                return Frame(last.image, last.frame_id, last.device_timestamp_ns, now, last.offset)
-            return self._last
+        if self._last is not None:
+            if self.stopped:
+                return self._last  # nothing new arrives: the newest frame ages
+            if self.frozen:
+                return replace(self._last, host_timestamp=now)  # the same frame, as if just received
         index = int((now - self.t0) / self.period)
         if self.drop_every and index % self.drop_every == 0:
             index -= 1  # this frame was lost: the previous one is still the newest
@@ -182,13 +182,12 @@ class SimRig:
         self.controlled_body = next(b.name for b in config.bodies.values() if b.arm == "upper")
         lower = next(b for b in config.bodies.values() if b.arm == "lower")
         upper = config.bodies[self.controlled_body]
-        self.kinematics: RigKinematics = default_rig(
+        rig = default_rig(
             diameter_a=lower.diameter_m, diameter_b=upper.diameter_m, length=_finite_length(lower.length_m)
         )
+        # The world's bodies carry the configured names (telemetry and the controller use them).
         self.kinematics = RigKinematics(
-            Body(lower.name, self.kinematics.body_a.cylinders),
-            Body(upper.name, self.kinematics.body_b.cylinders),
-            self.kinematics.pivot,
+            Body(lower.name, rig.body_a.cylinders), Body(upper.name, rig.body_b.cylinders), rig.pivot
         )
         self.axes: dict[str, SimAxis | _FixedAxis] = {name: _FixedAxis() for name in RIG_AXES}
         for name, a in config.axes.items():

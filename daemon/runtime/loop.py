@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -114,8 +114,9 @@ class LoopStats:
         }
 
 
-class _Sink:
-    """What the loop hands its output to (a :class:`SinkDispatcher`, or a list in tests)."""
+class LoopSink(Protocol):
+    """Where the loop hands its output (a :class:`~daemon.runtime.sinks.SinkDispatcher`; a
+    list in tests). Both calls must return at once."""
 
     def offer(self, snapshot: CycleSnapshot) -> None: ...
 
@@ -149,7 +150,7 @@ class ControlLoop:
         axes: RigAxes,
         settings: LoopSettings,
         inbox: CommandInbox,
-        sink: _Sink,
+        sink: LoopSink,
         clock: Callable[[], float] = time.monotonic,
         wall_clock_ns: Callable[[], int] = time.time_ns,
         on_healthy_cycle: Callable[[], None] | None = None,

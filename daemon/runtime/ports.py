@@ -27,7 +27,7 @@ class FrameLike(Protocol):
 class FrameSource(Protocol):
     """A camera as the loop sees it: a non-blocking ``latest()`` from its own thread."""
 
-    def latest(self) -> Any: ...
+    def latest(self) -> FrameLike | None: ...
 
 
 @dataclass(frozen=True)
