@@ -22,12 +22,16 @@ How the reference works (all lengths in one consistent unit, e.g. metres):
   The normal from the primal points is snapped onto the feature normals (d, the planes
   perpendicular to d_a and d_b, d_a x d_b), because where a support set is a face or a segment the
   bound is first-order sensitive to the normal; then a pattern search polishes it. Each separated
-  answer carries ``gap = UB - LB`` (validated <= 1e-12 D).
+  answer carries ``gap = UB - LB`` (validated <= 1e-12 D, plus ~1e-15 of the distance and of the
+  coordinates involved: rounding alone, at 1e4 D apart or with closest points 1e5 D out).
 * **Penetration depth** = minimum translation distance = ``min over |n| = 1 of h_A(n) + h_B(-n)``
   (the same function; for overlapping bodies it is positive). It is minimised globally: 1500
   Fibonacci directions, structured candidates (+-d_a, +-d_b, +-d_a x d_b, centre offsets and their
   projections), dense 1-D scans of the two kink great circles n.d_a = 0 and n.d_b = 0 (where the
   minimiser often sits) refined by golden section, and a pattern search from the best starts.
+  For two semi-infinite bodies with nearly parallel axes the feasible directions form a lune
+  ~angle wide that no sampling resolves; its vertex d_a x d_b is formed as d_a x (d_b -+ d_a) so
+  that it stays feasible to rounding.
   Overlap itself is certified by a point inside both solids (rim witness, common-perpendicular
   witness, or alternating projections).
 
