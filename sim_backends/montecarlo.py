@@ -262,6 +262,7 @@ def run_monte_carlo(
     unreached = np.flatnonzero(~reached)
     return {
         "unreached_runs": [int(i) for i in unreached[:20]],
+        "collided_runs": [int(i) for i in np.flatnonzero(collided)[:20]],
         "runs": m,
         "bodies": cfg.bodies,
         "seed": cfg.seed,

@@ -18,7 +18,9 @@ from numba import njit
 # Indices into the ``params`` vector.
 P_MARGIN, P_EPS_S, P_KAPPA, P_DELTA, P_DETACH_V, P_DETACH_K, P_MAX_SPEED, P_CONTACT = range(8)
 P_COS_PAR, P_STILL, P_WINDOW, P_PROGRESS, P_FAR, P_ON, P_OFF, P_DT = range(8, 16)
-N_PARAMS = 16
+P_ROT_LEN = 16
+N_PARAMS = 17
+BARRIER_SWEEPS = 20
 
 # Field codes written into ``error[0]``.
 FIELDS = (
@@ -268,9 +270,16 @@ def law_kernel(x3, dp, vecs, valid, K_pp, K_pd, K_rs, K_rd, params, mem_stuck, m
         total[0] += r0 + s0 + d0
         total[1] += r1 + s1 + d1
         total[2] += r2 + s2 + d2
-        _, _, _, tw0, tw1, tw2 = _omega(state[m, 3], state[m, 4], total[3], total[4])
-        bar0 = bar1 = bar2 = 0.0
-        for _sweep in range(3):
+        # d(axis)/d(alpha), d(axis)/d(beta) at the measured posture
+        sa, ca = math.sin(state[m, 3]), math.cos(state[m, 3])
+        sb, cb = math.sin(state[m, 4]), math.cos(state[m, 4])
+        ja0, ja1, ja2 = -sa * sb, -ca, -sa * cb
+        jb0, jb1, jb2 = ca * cb, 0.0, -ca * sb
+        inv_l2 = 1.0 / (params[P_ROT_LEN] * params[P_ROT_LEN])
+        bar = np.zeros(5)
+        for _sweep in range(BARRIER_SWEEPS):
+            worst = 0.0
+            _, _, _, tw0, tw1, tw2 = _omega(state[m, 3], state[m, 4], total[3], total[4])
             for k in range(K):
                 if not valid[m, k]:
                     continue
@@ -278,25 +287,35 @@ def law_kernel(x3, dp, vecs, valid, K_pp, K_pd, K_rs, K_rd, params, mem_stuck, m
                     nb0, nb1, nb2 = n_k[k, 0], n_k[k, 1], n_k[k, 2]
                 else:
                     nb0, nb1, nb2 = dd_k[k, 0], dd_k[k, 1], dd_k[k, 2]
-                q0, q1, q2 = _cross(tw0, tw1, tw2, pb[m, k, 0] - c0, pb[m, k, 1] - c1, pb[m, k, 2] - c2)
+                l0, l1, l2 = pb[m, k, 0] - c0, pb[m, k, 1] - c1, pb[m, k, 2] - c2
+                q0, q1, q2 = _cross(tw0, tw1, tw2, l0, l1, l2)
                 v0 = total[0] + q0 - vel[m, k, 0]
                 v1 = total[1] + q1 - vel[m, k, 1]
                 v2 = total[2] + q2 - vel[m, k, 2]
                 approach = -(v0 * nb0 + v1 * nb1 + v2 * nb2)
                 deficit = approach - kappa * (s_k[k] - delta)
-                if deficit > 0.0:
-                    bar0 += deficit * nb0
-                    bar1 += deficit * nb1
-                    bar2 += deficit * nb2
-                    total[0] += deficit * nb0
-                    total[1] += deficit * nb1
-                    total[2] += deficit * nb2
+                if deficit <= 0.0:
+                    continue
+                worst = max(worst, deficit)
+                # gradient of the clearance rate w.r.t. the angle rates: J^T ((lever x n) x d)
+                x0, x1, x2 = _cross(l0, l1, l2, nb0, nb1, nb2)
+                m0, m1, m2 = _cross(x0, x1, x2, db0, db1, db2)
+                ga = ja0 * m0 + ja1 * m1 + ja2 * m2
+                gb = jb0 * m0 + jb1 * m1 + jb2 * m2
+                lam = deficit / (1.0 + (ga * ga + gb * gb) * inv_l2)
+                corr = (lam * nb0, lam * nb1, lam * nb2, lam * ga * inv_l2, lam * gb * inv_l2)
+                for i in range(5):
+                    bar[i] += corr[i]
+                    total[i] += corr[i]
+                _, _, _, tw0, tw1, tw2 = _omega(state[m, 3], state[m, 4], total[3], total[4])
+            if worst <= 0.0:
+                break
 
-        u_r[m, 0], u_r[m, 1], u_r[m, 2] = r0 + bar0, r1 + bar1, r2 + bar2
+        u_r[m, 0], u_r[m, 1], u_r[m, 2] = r0 + bar[0], r1 + bar[1], r2 + bar[2]
+        u_r[m, 3], u_r[m, 4] = bar[3], bar[4]
         u_s[m, 0], u_s[m, 1], u_s[m, 2] = s0, s1, s2
         u_d[m, 0], u_d[m, 1], u_d[m, 2] = d0, d1, d2
         for i in (3, 4):
-            u_r[m, i] = 0.0
             u_s[m, i] = 0.0
             u_d[m, i] = 0.0
         f_rep[m] = rep

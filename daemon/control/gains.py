@@ -74,6 +74,11 @@ class ControlGains:
             the paper's weak spring (K_rs = K_pp) the attraction alone would drive b into a; this
             limit, part of u_r, is what guarantees the clearance. Keep ``kappa * dt < 1``.
         barrier_clearance: delta (m), the clearance the limit defends (< margin).
+        barrier_rotation_length: l (m), how the limit shares a correction between translation
+            and the axis-angle rates: the least change of u in the metric |dv|^2 + l^2 |dw|^2,
+            so a closest point far out on b's axis (lever arm > l) is saved mostly by slowing
+            or reversing the posture change. Without it b squeezed between two bodies while
+            turning could not be stopped by translation alone.
         detach_speed: speed (m/s) of the detach push at zero penetration depth.
         detach_gain: extra detach speed per metre of penetration depth (1/s).
         max_speed: cap (m/s) on the translational attraction, or None (the paper has none).
@@ -89,6 +94,7 @@ class ControlGains:
     eps_s: float = 0.5
     barrier_rate: float = 4.0
     barrier_clearance: float | None = None
+    barrier_rotation_length: float = 2e-3
     detach_speed: float = 1e-4
     detach_gain: float = 1.0
     max_speed: float | None = None
@@ -109,6 +115,11 @@ class ControlGains:
         if clearance >= margin:
             raise ValueError(f"ControlGains.barrier_clearance: must be < margin ({margin}), got {clearance}")
         object.__setattr__(self, "barrier_clearance", clearance)
+        object.__setattr__(
+            self,
+            "barrier_rotation_length",
+            _positive(self.barrier_rotation_length, "barrier_rotation_length"),
+        )
         object.__setattr__(self, "detach_speed", _positive(self.detach_speed, "detach_speed"))
         object.__setattr__(self, "detach_gain", _positive(self.detach_gain, "detach_gain", allow_zero=True))
         if self.max_speed is not None:

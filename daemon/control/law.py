@@ -17,10 +17,13 @@ The four parts:
   spring ``K_rs (r - s) n`` (= ``K_rs (r_vec - dp_r)``) and damper ``-K_rd (p_dot - p_r_dot)``
   on the rate of the distance vector, plus an *approach limit* (our addition, documented in
   :class:`ControlGains`): after the four parts are summed, the component of the closest
-  point's velocity toward each obstacle is limited to ``kappa (s - delta)``; the translation
-  needed for that is added to u_r. For convex bodies the clearance after a translation t is
-  at least ``s + n.t`` (the distance to a convex set is convex), so under pure translation the
-  clearance never falls below delta in one step when ``kappa dt < 1``.
+  point's velocity toward each obstacle (translation plus the turn of b's axis about its disk
+  centre) is limited to ``kappa (s - delta)``; the least correction of u that achieves it
+  (metric ``|dv|^2 + l^2 |dw|^2``, Kaczmarz sweeps over the obstacles) is added to u_r. For
+  convex bodies the clearance after a translation t is at least ``s + n.t`` (the distance to
+  a convex set is convex), so under pure translation the clearance never falls below delta in
+  one step when ``kappa dt < 1``. Letting the correction turn b too is what keeps a turning b
+  squeezed between two bodies safe, where no translation satisfies both limits.
 * Stuck (eq. 56), while the stuck state is on (see :class:`StuckSettings` for detection and
   hysteresis): ``eps_s |u_a| t_k`` summed over obstacles within reach, ``t_k`` the unit tangent
   ``u_a x d_k`` of obstacle k's shell; when u_a is (nearly) along d_k (b blocked by an end
@@ -107,7 +110,8 @@ class ControlMemory:
 
 @dataclass(frozen=True, eq=False)
 class BatchControlOutput:
-    """The four parts of u per run, each (M, 5) (m/s, then rad/s; u_r, u_s, u_d translate only).
+    """The four parts of u per run, each (M, 5) (m/s, then rad/s; u_s and u_d translate only,
+    u_r's angle part is the approach limit's share of the correction).
 
     Flags (M,): ``repulsion_active`` (b inside some repulsion region), ``stuck``, ``contact``.
     """
@@ -166,6 +170,7 @@ def _build_params(gains: ControlGains, dt: float) -> np.ndarray:
     p[_k.P_ON] = st.on_time
     p[_k.P_OFF] = st.off_time
     p[_k.P_DT] = dt
+    p[_k.P_ROT_LEN] = gains.barrier_rotation_length
     return p
 
 
@@ -261,7 +266,8 @@ def _invoke(
 class ControlOutput:
     """One run's control parts (5,) each: m/s for b's disk centre, rad/s for its axis angles.
 
-    ``u_r``, ``u_s``, ``u_d`` act on the translation only (their angle parts are zero).
+    ``u_s`` and ``u_d`` act on the translation only; ``u_r``'s angle part is the approach
+    limit's correction of the posture rates (zero unless the limit acts).
     """
 
     u_a: np.ndarray

@@ -173,30 +173,47 @@ def reference_control_batch(
     detach_speed = gains.detach_speed + gains.detach_gain * pen
     u_d3 = np.where(contact_k[..., None], detach_speed[..., None] * detach_dir, 0.0).sum(axis=1)
 
-    # --- approach limit (the barrier part of the repulsion)
+    # --- approach limit (the barrier part of the repulsion), in the 5-D rate space
     total = u_a.copy()
     total[:, :3] += u_r3 + u_s3 + u_d3
-    barrier = np.zeros((M, 3))
+    barrier = np.zeros((M, 5))
     limit = gains.barrier_rate * (s - gains.barrier_clearance)  # allowed approach speed
     n_barrier = np.where(valid[..., None], np.where(n_len[..., None] > 0, n, detach_dir), 0.0)
-    for _ in range(3):  # a few sweeps: corrections for one obstacle may disturb another
+    angles = state[:, 3:5]
+    a, b = angles[:, 0], angles[:, 1]
+    J = np.stack(  # (M, 3, 2): d(axis)/d(alpha), d(axis)/d(beta)
+        [
+            np.stack([-np.sin(a) * np.sin(b), -np.cos(a), -np.sin(a) * np.cos(b)], axis=1),
+            np.stack([np.cos(a) * np.cos(b), np.zeros_like(a), -np.cos(a) * np.sin(b)], axis=1),
+        ],
+        axis=2,
+    )
+    d_b = axis_from_angles(angles)
+    inv_l2 = 1.0 / gains.barrier_rotation_length**2
+    for _ in range(20):  # Kaczmarz sweeps: a correction for one obstacle may disturb another
         for k in range(max(K, 0)):
             vk = point_velocity(state, total, pb[:, k]) - v_obs[:, k]
             approach = -np.einsum("mj,mj->m", vk, n_barrier[:, k])
             deficit = np.where(valid[:, k], np.maximum(approach - limit[:, k], 0.0), 0.0)
-            corr = deficit[:, None] * n_barrier[:, k]
+            lever = pb[:, k] - state[:, :3]
+            mvec = np.cross(np.cross(lever, n_barrier[:, k]), d_b)
+            g_ang = np.einsum("mij,mi->mj", J, mvec)
+            lam = deficit / (1.0 + (g_ang**2).sum(axis=1) * inv_l2)
+            corr = np.concatenate([lam[:, None] * n_barrier[:, k], lam[:, None] * g_ang * inv_l2], axis=1)
             barrier += corr
-            total[:, :3] += corr
-    u_r3 = u_r3 + barrier
+            total += corr
+    u_r3 = u_r3 + barrier[:, :3]
 
     def pad(v3: np.ndarray) -> np.ndarray:
         out = np.zeros((M, 5))
         out[:, :3] = v3
         return out
 
+    u_r = pad(u_r3)
+    u_r[:, 3:5] = barrier[:, 3:5]
     out = BatchControlOutput(
         u_a=u_a,
-        u_r=pad(u_r3),
+        u_r=u_r,
         u_s=pad(u_s3),
         u_d=pad(u_d3),
         repulsion_active=repulsion_active,
