@@ -54,6 +54,7 @@ from daemon.runtime.snapshot import (
     error_reply,
     ok_reply,
 )
+from drivers.errors import DeviceError
 
 _logger = logging.getLogger(__name__)
 
@@ -223,7 +224,10 @@ class ControlLoop:
                 forces = tuple(
                     tuple(float(x) for x in f) for f in (step.u_a, step.u_r, step.u_s, step.u_d, step.u)
                 )
-            except Exception as err:  # a bug or a device refusing: stop everything, say why
+            except DeviceError as err:  # a controller refused the command: a latched hold
+                samples = None
+                self._apply(self.modes.on_stop(f"device refused the command: {err}"), start)
+            except Exception as err:  # a bug: stop everything, say why
                 _logger.exception("control step failed")
                 self._apply_fault(f"control step failed: {type(err).__name__}: {err}", start)
         if samples is None:

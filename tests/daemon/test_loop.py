@@ -292,3 +292,18 @@ def test_stuck_axis_latches() -> None:
             break
     assert h.loop.modes.mode == "hold"
     assert "axis by does not follow its commands" in h.sink.events[-1].reason
+
+
+def test_a_refused_command_holds_with_the_device_message() -> None:
+    from drivers.errors import LimitError
+
+    h = running_harness()
+
+    def refuse(velocities) -> None:
+        raise LimitError("suruga-ds102 /dev/pts/3", "axis by: velocity beyond the soft limit")
+
+    h.stage.command_velocity = refuse
+    snap = h.tick()
+    assert snap.mode == "hold"
+    assert "device refused the command: suruga-ds102 /dev/pts/3: axis by" in h.sink.events[-1].reason
+    assert h.command(Resume())["mode"] == "running"  # a refusal is acknowledged by the resume
