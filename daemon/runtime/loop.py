@@ -185,6 +185,7 @@ class ControlLoop:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._exit_error: BaseException | None = None
+        self._logged: set[str] = set()
 
     # --- one cycle -------------------------------------------------------------------------
 
@@ -214,6 +215,8 @@ class ControlLoop:
             reason = _join(hazards) if hazards else "faults cleared"
             self._emit(self.modes.mode, self.modes.mode, reason, start)
         self._hazard_kinds = frozenset(h.kind for h in hazards)
+        if not hazards and self.modes.mode is not Mode.FAULT:
+            self._logged.clear()
 
         forces = (ZERO5, ZERO5, ZERO5, ZERO5, ZERO5)
         samples = None
@@ -228,7 +231,7 @@ class ControlLoop:
                 samples = None
                 self._apply(self.modes.on_stop(f"device refused the command: {err}"), start)
             except Exception as err:  # a bug: stop everything, say why
-                _logger.exception("control step failed")
+                self._log_once("control", "control step failed", err)
                 self._apply_fault(f"control step failed: {type(err).__name__}: {err}", start)
         if samples is None:
             samples = self.axes.idle_samples()
@@ -296,7 +299,7 @@ class ControlLoop:
         try:
             m = self.estimator.estimate(frames)
         except Exception as err:
-            _logger.exception("vision failed")
+            self._log_once("vision", "vision failed", err)
             hazards.append(Hazard("vision_error", f"vision failed: {type(err).__name__}: {err}"))
             return None
         for reason in m.rejected:
@@ -328,7 +331,7 @@ class ControlLoop:
         try:
             result = self.separations_fn(list(bodies.values()))
         except Exception as err:
-            _logger.exception("geometry failed")
+            self._log_once("geometry", "geometry failed", err)
             hazards.append(
                 Hazard("geometry_error", f"geometry failed: {type(err).__name__}: {err}", latched=True)
             )
@@ -455,6 +458,13 @@ class ControlLoop:
         self.stats.events += 1
         t = 0.0 if self._t0 is None else now - self._t0
         self.sink.event(ModeEvent(t, self.wall_clock_ns(), self.stats.cycles, old.value, new.value, reason))
+
+    def _log_once(self, key: str, message: str, err: BaseException) -> None:
+        """Log the current exception with its traceback once until the rig is healthy again
+        (the event already says what failed; a persistent failure must not log every cycle)."""
+        if key not in self._logged:
+            self._logged.add(key)
+            _logger.error("%s: %s", message, err, exc_info=err)
 
     def _hazard_set_changed(self, hazards: Sequence[Hazard]) -> bool:
         return frozenset(h.kind for h in hazards) != self._hazard_kinds
