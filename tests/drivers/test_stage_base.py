@@ -245,3 +245,32 @@ def test_axis_config_step_round_trip(value: float, spu: float, direction: int):
     steps = cfg.to_steps(value)
     assert abs(cfg.from_steps(steps) - value) <= 0.5 / spu + 1e-12 * abs(value)
     assert (steps == 0) or (steps > 0) == (value * direction > 0)
+
+
+_ops = st.lists(
+    st.one_of(
+        st.tuples(st.just("to"), st.sampled_from(["x", "y"]), st.floats(-0.02, 0.02)),
+        st.tuples(st.just("by"), st.sampled_from(["x", "y"]), st.floats(-0.02, 0.02)),
+    ),
+    max_size=8,
+)
+
+
+@settings(deadline=None, max_examples=25)
+@given(_ops)
+def test_no_command_sequence_leaves_the_soft_limits(ops):
+    c = Recorder("mem://0", AXES, poll_interval=0.001)
+    c.configure()
+    try:
+        c.activate()
+        for kind, axis, value in ops:
+            try:
+                (c.move_to if kind == "to" else c.move_by)({axis: value})
+            except LimitError:
+                continue
+        c.wait_until_idle(5.0)
+        for name, cfg in c.axes.items():
+            assert cfg.soft_min <= c.state().axes[name].position <= cfg.soft_max
+            assert c.state().axes[name].position_steps == c.pos[name]
+    finally:
+        c.close()

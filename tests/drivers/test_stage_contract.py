@@ -13,6 +13,7 @@ from drivers.errors import (
     DeviceTimeoutError,
     DisconnectedError,
     LimitError,
+    NotConfiguredError,
     ProtocolError,
     WrongDeviceError,
 )
@@ -185,6 +186,20 @@ class StageContract:
         with pytest.raises(DeviceError, match="stuck"):
             active.controller.wait_until_idle(3.0)
         assert "stuck" in str(active.controller.state().fault)
+
+    def test_deactivate_stops_and_forbids_motion(self, active: EmulatedStage):
+        ctl = active.controller
+        ctl.command_velocity({"a": 2 * MM})
+        assert wait_for(lambda: active.sim[1].moving)
+        ctl.deactivate()
+        assert wait_for(lambda: not active.sim[1].moving, 2.0)
+        with pytest.raises(NotConfiguredError):
+            ctl.move_to({"a": 0.0})
+        assert ctl.state().fault is None
+        ctl.activate()  # and back
+        ctl.move_to({"a": 0.0})
+        ctl.wait_until_idle(5.0)
+        assert self.world(active, "a") == pytest.approx(0.0, abs=1e-8)
 
     # ----------------------------------------------------------------- non-blocking / staleness
 
