@@ -231,9 +231,12 @@ def _batch_per_pair(pairs: list[tuple[Pose, Pose]]) -> float:
     return best / len(pairs) * 1e6
 
 
-def _batch_throughput(rng: np.random.Generator) -> float:
+def _batch_throughput(rng: np.random.Generator, seeds: list[tuple[Pose, Pose]] | None = None) -> float:
+    """Pairs/s of one ``separation_batch`` call over M pairs drawn from ``seeds`` (default: 500
+    random pairs, a third overlapping)."""
     m = 20_000 if QUICK else 200_000
-    seeds = [random_pair(rng, bool(rng.random() < 0.5), bool(rng.random() < 0.5)) for _ in range(500)]
+    if seeds is None:
+        seeds = [random_pair(rng, bool(rng.random() < 0.5), bool(rng.random() < 0.5)) for _ in range(500)]
     idx = rng.integers(0, len(seeds), m)
     cols = [np.array([getattr(seeds[i][k], f) for i in idx]) for k in (0, 1) for f in FIELDS]
     best = math.inf
@@ -294,7 +297,13 @@ def main() -> None:
         t = np.concatenate(chunks)
         print(f"all pairs        {mname:<13} {len(t):>4} {np.median(t):8.2f} {np.percentile(t, 99):8.2f} "
               f"{np.mean(t):8.2f}")
-    print(f"separation_batch throughput, one core: {_batch_throughput(rng):,.0f} pairs/s (goal >= 1e6)")
+    paper = [pair for name, pairs in fams.items() if name.startswith("paper") for pair in pairs]
+    for what, seeds in (("random pairs (1/3 overlapping)", None), ("paper-case poses (apart)", paper)):
+        try:
+            rate = f"{_batch_throughput(rng, seeds):,.0f} pairs/s"
+        except Exception as err:  # noqa: BLE001
+            rate = f"raised {type(err).__name__}: {err}"
+        print(f"separation_batch throughput, one core, {what}: {rate} (goal >= 1e6)")
     mr = np.median(np.concatenate(overall["microrig"]))
     co = np.median(np.concatenate(overall["coal default"]))
     print(f"single call median: microrig {mr:.2f} us vs coal default {co:.2f} us (goal: faster) -> "
