@@ -506,7 +506,6 @@ def _sim(top: _Table, source: str) -> SimSettings | None:
     noise = t.quantity("pose_noise", units.LENGTH, 0.0)
     if not noise >= 0:
         raise t.error("pose_noise", f"expected >= 0, got {noise}")
-    render = t.boolean("render", True)
     start_t = t.table("start", required=False)
     start = {}
     for axis_name in list(start_t.data):
@@ -516,7 +515,7 @@ def _sim(top: _Table, source: str) -> SimSettings | None:
         start[axis_name] = start_t.quantity(axis_name, kind)
     start_t.done()
     t.done()
-    return SimSettings(seed, start, noise, render)
+    return SimSettings(seed, start, noise)
 
 
 def _path(base: Path, text: str) -> Path:

@@ -146,14 +146,12 @@ class RecordingSettings:
 
 @dataclass(frozen=True)
 class SimSettings:
-    """The simulated rig (with sim cameras): seed, start positions of the rig axes (SI),
-    measurement noise of the simulated vision (m, 1 sigma), and whether the simulated cameras
-    render images (``False``: vision is replaced by the world's ground truth plus noise)."""
+    """The simulated rig: seed, start positions of the rig axes (SI) and the measurement noise
+    of its ground-truth vision (m, 1 sigma per coordinate)."""
 
     seed: int
     start_axes: dict[str, float]
     pose_noise_m: float
-    render: bool
 
 
 @dataclass(frozen=True)
