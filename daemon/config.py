@@ -279,6 +279,7 @@ def parse_config(data: dict[str, Any], source: str = "<config>", base_dir: Path 
         calibration = _path(base, calibration_text)
         if not calibration.is_file():
             raise ConfigError(f"{source}: rig.calibration: no such file {calibration}")
+        _check_calibration(source, calibration, cameras)
 
     return RigConfig(
         source=source,
@@ -516,6 +517,23 @@ def _sim(top: _Table, source: str) -> SimSettings | None:
     start_t.done()
     t.done()
     return SimSettings(seed, start, noise)
+
+
+def _check_calibration(source: str, path: Path, cameras: dict[str, CameraSettings]) -> None:
+    """The calibration must load and hold a camera model for every configured camera."""
+    from daemon.vision.calibration_file import CalibrationFileError, load_calibration
+
+    try:
+        calibration = load_calibration(path)
+    except CalibrationFileError as err:
+        raise ConfigError(f"{source}: rig.calibration: {err}") from None
+    missing = [name for name in cameras if name not in calibration.cameras]
+    if missing:
+        have = ", ".join(calibration.cameras) or "none"
+        raise ConfigError(
+            f"{source}: rig.calibration: {path} has no camera {missing[0]!r} (it has {have}); "
+            "calibrate every configured camera"
+        )
 
 
 def _path(base: Path, text: str) -> Path:

@@ -4,6 +4,7 @@ refused, units; a fuzz of the loader (any TOML -> a config or a ConfigError)."""
 from __future__ import annotations
 
 import copy
+import datetime as dt
 import math
 import subprocess
 import sys
@@ -16,6 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from daemon.config import ConfigError, default_config_path, load_config, parse_config, parse_config_text
+from daemon.vision.calibration_file import Calibration, CameraCalibration, save_calibration
+from daemon.vision.camera_model import default_rig_cameras
 
 DEFAULT = tomllib.loads(default_config_path().read_text())
 
@@ -114,10 +117,25 @@ def test_ground_truth_calibration_needs_the_simulator(tmp_path: Path) -> None:
     assert "rig.calibration: 'ground-truth' is only for the simulated rig" in error_of(data, tmp_path)
 
 
+def write_calibration(path: Path, names: tuple[str, ...]) -> Path:
+    cams = {
+        n: CameraCalibration(m, 0.01, 0.02, 27) for n, m in zip(names, default_rig_cameras(), strict=False)
+    }
+    return save_calibration(Calibration("sim", dt.datetime(2026, 1, 1, tzinfo=dt.UTC), cams), path)
+
+
 def test_calibration_path_is_relative_to_the_config_file(tmp_path: Path) -> None:
-    (tmp_path / "calib.toml").write_text("# placeholder\n")
+    write_calibration(tmp_path / "calib.toml", ("i", "j"))
     config = load_config(write(tmp_path, edited(rig__calibration="calib.toml")))
     assert config.calibration == tmp_path / "calib.toml"
+
+
+def test_calibration_must_load_and_cover_every_camera(tmp_path: Path) -> None:
+    (tmp_path / "junk.toml").write_text("schema_version = 'x'\n")
+    assert "rig.calibration: " in error_of(edited(rig__calibration="junk.toml"), tmp_path)
+    write_calibration(tmp_path / "one.toml", ("i", "k"))
+    message = error_of(edited(rig__calibration="one.toml"), tmp_path)
+    assert "has no camera 'j' (it has i, k)" in message
 
 
 def test_rates_and_units_are_parsed_through_daemon_units() -> None:
