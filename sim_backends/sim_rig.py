@@ -10,9 +10,10 @@ What is simulated and what is real:
   :mod:`drivers.registry`, so the daemon's stage path is the one it uses on the rig;
 * geometry of the world: :func:`daemon.kinematics.default_rig` with the configured bodies;
 * cameras and vision: :class:`TruthCamera` (frames on the camera's 50 Hz clock, without pixels)
-  and :class:`TruthVision` (the world's poses at the frame's time plus seeded Gaussian noise,
-  a body counted as out of view when its end-disk centre leaves a camera's ROI under the
-  ground-truth camera models). This is the "ground-truth" calibration of the default config.
+  and :class:`TruthVision` (the world's poses when the loop asks, plus seeded Gaussian noise;
+  the frames' age is not modelled; a body counts as out of view when its end-disk centre
+  leaves a camera's ROI under the ground-truth camera models). This is the "ground-truth"
+  calibration of the default config.
 
 Fault knobs for tests: the emulators' :class:`EmulatorFaults`, ``SimAxis.stuck``, the
 cameras' ``stopped`` / ``frozen`` / ``drop_every``, the vision's ``hide`` / ``jump`` /
@@ -123,9 +124,10 @@ class _Knobs:
 
 
 class TruthVision:
-    """Vision replaced by the simulated world: the poses of the bodies at the time of the
-    frames, plus Gaussian noise of ``noise_m`` (1 sigma, per coordinate of each end-disk
-    centre), seeded. A body whose end-disk centre leaves a camera's ROI is not measured."""
+    """Vision replaced by the simulated world: the poses of the bodies now (the axes are
+    evaluated when asked; the frames only date the measurement), plus Gaussian noise of
+    ``noise_m`` (1 sigma, per coordinate of each end-disk centre), seeded. A body whose
+    end-disk centre leaves a camera's ROI is not measured."""
 
     def __init__(
         self,
