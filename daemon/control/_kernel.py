@@ -21,6 +21,7 @@ P_COS_PAR, P_STILL, P_WINDOW, P_PROGRESS, P_FAR, P_ON, P_OFF, P_DT = range(8, 16
 P_ROT_LEN = 16
 N_PARAMS = 17
 BARRIER_SWEEPS = 20
+OBS_WIDTH = 20  # floats per (run, obstacle) record of law_kernel's ``obs``
 
 # Field codes written into ``error[0]``.
 FIELDS = (
@@ -89,15 +90,16 @@ def _omega(alpha, beta, ra, rb):
 
 
 @njit(cache=True)
-def law_kernel(x3, dp, vecs, valid, K_pp, K_pd, K_rs, K_rd, params, mem_stuck, mem_f, u, flags, new, error):
-    """x3 = (state, rate, goal) (3, M, 5); dp = (distance, penetration) (2, M, K); vecs =
-    (normal, point_b, point_obstacle, axis, base, velocity) (6, M, K, 3); mem_f = (blocked,
-    free, best, since) (4, M). Outputs: u = (u_a, u_r, u_s, u_d) (4, M, 5); flags =
+def law_kernel(x3, obs, valid, K_pp, K_pd, K_rs, K_rd, params, mem_stuck, mem_f, u, flags, new, error):
+    """x3 = (state, rate, goal) (3, M, 5); obs (M, K, 20) per pair: distance, penetration,
+    normal (3), point_b (3), point_obstacle (3), axis (3), base (3), velocity (3); mem_f =
+    (blocked, free, best, since) (4, M). Outputs: u = (u_a, u_r, u_s, u_d) (4, M, 5); flags =
     (repulsion, stuck, contact, new stuck) (4, M); new = new mem_f (4, M). (Packed: fewer
     arguments make the per-call dispatch cheap.)"""
     state, rate, goal = x3[0], x3[1], x3[2]
-    dist, pen = dp[0], dp[1]
-    normal, pb, po, axis, base, vel = vecs[0], vecs[1], vecs[2], vecs[3], vecs[4], vecs[5]
+    dist, pen = obs[:, :, 0], obs[:, :, 1]
+    normal, pb, po = obs[:, :, 2:5], obs[:, :, 5:8], obs[:, :, 8:11]
+    axis, base, vel = obs[:, :, 11:14], obs[:, :, 14:17], obs[:, :, 17:20]
     mem_blocked, mem_free, mem_best, mem_since = mem_f[0], mem_f[1], mem_f[2], mem_f[3]
     u_a, u_r, u_s, u_d = u[0], u[1], u[2], u[3]
     f_rep, f_stuck, f_contact, n_stuck = flags[0], flags[1], flags[2], flags[3]

@@ -219,31 +219,32 @@ def control_batch(
     x3[0] = state
     x3[1] = _as(rate, (M, 5), "rate")
     x3[2] = _as(goal, (M, 5), "goal")
-    dp = np.empty((2, M, K))
-    dp[0] = dist
-    dp[1] = _as(obstacles.penetration, (M, K), "obstacles.penetration")
+    obs = np.empty((M, K, _k.OBS_WIDTH))
+    obs[:, :, 0] = dist
+    obs[:, :, 1] = _as(obstacles.penetration, (M, K), "obstacles.penetration")
     valid = _as(obstacles.valid, (M, K), "obstacles.valid", np.bool_)
-    vecs = np.empty((6, M, K, 3))
     for i, f in enumerate(("normal", "point_b", "point_obstacle", "axis", "base", "velocity")):
-        vecs[i] = _as(getattr(obstacles, f), (M, K, 3), f"obstacles.{f}")
+        obs[:, :, 2 + 3 * i : 5 + 3 * i] = _as(getattr(obstacles, f), (M, K, 3), f"obstacles.{f}")
     mem_stuck = _as(memory.stuck, (M,), "memory.stuck", np.bool_)
     mem_f = np.empty((4, M))
     for i, f in enumerate(("blocked_time", "free_time", "best_error", "since_progress")):
         mem_f[i] = _as(getattr(memory, f), (M,), f"memory.{f}")
-    return _invoke(x3, dp, vecs, valid, gains, mem_stuck, mem_f, dt)
+    u, flags, new = _invoke(x3, obs, valid, gains, mem_stuck, mem_f, dt)
+    out = BatchControlOutput(u[0], u[1], u[2], u[3], flags[0], flags[1], flags[2])
+    return out, ControlMemory(flags[3], new[0], new[1], new[2], new[3])
 
 
 def _invoke(
     x3: np.ndarray,
-    dp: np.ndarray,
-    vecs: np.ndarray,
+    obs: np.ndarray,
     valid: np.ndarray,
     gains: ControlGains,
     mem_stuck: np.ndarray,
     mem_f: np.ndarray,
     dt: float,
-) -> tuple[BatchControlOutput, ControlMemory]:
-    """Run the kernel on packed, checked, contiguous arrays (see ``_kernel.law_kernel``)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run the kernel on packed, checked, contiguous arrays (see ``_kernel.law_kernel``);
+    returns its packed outputs ``u`` (4, M, 5), ``flags`` (4, M), ``new`` memory (4, M)."""
     M = x3.shape[1]
     u = np.empty((4, M, 5))
     flags = np.empty((4, M), dtype=np.bool_)
@@ -251,15 +252,14 @@ def _invoke(
     error = np.empty(3, dtype=np.int64)
     error[0] = -1
     _k.law_kernel(
-        x3, dp, vecs, valid, gains.K_pp, gains.K_pd, gains.K_rs, gains.K_rd, _params(gains, dt),
+        x3, obs, valid, gains.K_pp, gains.K_pd, gains.K_rs, gains.K_rd, _params(gains, dt),
         mem_stuck, mem_f, u, flags, new, error,
     )  # fmt: skip
     if error[0] >= 0:
         field, m, k = (int(e) for e in error)
         where = f"run {m}" + (f", obstacle {k}" if k >= 0 else "")
         raise ControlInputError(f"{_k.FIELDS[field]}: not finite ({where})")
-    out = BatchControlOutput(u[0], u[1], u[2], u[3], flags[0], flags[1], flags[2])
-    return out, ControlMemory(flags[3], new[0], new[1], new[2], new[3])
+    return u, flags, new
 
 
 @dataclass(frozen=True, eq=False)
@@ -322,6 +322,7 @@ def obstacles_to_arrays(obstacles: Sequence[Obstacle]) -> ObstacleArrays:
 
 
 _ONES: dict[int, np.ndarray] = {}
+_ZERO3 = np.zeros(3)
 
 
 def _ones(K: int) -> np.ndarray:
@@ -345,47 +346,51 @@ def control_step(
 ) -> tuple[ControlOutput, ControlMemory]:
     """One control step for one rig: ``(5,)`` state, rate and goal (SI), the other bodies as
     :class:`Obstacle` values; returns the four parts and the memory to pass in next time."""
-    x3 = np.empty((3, 1, 5))
-    for i, (name, value) in enumerate((("state", state), ("rate", rate), ("goal", goal))):
-        if not (isinstance(value, np.ndarray) and value.shape == (5,)) and np.shape(value) != (5,):
-            raise ControlInputError(f"{name}: expected 5 numbers, got shape {np.shape(value)}")
-        x3[i, 0] = value
+    try:
+        x3 = np.array((state, rate, goal), dtype=np.float64)
+    except ValueError:
+        x3 = np.empty(0)
+    if x3.shape != (3, 5):
+        for name, value in (("state", state), ("rate", rate), ("goal", goal)):
+            if np.shape(value) != (5,):
+                raise ControlInputError(f"{name}: expected 5 numbers, got shape {np.shape(value)}")
     if not (dt > 0.0 and np.isfinite(dt)):
         raise ControlInputError(f"dt: expected a finite time > 0 s, got {dt!r}")
     K = len(obstacles)
-    dp = np.empty((2, 1, K))
-    vecs = np.zeros((6, 1, K, 3))  # normal, point_b, point_obstacle, axis, base, velocity
-    for k, o in enumerate(obstacles):
-        sep = o.separation
-        dp[0, 0, k] = sep.distance  # type: ignore[attr-defined]
-        dp[1, 0, k] = sep.penetration  # type: ignore[attr-defined]
-        vecs[0, 0, k] = sep.normal  # type: ignore[attr-defined]
-        vecs[1, 0, k] = sep.point_b  # type: ignore[attr-defined]
-        vecs[2, 0, k] = sep.point_a  # type: ignore[attr-defined]
-        vecs[3, 0, k] = o.axis
-        vecs[4, 0, k] = o.base
-        if o.velocity is not None:
-            vecs[5, 0, k] = o.velocity
+    if K:
+        obs = np.array(
+            [
+                np.concatenate(
+                    (
+                        (o.separation.distance, o.separation.penetration),  # type: ignore[attr-defined]
+                        o.separation.normal,  # type: ignore[attr-defined]
+                        o.separation.point_b,  # type: ignore[attr-defined]
+                        o.separation.point_a,  # type: ignore[attr-defined]
+                        o.axis,
+                        o.base,
+                        _ZERO3 if o.velocity is None else o.velocity,
+                    )
+                )
+                for o in obstacles
+            ]
+        )
+        if obs.shape != (K, _k.OBS_WIDTH):
+            raise ControlInputError(
+                f"obstacles: expected 3-vectors in every field, got records of {obs.shape}"
+            )
+        obs = obs.reshape(1, K, _k.OBS_WIDTH)
+    else:
+        obs = np.empty((1, 0, _k.OBS_WIDTH))
     if memory is None:
         memory = ControlMemory.initial(1)
     if memory.stuck.shape != (1,):
         raise ControlInputError(f"memory: expected the memory of one run, got {memory.stuck.shape[0]} runs")
-    mem_f = np.empty((4, 1))
-    mem_f[0] = memory.blocked_time
-    mem_f[1] = memory.free_time
-    mem_f[2] = memory.best_error
-    mem_f[3] = memory.since_progress
+    mem_f = np.array((memory.blocked_time, memory.free_time, memory.best_error, memory.since_progress))
     stuck = np.ascontiguousarray(memory.stuck, dtype=np.bool_)
-    out, new = _invoke(x3, dp, vecs, _ones(K), gains, stuck, mem_f, dt)
+    u, flags, new = _invoke(x3.reshape(3, 1, 5), obs, _ones(K), gains, stuck, mem_f, dt)
     return (
         ControlOutput(
-            u_a=out.u_a[0],
-            u_r=out.u_r[0],
-            u_s=out.u_s[0],
-            u_d=out.u_d[0],
-            repulsion_active=bool(out.repulsion_active[0]),
-            stuck=bool(out.stuck[0]),
-            contact=bool(out.contact[0]),
+            u[0, 0], u[1, 0], u[2, 0], u[3, 0], bool(flags[0, 0]), bool(flags[1, 0]), bool(flags[2, 0])
         ),
-        new,
+        ControlMemory(flags[3], new[0], new[1], new[2], new[3]),
     )
