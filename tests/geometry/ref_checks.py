@@ -32,6 +32,8 @@ def check_separation(a: Pose, b: Pose, sep: Separation, ref: Reference | None = 
     D = scale(a, b)
     tol = TOL_REL * D
     where = f"a={a!r} b={b!r} got={sep!r} ref_sd={ref.signed_distance!r}"
+    # An uncertified reference cannot judge: that would be a reference problem, not a finding.
+    assert ref.certified or abs(ref.signed_distance) <= REF_FLOOR_REL * D, f"reference uncertified: {where}"
     pa, pb, n = np.asarray(sep.point_a), np.asarray(sep.point_b), np.asarray(sep.normal)
     assert all(np.all(np.isfinite(v)) for v in (pa, pb, n)), where
     assert math.isfinite(sep.distance) and math.isfinite(sep.penetration), where

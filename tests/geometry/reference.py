@@ -257,16 +257,16 @@ def _shell_shell(a: Solid, b: Solid):
     return 0.0, x, x, True
 
 
-def primal(a: Solid, b: Solid) -> _Primal:
+def primal(a: Solid, b: Solid, n_samples: int = 360, n_refine: int = 4) -> _Primal:
     """Upper bound on the distance, with the points realising it (or a contact witness)."""
     best = _Primal(math.inf, a.base, b.base, False)
     ss = _shell_shell(a, b)
     if ss is not None:
         best = _Primal(ss[0], ss[1], ss[2], ss[3])
-    va, pa, pb = _rim_candidates(a, b)
+    va, pa, pb = _rim_candidates(a, b, n_samples, n_refine)
     if va < best.value:
         best = _Primal(va, pa, pb, va <= 0.0)
-    vb, qb, qa = _rim_candidates(b, a)
+    vb, qb, qa = _rim_candidates(b, a, n_samples, n_refine)
     if vb < best.value:
         best = _Primal(vb, qa, qb, vb <= 0.0)
     return best
@@ -494,7 +494,17 @@ def reference(a_cyl: object, b_cyl: object) -> Reference:
         lb, n = certify_separation(a, b, pr.point_a, pr.point_b)
         if lb > 0 and pr.value - lb <= 1e-9 * scale:
             return Reference(pr.value, pa, pb, n, pr.value, lb, pr.value - lb <= tol)
-        # The local certificate failed: decide globally.
+        # The local certificate failed: a denser primal first (a missed rim minimum), ...
+        dense = primal(a, b, n_samples=4096, n_refine=16)
+        if dense.value < pr.value:
+            pr = dense
+            pa, pb = pr.point_a + origin, pr.point_b + origin
+            if pr.contact or pr.value <= 0:
+                return _overlap(a, b, origin, pr.point_a)
+            lb, n = certify_separation(a, b, pr.point_a, pr.point_b)
+            if lb > 0 and pr.value - lb <= 1e-9 * scale:
+                return Reference(pr.value, pa, pb, n, pr.value, lb, pr.value - lb <= tol)
+        # ... then decide globally.
         fmin, n = minimise_mtd_function(a, b, extra=n[None, :])
         if fmin < 0:
             return Reference(pr.value, pa, pb, n, pr.value, -fmin, pr.value + fmin <= tol)
@@ -503,6 +513,11 @@ def reference(a_cyl: object, b_cyl: object) -> Reference:
             return Reference(pr.value, pa, pb, n, pr.value, -fmin, False)
     else:
         witness = pr.point_a
+    return _overlap(a, b, origin, witness)
+
+
+def _overlap(a: Solid, b: Solid, origin: np.ndarray, witness: np.ndarray) -> Reference:
+    """Overlapping (or touching) pair with a common point: depth by the global MTD search."""
     fmin, n = minimise_mtd_function(a, b)
     pa = support_point(a, n)[0]
     pb = support_point(b, -n)[0]
