@@ -230,7 +230,8 @@ class StageController(abc.ABC):
         self._fault: DeviceError | None = None
         self._reconnects = 0
         self._command_time: dict[str, float] = dict.fromkeys(self.axes, -math.inf)
-        self._target_steps: dict[str, int | None] = dict.fromkeys(self.axes)
+        self._target_steps: dict[str, int | None] = dict.fromkeys(self.axes)  # worker: sent
+        self._planned: dict[str, int | None] = dict.fromkeys(self.axes)  # callers: queued or sent
         self._state = ControllerState(axes=MappingProxyType({}), connected=False)
 
     # ----------------------------------------------------------------- lifecycle
@@ -277,6 +278,7 @@ class StageController(abc.ABC):
         self._lifecycle = Lifecycle.INACTIVE
         with self._state_lock:
             self._drop_motion_locked()
+            self._planned = dict.fromkeys(self.axes)
         self._run_on_worker(self._stop_and_deactivate)
 
     def _stop_and_deactivate(self) -> None:
@@ -335,6 +337,8 @@ class StageController(abc.ABC):
             cfg = self._axis(name)
             self._check_soft(cfg, value, "target")
             steps[name] = cfg.to_steps(value)
+        with self._state_lock:
+            self._planned.update(steps)
         self._enqueue(_Command("move_to", steps))
 
     def move_by(self, deltas: Mapping[str, float]) -> None:
@@ -342,17 +346,19 @@ class StageController(abc.ABC):
         position if none is pending). Non-blocking; ``LimitError`` outside the soft limits."""
         self._require(Lifecycle.ACTIVE, "move_by()")
         steps = {}
-        with self._state_lock:
-            bases = {n: self._target_steps[n] for n in self.axes}
-            polled = {n: r.position_steps for n, r in self._readings.items()}
-        for name, delta in deltas.items():
-            cfg = self._axis(name)
-            if not math.isfinite(delta):
-                raise LimitError(self.device, f"axis {name}: relative move {delta!r} is not finite")
-            d_steps = cfg.to_steps(delta)
-            base = bases[name] if bases[name] is not None else polled[name]
-            self._check_soft(cfg, cfg.from_steps(base + d_steps), "relative move ends at")
-            steps[name] = d_steps
+        with self._state_lock:  # held so two callers cannot both plan from the same base
+            ends = {}
+            for name, delta in deltas.items():
+                cfg = self._axis(name)
+                if not math.isfinite(delta):
+                    raise LimitError(self.device, f"axis {name}: relative move {delta!r} is not finite")
+                d_steps = cfg.to_steps(delta)
+                planned = self._planned[name]
+                base = planned if planned is not None else self._readings[name].position_steps
+                self._check_soft(cfg, cfg.from_steps(base + d_steps), "relative move ends at")
+                steps[name] = d_steps
+                ends[name] = base + d_steps
+            self._planned.update(ends)
         self._enqueue(_Command("move_by", steps))
 
     def command_velocity(self, velocities: Mapping[str, float]) -> None:
@@ -376,6 +382,7 @@ class StageController(abc.ABC):
                     self.device, f"axis {name}: at soft limit ({pos:.6g}), velocity {v:+.6g} points outward"
                 )
             payload[name] = cfg.to_steps_float(v)
+        self._forget_plans(payload)
         self._enqueue(_Command("velocity", payload))
 
     def stop(self) -> None:
@@ -383,6 +390,7 @@ class StageController(abc.ABC):
         self._require(Lifecycle.ACTIVE, "stop()")
         with self._changed:
             self._drop_motion_locked()
+        self._forget_plans(self.axes)
         self._enqueue(_Command("stop"))
 
     def emergency_stop(self) -> None:
@@ -390,6 +398,7 @@ class StageController(abc.ABC):
         state; never raises."""
         with self._changed:
             self._drop_motion_locked()
+            self._planned = dict.fromkeys(self.axes)
             self._estop.set()
             self._changed.notify_all()
 
@@ -397,6 +406,7 @@ class StageController(abc.ABC):
         """Origin search of the named axes (moves!). Only ever done when asked."""
         self._require(Lifecycle.ACTIVE, "home()")
         names = [self._axis(n).name for n in axes]
+        self._forget_plans(names)
         self._enqueue(_Command("home", dict.fromkeys(names, 0.0)))
 
     def wait_until_idle(self, timeout: float) -> ControllerState:
@@ -511,6 +521,12 @@ class StageController(abc.ABC):
                 self.device, f"{what} needs state {state.value}, not {self._lifecycle.value}"
             )
 
+    def _forget_plans(self, names: Iterable[str]) -> None:
+        """Relative moves of these axes start from their polled position again."""
+        with self._state_lock:
+            for name in names:
+                self._planned[name] = None
+
     def _drop_motion_locked(self) -> None:
         """Forget queued motion; synchronous requests (activate/deactivate) stay queued."""
         kept = [c for c in self._queue if c.kind == "call"]
@@ -592,6 +608,9 @@ class StageController(abc.ABC):
             if limit is not None and (prev is None or prev.at_limit != limit) and configured:
                 msg = f"axis {name}: {limit} limit switch active at {reading.position_steps} steps"
                 self._latch(LimitError(self.device, msg))
+                self._target_steps[name] = None
+                if not self._queue:
+                    self._planned[name] = None
             elif not moving and target is not None:
                 if abs(reading.position_steps - target) > self.arrival_tolerance_steps and limit is None:
                     self._latch(
@@ -602,6 +621,8 @@ class StageController(abc.ABC):
                         )
                     )
                 self._target_steps[name] = None
+                if not self._queue:
+                    self._planned[name] = None  # settled: later relative moves start from here
 
     def _latch(self, err: DeviceError) -> None:
         """Keep the first fault (usually the cause) until cleared; a lost link overrides it."""
@@ -809,6 +830,7 @@ class StageController(abc.ABC):
             self._reconnects += 1
             for n in self.axes:
                 self._target_steps[n] = None
+                self._planned[n] = None  # the polled positions are the truth again
             self._publish_locked()
 
 
