@@ -79,58 +79,61 @@ NSAMP_DENSE = 64
 NSPHERE = 64
 
 # |n . d| below this counts as n . d = 0 for a semi-infinite body's support (rounding only).
-SNAP = 1e-13
+SNAP = 1e-15
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _sub(a, b):
     return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _add(a, b):
     return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _scale(a, s):
     return (a[0] * s, a[1] * s, a[2] * s)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _axpy(s, x, y):
     """``y + s x``."""
     return (y[0] + s * x[0], y[1] + s * x[1], y[2] + s * x[2])
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _cross(a, b):
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _norm(a):
     return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _unit(a):
+    """``a / |a|``; the zero vector for a zero vector (callers check where it matters)."""
     n = _norm(a)
+    if n == 0.0:
+        return (0.0, 0.0, 0.0)
     return (a[0] / n, a[1] / n, a[2] / n)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _perp(v, d):
     """Component of ``v`` orthogonal to the unit vector ``d``."""
     return _axpy(-_dot(v, d), d, v)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _basis(d):
     """Two unit vectors (u, v) with (u, v, d) right-handed orthonormal."""
     ax, ay, az = abs(d[0]), abs(d[1]), abs(d[2])
@@ -145,7 +148,7 @@ def _basis(d):
     return u, v
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _closest_on_solid(p, c, d, length, r):
     """Closest point of the solid cylinder to ``p``: (squared distance, point, feature)."""
     rel = _sub(p, c)
@@ -172,7 +175,7 @@ def _closest_on_solid(p, c, d, length, r):
     return _dot(e, e), q, feat
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _support(n, c, d, length, r, tie_target):
     """Support value ``h(n) = max n.x`` over the solid and a support point.
 
@@ -182,7 +185,7 @@ def _support(n, c, d, length, r, tie_target):
     nd = _dot(n, d)
     w = _axpy(-nd, d, n)
     wn = _norm(w)
-    if nd > 0.0:
+    if nd > 0.0 and not (length == INF and nd <= SNAP):
         if length == INF:
             return INF, c
         ax = length
@@ -211,7 +214,7 @@ def _support(n, c, d, length, r, tie_target):
     return h, _add(fc, rel)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _sep_value(n, ca, da, la, ra, cb, db, lb, rb):
     """``t(n) = h_a(n) + h_b(-n)``: how far b must move along n to clear a (negative: gap)."""
     # The radial term uses |n - (n.d) d|, not sqrt(1 - (n.d)^2), which loses half the digits
@@ -237,7 +240,7 @@ def _sep_value(n, ca, da, la, ra, cb, db, lb, rb):
     return ha + hb
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _rim_eval(ct, st, cr, u, v, rx, cy, dy, ly, ry):
     """Rim point at angle (cos, sin) = (ct, st): squared distance to the solid y, its first
     and second derivatives / 2 along the angle, the rim point, the point on y, its feature.
@@ -269,7 +272,7 @@ def _rim_eval(ct, st, cr, u, v, rx, cy, dy, ly, ry):
     return d2, g, jj - _dot(e, rel), p, q, feat
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _refine(lo, hi, glo, ghi, x, cr, u, v, rx, cy, dy, ly, ry):
     """Stationary point of the rim distance in [lo, hi] with g(lo) < 0 <= g(hi), from x:
     Newton steps kept inside the bracket, regula falsi / bisection otherwise; stops once a
@@ -315,7 +318,7 @@ def _refine(lo, hi, glo, ghi, x, cr, u, v, rx, cy, dy, ly, ry):
     return best, bp, bq, bf
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _rim_min(cr, dx, rx, cy, dy, ly, ry, nsamp, bound):
     """Global minimum over the rim circle (centre cr, normal dx, radius rx) of the squared
     distance to the solid y. Only minima that can beat ``bound`` (a distance) are refined:
@@ -364,7 +367,7 @@ def _rim_min(cr, dx, rx, cy, dy, ly, ry, nsamp, bound):
     return best, bp, bq, bf
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _clip_axis(cx, dx, lx, cy, dy, ly, ry):
     """Parameter of a point of x's axis segment inside the solid y, or -1.0 if none."""
     lo = 0.0
@@ -391,7 +394,7 @@ def _clip_axis(cx, dx, lx, cy, dy, ly, ry):
     qa = _dot(w1, w1)
     qb = _dot(w0, w1)
     qc = _dot(w0, w0) - ry * ry
-    if qa <= 1e-300:
+    if qa == 0.0:
         if qc > 0.0:
             return -1.0
     else:
@@ -399,17 +402,22 @@ def _clip_axis(cx, dx, lx, cy, dy, ly, ry):
         if disc < 0.0:
             return -1.0
         sq = math.sqrt(disc)
-        tm = -qb / qa
-        lo = max(lo, tm - sq / qa)
-        hi = min(hi, tm + sq / qa)
+        # Stable roots of qa t^2 + 2 qb t + qc (no cancellation for nearly parallel axes).
+        qq = -(qb + sq) if qb >= 0.0 else (-qb + sq)
+        r1 = qq / qa
+        r2 = qc / qq if qq != 0.0 else r1
+        if r1 > r2:
+            r1, r2 = r2, r1
+        lo = max(lo, r1)
+        hi = min(hi, r2)
     if lo > hi:
         return -1.0
-    if hi == INF:
-        return lo + ry
-    return 0.5 * (lo + hi)
+    # Any parameter in [lo, hi] is a witness; stay near lo so that it is not far out along
+    # a semi-infinite axis.
+    return lo + 0.5 * min(hi - lo, ry)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _shell_shell(ca, da, la, ra, cb, db, lb, rb):
     """Common perpendicular of the axes with both feet strictly inside the axis ranges.
 
@@ -441,7 +449,7 @@ def _shell_shell(ca, da, la, ra, cb, db, lb, rb):
     return True, dist, fa, fb, nrm
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _support_point(n, c, d, length, r):
     """A support point of the solid along n (ties broken arbitrarily: callers only take
     its component along directions where it is unique)."""
@@ -456,7 +464,7 @@ def _support_point(n, c, d, length, r):
     return x
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _circle_eval(phi, e1, e2, ca, da, la, ra, cb, db, lb, rb):
     """t(n(phi)) and its derivative z . n'(phi), z = x_a(n) - y_b(-n) (the gradient of a
     support function is the support point)."""
@@ -471,7 +479,7 @@ def _circle_eval(phi, e1, e2, ca, da, la, ra, cb, db, lb, rb):
     return val, _dot(z, dn)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _great_circle_min(e1, e2, ca, da, la, ra, cb, db, lb, rb, nsamp):
     """Minimum of t(n) over the great circle n = cos(phi) e1 + sin(phi) e2: sampled, then
     every bracket of the derivative's sign change (- to +) refined by Illinois regula falsi
@@ -490,35 +498,46 @@ def _great_circle_min(e1, e2, ca, da, la, ra, cb, db, lb, rb, nsamp):
             f, g = _circle_eval(kk * h, e1, e2, ca, da, la, ra, cb, db, lb, rb)
             if f < best:
                 best, bphi = f, kk * h
-        if fp < INF and f < INF and gp < 0.0 and g >= 0.0:
-            lo, hi, glo, ghi = (kk - 1) * h, kk * h, gp, g
+        # A bracket of a minimum: g from - to +, or running into the region where t is
+        # infinite (a semi-infinite body's axis side), which acts as a wall: g = +-inf there.
+        right_wall = fp < INF and gp < 0.0 and f == INF
+        left_wall = fp == INF and f < INF and g > 0.0
+        if (fp < INF and f < INF and gp < 0.0 and g >= 0.0) or right_wall or left_wall:
+            lo, hi = (kk - 1) * h, kk * h
+            glo = -INF if left_wall else gp
+            ghi = INF if right_wall else g
             side = 0
             for _ in range(100):
                 if hi - lo <= 1e-12:
                     break
-                x = lo - glo * (hi - lo) / (ghi - glo)
-                if not (lo < x < hi):
+                if glo == -INF or ghi == INF:
                     x = 0.5 * (lo + hi)
+                else:
+                    x = lo - glo * (hi - lo) / (ghi - glo)
+                    if not (lo < x < hi):
+                        x = 0.5 * (lo + hi)
                 fx, gx = _circle_eval(x, e1, e2, ca, da, la, ra, cb, db, lb, rb)
-                if fx < best:
+                if fx == INF:
+                    gx = -INF if left_wall else INF
+                elif fx <= best:  # '<=': later iterates are the converged ones
                     best, bphi = fx, x
                 if gx == 0.0:
                     break
                 if gx < 0.0:
                     lo, glo = x, gx
-                    if side == -1:
+                    if side == -1 and ghi != INF:
                         ghi *= 0.5
                     side = -1
                 else:
                     hi, ghi = x, gx
-                    if side == 1:
+                    if side == 1 and glo != -INF:
                         glo *= 0.5
                     side = 1
         fp, gp = f, g
     return best, _axpy(math.sin(bphi), e2, _scale(e1, math.cos(bphi)))
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _penetration(ca, da, la, ra, cb, db, lb, rb, hint):
     """Minimum translation distance of b out of a: (depth, unit normal, family case id)."""
     best = INF
@@ -543,11 +562,11 @@ def _penetration(ca, da, la, ra, cb, db, lb, rb, hint):
                 best, bn, fam = val, n, C_P_SHELL_SHELL
     u, v = _basis(da)
     val, n = _great_circle_min(u, v, ca, da, la, ra, cb, db, lb, rb, 32)
-    if val < best - 1e-15 * abs(best):
+    if val < best and (best == INF or val < best - 1e-15 * abs(best)):
         best, bn, fam = val, n, C_P_SHELL_RIM
     u, v = _basis(db)
     val, n = _great_circle_min(u, v, ca, da, la, ra, cb, db, lb, rb, 32)
-    if val < best - 1e-15 * abs(best):
+    if val < best and (best == INF or val < best - 1e-15 * abs(best)):
         best, bn, fam = val, n, C_P_RIM_SHELL
     # Rim-rim family (general n): compass searches on the sphere from the best normal found
     # so far and from the two best of a coarse Fibonacci sampling of the sphere.
@@ -576,19 +595,75 @@ def _penetration(ca, da, la, ra, cb, db, lb, rb, hint):
         if v0 == INF:
             continue
         val, n = _compass(n0, v0, ca, da, la, ra, cb, db, lb, rb)
-        if val < best - 1e-15 * abs(best):
+        val, n = _newton_sphere(n, val, ca, da, la, ra, cb, db, lb, rb)
+        if val < best and (best == INF or val < best - 1e-15 * abs(best)):
             best, bn, fam = val, n, C_P_RIM_RIM
     return best, bn, fam
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _sphere_grad(n, e1, e2, ca, da, la, ra, cb, db, lb, rb):
+    """Components along e1, e2 of the gradient of t on the sphere at n: the tangential part
+    of z = x_a(n) - y_b(-n) (a support function's gradient is its support point)."""
+    z = _sub(_support_point(n, ca, da, la, ra), _support_point(_scale(n, -1.0), cb, db, lb, rb))
+    return _dot(z, e1), _dot(z, e2)
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _newton_sphere(n, val, ca, da, la, ra, cb, db, lb, rb):
+    """Newton polish of t(n) on the sphere (Hessian by central differences of the analytic
+    gradient), with backtracking; only ever lowers t. Converges where t is smooth (rim-rim,
+    rim-shell sides of the kinks), to a step of 1e-13 rad."""
+    if val == INF:
+        return val, n
+    eps = 1e-6
+    for _ in range(30):
+        e1, e2 = _basis(n)
+        g1, g2 = _sphere_grad(n, e1, e2, ca, da, la, ra, cb, db, lb, rb)
+        np1 = _unit(_axpy(eps, e1, n))
+        nm1 = _unit(_axpy(-eps, e1, n))
+        np2 = _unit(_axpy(eps, e2, n))
+        nm2 = _unit(_axpy(-eps, e2, n))
+        a1, b1 = _sphere_grad(np1, e1, e2, ca, da, la, ra, cb, db, lb, rb)
+        a2, b2 = _sphere_grad(nm1, e1, e2, ca, da, la, ra, cb, db, lb, rb)
+        c1, d1 = _sphere_grad(np2, e1, e2, ca, da, la, ra, cb, db, lb, rb)
+        c2, d2 = _sphere_grad(nm2, e1, e2, ca, da, la, ra, cb, db, lb, rb)
+        h11 = (a1 - a2) / (2.0 * eps)
+        h12 = 0.25 * ((b1 - b2) + (c1 - c2)) / eps
+        h22 = (d1 - d2) / (2.0 * eps)
+        det = h11 * h22 - h12 * h12
+        if h11 > 0.0 and det > 0.0:
+            s1 = -(h22 * g1 - h12 * g2) / det
+            s2 = -(h11 * g2 - h12 * g1) / det
+        else:
+            gn = math.sqrt(g1 * g1 + g2 * g2)
+            if gn == 0.0:
+                break
+            scale = min(1e-2, 1e-2 * gn) / gn
+            s1, s2 = -g1 * scale, -g2 * scale
+        moved = False
+        for _ in range(40):
+            trial = _unit(_axpy(s2, e2, _axpy(s1, e1, n)))
+            tv = _sep_value(trial, ca, da, la, ra, cb, db, lb, rb)
+            if tv < val:
+                n, val = trial, tv
+                moved = True
+                break
+            s1 *= 0.5
+            s2 *= 0.5
+        if not moved or math.sqrt(s1 * s1 + s2 * s2) < 1e-13:
+            break
+    return val, n
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _compass(bn, best, ca, da, la, ra, cb, db, lb, rb):
-    """Compass search of t(n) on the sphere from bn, to a step of 1e-9 rad (the value is
-    then exact to ~1e-18 relative at a smooth minimum)."""
+    """Compass search of t(n) on the sphere from bn, to a step of 1e-7 rad (Newton then
+    finishes where t is smooth)."""
     step = 0.03
     e1, e2 = _basis(bn)
     for _ in range(400):
-        if step < 1e-9:
+        if step < 1e-7:
             break
         improved = False
         for kdir in range(4):
@@ -596,7 +671,7 @@ def _compass(bn, best, ca, da, la, ra, cb, db, lb, rb):
             s2 = step if kdir == 2 else (-step if kdir == 3 else 0.0)
             trial = _unit(_axpy(s2, e2, _axpy(s1, e1, bn)))
             val = _sep_value(trial, ca, da, la, ra, cb, db, lb, rb)
-            if val < best - 1e-15 * abs(best):
+            if val < best and (best == INF or val < best - 1e-15 * abs(best)):
                 best, bn = val, trial
                 improved = True
                 e1, e2 = _basis(bn)
@@ -606,14 +681,14 @@ def _compass(bn, best, ca, da, la, ra, cb, db, lb, rb):
     return best, bn
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _paper_case(ca, da, ra, cb, db, rb):
     """The paper's case I.1 ... IV.2 of two semi-infinite cylinders, from its conditions
     (a is the reference body, b classified against a's disk plane)."""
     dc = _sub(cb, ca)
     c = _dot(da, db)
     hb = _dot(dc, da)  # > 0: b's disk centre below a's disk plane (on a's side)
-    sin_t = math.sqrt(max(0.0, 1.0 - c * c))
+    sin_t = _norm(_cross(da, db))  # accurate near parallel, unlike sqrt(1 - c^2)
     dpc0 = _perp(dc, da)  # projection of Delta C0 on a's disk plane
     pdb_raw = _perp(db, da)
     pn = _norm(pdb_raw)
@@ -647,11 +722,11 @@ def _paper_case(ca, da, ra, cb, db, rb):
             return C_III1
         return C_III2
     # b's disk crosses a's disk plane along the chord q1 q2 (rim angles +-alpha0 from the
-    # rim's lowest point). IV.1 (disk to disk) when C0_a lies beyond the normal lines of the
-    # projected rim at both q1 and q2 on the same (increasing-alpha) side: our reading of
-    # the garbled eq. (45)-(46) condition; it reproduces the IV.1/IV.2 rows of Table I.
-    if sin_t <= 0.0:
-        return C_IV2
+    # rim's lowest point). IV.1 (disk to disk) when C0_a lies "below the vectors v_i": beyond
+    # the normal lines of the projected rim at both q1 and q2, on the side of the arc above
+    # the plane (the normal fan of that arc; the text before eq. 46).
+    if sin_t <= 1e-15:
+        return C_IV2  # parallel axes: b's disk lies in a's disk plane
     e2 = _unit(_cross(da, db))
     e1 = _unit(_axpy(-c, db, da))
     kappa = min(1.0, max(-1.0, -hb / (rb * sin_t)))
@@ -661,12 +736,13 @@ def _paper_case(ca, da, ra, cb, db, rb):
         al = sgn * a0
         q = _axpy(rb * math.sin(al), e2, _axpy(rb * math.cos(al), pe1, dpc0))
         tang = _axpy(rb * math.cos(al), e2, _scale(pe1, -rb * math.sin(al)))
-        if -_dot(q, tang) <= 0.0:
+        # Towards the above-plane arc (around alpha = pi) from this chord end.
+        if -_dot(q, _scale(tang, sgn)) <= 0.0:
             return C_IV2
     return C_IV1
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _finite_case(feat_a, feat_b):
     """Label id of a separated pair from the features carrying the two closest points."""
     if feat_a == FEAT_RIM and feat_b == FEAT_RIM:
@@ -678,7 +754,7 @@ def _finite_case(feat_a, feat_b):
     return C_F_SHELL_SHELL
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _outward(q, feat, cy, dy, ly):
     """Outward unit normal of the solid y at its surface point q (shell: radial, disk: -+d),
     or a zero vector on a rim. Taken from the feature, not from the tiny gap vector, whose
@@ -693,7 +769,7 @@ def _outward(q, feat, cy, dy, ly):
     return (0.0, 0.0, 0.0)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _search(ca, da, la, ra, cb, db, lb, rb, nsamp, out):
     """Primal search. Returns True with a witness inside both in ``out[OUT_PA]`` if it finds an
     overlap; else writes the best separated pair and returns False."""
@@ -770,7 +846,7 @@ def _search(ca, da, la, ra, cb, db, lb, rb, nsamp, out):
     return False
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def solve_into(ca, da, la, ra, cb, db, lb, rb, out):
     """Solve one pair into ``out`` (length OUT_SIZE). Vectors are 3-tuples, ``r`` radii."""
     overlap = False
@@ -855,7 +931,7 @@ def solve_into(ca, da, la, ra, cb, db, lb, rb, out):
     out[OUT_CASE] = fam
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def solve_one(ax, ay, az, dax, day, daz, la, ra, bx, by, bz, dbx, dby, dbz, lb, rb):
     """Scalar entry point: one pair from plain floats (axes already unit); returns a row."""
     out = np.empty(OUT_SIZE)
@@ -863,7 +939,7 @@ def solve_one(ax, ay, az, dax, day, daz, la, ra, bx, by, bz, dbx, dby, dbz, lb, 
     return out
 
 
-@njit(cache=True, fastmath=False, parallel=False)
+@njit(cache=True, fastmath=False, error_model="numpy", parallel=False)
 def solve_batch(base_a, axis_a, len_a, rad_a, base_b, axis_b, len_b, rad_b, out):
     """Batch entry point: rows i of (M,3)/(M,) arrays (unit axes) into ``out`` (M, OUT_SIZE)."""
     m = base_a.shape[0]

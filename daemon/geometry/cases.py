@@ -27,9 +27,9 @@ III.1  ``h < -(D_b/2) sin theta`` (wholly above) and ``s_0 > 0``    disk - disk
        (``C0_a`` behind b's lean)
 III.2  other above poses                                            a's disk/rim - b's shell
 IV.1   ``|h| <= (D_b/2) sin theta`` (b's disk crosses the plane) and  b's disk - a's disk
-       ``C0_a`` lies beyond the normal lines of b's projected rim at
-       both chord ends ``q_1, q_2`` on the increasing-angle side
-       (our reading of the garbled eqs. 45-46; it reproduces Table I)
+       ``C0_a`` lies "below the vectors v_i": beyond the normal lines
+       of b's projected rim at both chord ends ``q_1, q_2``, on the
+       side of the arc above the plane (the text before eq. 46)
 IV.2   other crossing poses                                         as below the plane
 ====== ============================================================ ==========================
 

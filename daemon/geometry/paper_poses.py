@@ -18,11 +18,12 @@ Reconstruction (documented choice; the paper does not state its camera model):
 * images show lines, not directions: ``d_a`` is taken pointing down (into a, below its top
   disk), ``d_b`` up (into b, above its bottom disk); a horizontal axis keeps the sign above.
 
-With this reading 11 of the 14 rows get the paper's label from the paper's conditions; row 6
+With this reading 10 of the 14 rows get the paper's label from the paper's conditions; row 6
 (II.2) has ``dv_i = 0`` so b's disk centre lies in a's disk plane (a crossing, IV.x), row 8 is
-labelled III.2 (our decoding of the III.1 condition puts a ahead of b's lean) and row 11's
-angles (0 deg in one view, 48 deg in the other) are inconsistent for one line (its
-reconstruction overlaps).
+labelled III.2 (our decoding of the III.1 condition puts a ahead of b's lean), row 11's angles
+(0 deg in one view, 48 deg in the other) are inconsistent for one line (its reconstruction
+overlaps), and row 12 (IV.1) comes out IV.2: a's centre lies beyond the rim normal at one chord
+end only (the paper's camera orientation or handedness may differ from ours).
 """
 
 from __future__ import annotations

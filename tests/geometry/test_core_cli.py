@@ -21,7 +21,7 @@ def test_paper_json_lists_every_table_row(capsys: pytest.CaptureFixture[str]) ->
         assert rec["case"] == sep.case and rec["case"] in CASE_LABELS
         assert rec["distance_m"] == sep.distance
         assert np.allclose(rec["vector_m"], sep.vector)
-    assert sum(r["case"] == r["paper_case"] for r in rows) >= 11
+    assert sum(r["case"] == r["paper_case"] for r in rows) >= 10
 
 
 def test_paper_table_text(capsys: pytest.CaptureFixture[str]) -> None:
