@@ -256,7 +256,7 @@ _ops = st.lists(
 )
 
 
-@settings(deadline=None, max_examples=25)
+@settings(deadline=None, max_examples=60)
 @given(_ops)
 def test_no_command_sequence_leaves_the_soft_limits(ops):
     c = Recorder("mem://0", AXES, poll_interval=0.001)
