@@ -110,3 +110,28 @@ def test_daemon_listens_only_where_told(tmp_path):
         proc.stdin.close()
         proc.wait(10)
     assert sockets == {BoundSocket("tcp", "127.0.0.1", port)}  # no UDP: multicast scouting is off
+
+
+def test_microrig_run_listens_only_where_told():
+    """The same check on the real daemon (`microrig run`, simulated rig)."""
+    ep = free_endpoint()
+    port = int(ep.rsplit(":", 1)[1])
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen([sys.executable, "-m", "daemon", "run", "--duration", "60", "--listen", ep],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=REPO, env=env, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            assert proc.poll() is None, proc.stderr.read()
+            try:
+                with RigClient(ep, "sim", connect_timeout_s=0.5) as client:
+                    if client.command("status", timeout_s=1.0)["ok"]:
+                        sockets = bound_sockets(proc.pid)
+                        break
+            except ClientError:
+                assert time.monotonic() < deadline, "daemon did not answer"
+                time.sleep(0.2)
+    finally:
+        proc.terminate()
+        proc.wait(30)
+    assert sockets == {BoundSocket("tcp", "127.0.0.1", port)}
