@@ -90,10 +90,11 @@ def pixel_size_along_axes(J: np.ndarray) -> np.ndarray:
 
 
 def camera_roll(J: np.ndarray) -> float:
-    """Angle (rad) from the image's up (-v) to the image of stage +z, positive clockwise on
-    screen (toward +u)."""
+    """The camera's rotation about its view axis (rad, the convention of
+    :func:`daemon.vision.camera_model.orthographic_camera`): stage +z then appears turned by
+    -roll from the image's up (-v), i.e. toward -u for a positive roll."""
     u, v = np.asarray(J, dtype=float)[:, 2]
-    return math.atan2(u, -v)
+    return math.atan2(-u, -v)
 
 
 def view_direction(J: np.ndarray) -> np.ndarray:
@@ -139,11 +140,33 @@ class StageSkew:
 
 
 def stage_skew(Js: Sequence[np.ndarray], iterations: int = 60) -> StageSkew:
-    """Fit ``J_k = s_k R_k S`` (S: unit columns, x along x, y in the xy plane) by damped
-    Gauss-Newton; needs two or more cameras."""
+    """Fit ``J_k = s_k R_k S`` (S: unit columns, x along x, y in the xy plane) by
+    Levenberg-Marquardt; needs two or more cameras. A skew angle whose effect on the J_k other
+    parameters can mimic (1-sigma error > 0.02 deg for a 1e-4 relative error in J) is fixed at
+    0 and the rest refitted, the least observable first."""
     if len(Js) < 2:
         raise CalibrationFitError("stage skew needs two or more cameras")
     Js = [np.asarray(J, dtype=float) for J in Js]
+    fixed = np.zeros(3, dtype=bool)
+    while True:
+        x, jd, misfit = _skew_fit(Js, fixed, iterations)
+        sigma = np.full(3, np.inf)
+        free = [i for i in range(3) if not fixed[i]]
+        cols = [i for i in range(jd.shape[1]) if i >= 3 or not fixed[i]]
+        for i in free:
+            others = jd[:, [c for c in cols if c != i]]
+            coef, *_ = np.linalg.lstsq(others, jd[:, i], rcond=None)
+            unique = float(np.linalg.norm(jd[:, i] - others @ coef))
+            sigma[i] = 1e-4 / max(unique, 1e-300)
+        bad = [i for i in free if sigma[i] >= math.radians(0.02)]
+        if not bad:
+            return StageSkew(np.where(fixed, 0.0, x[:3]), ~fixed, misfit)
+        fixed[max(bad, key=lambda i: sigma[i])] = True
+
+
+def _skew_fit(
+    Js: Sequence[np.ndarray], fixed: np.ndarray, iterations: int
+) -> tuple[np.ndarray, np.ndarray, float]:
     params = [np.zeros(3)]
     for J in Js:
         U, sv, Vt = np.linalg.svd(J)
@@ -153,7 +176,8 @@ def stage_skew(Js: Sequence[np.ndarray], iterations: int = 60) -> StageSkew:
     x = np.concatenate(params)
     data = np.concatenate([J.ravel() for J in Js])
     norm = float(np.linalg.norm(data)) / math.sqrt(len(data))
-    prior = 1e-6  # keeps unobservable skews at 0 instead of drifting
+    # A tiny prior keeps free skews defined; a stiff one holds fixed skews at 0.
+    prior = np.where(fixed, 1e3, 1e-6)
 
     def resid(x: np.ndarray) -> np.ndarray:
         S = _skew_matrix(x[:3])
@@ -170,21 +194,34 @@ def stage_skew(Js: Sequence[np.ndarray], iterations: int = 60) -> StageSkew:
             jac[:, i] = (resid(x + dx) - r) / 1e-7
         return jac
 
-    for _ in range(iterations):
-        r = resid(x)
-        jac = jacobian(x, r)
-        step, *_ = np.linalg.lstsq(jac, -r, rcond=None)
-        x = x + step
-        if np.linalg.norm(step) < 1e-12:
-            break
+    lam = 1e-3
     r = resid(x)
+    cost = float(r @ r)
+    for _ in range(iterations):
+        jac = jacobian(x, r)
+        H = jac.T @ jac
+        g = jac.T @ r
+        step = np.zeros_like(x)
+        while True:  # Levenberg-Marquardt: damp until the step lowers the cost
+            try:
+                step = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), -g)
+            except np.linalg.LinAlgError:
+                step = np.zeros_like(x)
+            try:
+                r_new = resid(x + step)
+            except OverflowError:
+                r_new = None
+            if r_new is not None and float(r_new @ r_new) <= cost:
+                x, r, cost = x + step, r_new, float(r_new @ r_new)
+                lam = max(lam / 3.0, 1e-12)
+                break
+            lam *= 5.0
+            if lam > 1e12:
+                break
+        if lam > 1e12 or np.linalg.norm(step) < 1e-13:
+            break
     jac = jacobian(x, r)
-    # Sensitivity: the 1-sigma error of each skew angle for a 1e-4 relative error in J.
-    cov = np.linalg.pinv(jac.T @ jac)
-    sigma = 1e-4 * np.sqrt(np.abs(np.diag(cov))[:3])
-    observable = sigma < math.radians(0.02)
-    angles = np.where(observable, x[:3], 0.0)
-    return StageSkew(angles, observable, float(np.sqrt(np.mean(r[:-3] ** 2))))
+    return x, jac[:-3], float(np.sqrt(np.mean(r[:-3] ** 2)))
 
 
 def _rotvec(R: np.ndarray) -> np.ndarray:
@@ -221,12 +258,12 @@ def fit_rotation_axis(angles: Sequence[float], ends: np.ndarray, axes: np.ndarra
         raise CalibrationFitError("a rotation axis needs three or more poses with ends and axes")
     if float(np.ptp(th)) < math.radians(2.0):
         raise CalibrationFitError("the rotation swept less than 2 deg: the axis is not observable")
-    # Initial direction: orthogonal to every change of the axis vector and of the end point.
-    D = np.vstack([A[1:] - A[0], (C[1:] - C[0]) / max(float(np.ptp(C)), 1e-12)])
+    # Initial direction: orthogonal to every change of the axis vector and of the end point
+    # (each block scaled to unit size, so neither swamps the other's weak direction).
+    dA = A[1:] - A[0]
+    dC = C[1:] - C[0]
+    D = np.vstack([dA / max(float(np.abs(dA).max()), 1e-15), dC / max(float(np.abs(dC).max()), 1e-15)])
     w = np.linalg.svd(D)[2][-1]
-    # Sign: turning by +theta about w must take A[0] toward A[-1].
-    if float(np.cross(A[0], A[-1]) @ w) * (th[-1] - th[0]) < 0:
-        w = -w
     centroid = C.mean(axis=0)
 
     def solve_point(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -248,6 +285,9 @@ def fit_rotation_axis(angles: Sequence[float], ends: np.ndarray, axes: np.ndarra
         ra = [A[k] - _rot(w * (th[k] - th[0])) @ A[0] for k in range(len(th))]
         return np.concatenate([res / 1e-3, np.concatenate(ra)])  # end points per mm, axes per rad
 
+    # Sign: the sense of rotation that explains the poses better.
+    if float(residuals(-w) @ residuals(-w)) < float(residuals(w) @ residuals(w)):
+        w = -w
     for _ in range(30):
         r = residuals(w)
         jac = np.empty((len(r), 2))
@@ -261,8 +301,17 @@ def fit_rotation_axis(angles: Sequence[float], ends: np.ndarray, axes: np.ndarra
             wp = w + 1e-7 * t
             jac[:, i] = (residuals(wp / np.linalg.norm(wp)) - r) / 1e-7
         step, *_ = np.linalg.lstsq(jac, -r, rcond=None)
-        w = w + step[0] * t1 + step[1] * t2
-        w /= np.linalg.norm(w)
+        cost = float(r @ r)
+        for _ in range(30):  # backtrack until the cost falls
+            cand = w + step[0] * t1 + step[1] * t2
+            cand /= np.linalg.norm(cand)
+            rc = residuals(cand)
+            if float(rc @ rc) <= cost:
+                break
+            step = 0.5 * step
+        else:
+            break
+        w = cand
         if np.linalg.norm(step) < 1e-12:
             break
     p, res = solve_point(w)

@@ -137,7 +137,7 @@ def _run(args: argparse.Namespace) -> int:
                 f"+-{settings.half_span * 1e6:.0f} um?"
             ):
                 raise CliError("cancelled", 1)
-            report = wizard.check(existing)
+            report = wizard.check(existing, points_per_axis=min(args.grid, 3))
             return 0 if report.ok else 4
         try:
             result = wizard.run()

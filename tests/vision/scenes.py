@@ -21,7 +21,8 @@ def perturbed_cameras(rng: np.random.Generator) -> tuple[CameraModel, CameraMode
     0.1 deg stage skew and a few px of offset."""
     out = []
     skew = np.eye(3)
-    skew[0, 1] = math.radians(0.1)
+    skew[0, 1] = math.radians(0.1)  # x-y (unobservable with two horizontal views)
+    skew[0, 2] = math.radians(0.1)  # x-z
     for k, cam in enumerate(default_rig_cameras()):
         yaw = math.radians(1.2) * (1 if k == 0 else 0) + rng.normal(0, math.radians(0.2))
         roll = rng.normal(0, math.radians(0.5))

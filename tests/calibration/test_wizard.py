@@ -1,0 +1,124 @@
+"""The calibration wizard on the simulated rig: recovery of a perturbed ground truth through
+the CLI driven by its prompts, drift checks, refusals, limits and Ctrl-C."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from calibration.fit import angle_between_views, camera_roll
+from calibration.wizard import CalibrationRefusedError, SilentUi, Wizard, WizardSettings
+from daemon.vision.calibration_file import load_calibration
+from sim_backends.calibration_rig import CalibrationSimRig
+
+UP = -math.pi / 2
+MAIN = [sys.executable, "-c", "import sys; from daemon.cli.main import main; sys.exit(main())"]
+
+
+def _cli(*args: str, stdin: str = "") -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*MAIN, "calibrate", *args], input=stdin, capture_output=True, text=True, timeout=240
+    )
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+    """One interactive run: answers 'y' to "move?" and "save?" on stdin."""
+    out = tmp_path_factory.mktemp("cal") / "cal.toml"
+    res = _cli("--grid", "3", "--seed", "7", "--output", str(out), stdin="y\ny\n")
+    return res, out
+
+
+def test_interactive_run_saves_after_both_prompts(calibrated) -> None:
+    res, out = calibrated
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.count("[y/N]") == 2
+    assert "fit residual" in res.stdout and "angle between the views" in res.stdout
+    assert f"saved {out}" in res.stdout
+    assert out.is_file()
+
+
+def test_recovers_the_perturbed_ground_truth(calibrated) -> None:
+    _, out = calibrated
+    cal = load_calibration(out)
+    truth = CalibrationSimRig(seed=7).true_models  # the same seed: the same hidden calibration
+    centre_q = CalibrationSimRig(seed=7).rig.true_poses()[1].cylinders[0].base
+    for name, model in truth.items():
+        fit = cal.camera(name)
+        # Scale, roll and skew are all in J: 0.2 % of its size, element by element (27 points).
+        assert np.abs(fit.J - model.J).max() / np.abs(model.J).max() < 2e-3
+        assert np.linalg.norm(fit.project(centre_q) - model.project(centre_q)) < 0.1  # px at the part
+        assert abs(math.degrees(camera_roll(fit.J) - camera_roll(model.J))) < 0.02
+        assert cal.cameras[name].residual_rms_px < 0.1
+    true_angle = math.degrees(angle_between_views(truth["i"].J, truth["j"].J))
+    assert abs(true_angle - 90.0) > 0.05  # the true pair is not orthogonal ...
+    assert abs(math.degrees(angle_between_views(cal.camera("i").J, cal.camera("j").J)) - true_angle) < 0.05
+
+
+def test_check_passes_on_the_same_rig_and_reports_drift_on_another(calibrated) -> None:
+    _, out = calibrated
+    same = _cli("--grid", "2", "--seed", "7", "--check", str(out), "--yes")
+    assert same.returncode == 0, same.stdout + same.stderr
+    assert "calibration OK" in same.stdout
+    other = _cli("--grid", "2", "--seed", "8", "--check", str(out), "--yes")
+    assert other.returncode == 4
+    assert "DRIFTED" in other.stdout
+
+
+def test_answering_no_moves_nothing_and_saves_nothing(tmp_path) -> None:
+    out = tmp_path / "cal.toml"
+    res = _cli("--grid", "3", "--output", str(out), stdin="n\n")
+    assert res.returncode == 3
+    assert "cancelled before moving" in res.stderr
+    assert not out.exists()
+
+
+def _settings(rig: CalibrationSimRig, **kw) -> WizardSettings:
+    return WizardSettings(
+        point_at_zero=tuple(rig.point_at_zero), expected_angles={n: UP for n in rig.cameras}, **kw
+    )
+
+
+def test_grid_beyond_soft_limits_is_refused_before_any_motion() -> None:
+    with CalibrationSimRig(seed=3) as rig:
+        wz = Wizard(rig.controllers, rig.cameras, _settings(rig, half_span=5e-3, points_per_axis=2))
+        before = wz._positions(("bx", "by", "bz"))
+        with pytest.raises(CalibrationRefusedError, match="soft limits"):
+            wz.run_grid()
+        assert np.array_equal(wz._positions(("bx", "by", "bz")), before)
+
+
+def test_poor_fit_is_refused_naming_the_camera() -> None:
+    with CalibrationSimRig(seed=4) as rig:
+        wz = Wizard(rig.controllers, rig.cameras, _settings(rig, points_per_axis=3, max_residual_px=1e-4))
+        with pytest.raises(CalibrationRefusedError, match=r"camera i: fit residual .* px rms > 0.0001"):
+            wz.run()
+
+
+class _InterruptAt(SilentUi):
+    def __init__(self, at: int) -> None:
+        super().__init__()
+        self.at = at
+
+    def progress(self, done: int, total: int, message: str) -> None:
+        if done == self.at:
+            raise KeyboardInterrupt
+
+
+def test_ctrl_c_stops_every_axis_where_it_is() -> None:
+    with CalibrationSimRig(seed=5) as rig:
+        s = _settings(rig, points_per_axis=3)
+        wz = Wizard(rig.controllers, rig.cameras, s, _InterruptAt(2))
+        start = wz._positions(s.linear_axes)
+        with pytest.raises(KeyboardInterrupt):
+            wz.run()
+        second = wz.grid_targets(start)[1]
+        for ctrl in rig.controllers.values():
+            ctrl.wait_until_idle(5.0)
+        # Stopped at the second grid point: no further grid move and no return to the start.
+        assert np.allclose(wz._positions(s.linear_axes), second, atol=1e-6)
+        assert not np.allclose(second, start)
