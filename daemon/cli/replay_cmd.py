@@ -60,29 +60,9 @@ def _control(config_path: str | None):
     rig = SimRig(config)
     return PaperControl(
         rig.kinematics,
-        _gains(config),
+        assemble.gains(config),  # the same gains as `microrig run`
         controlled=assemble.loop_settings(config).controlled_body,
         control_posture=config.control.control_posture and {"arx", "ary"} <= set(config.axes),
-    )
-
-
-def _gains(config):
-    """The gains `microrig run` uses (``daemon.runtime.assemble.gains`` where it exists)."""
-    import numpy as np
-
-    from daemon.control import ControlGains
-    from daemon.runtime import assemble
-
-    if hasattr(assemble, "gains"):
-        return assemble.gains(config)
-    c = config.control
-    return ControlGains(
-        K_pp=np.diag(c.K_pp),
-        K_pd=np.diag(c.K_pd),
-        K_rs=np.diag(c.K_rs),
-        K_rd=np.diag(c.K_rd),
-        margin=c.margin_m,
-        eps_s=c.stuck_gain,
     )
 
 
