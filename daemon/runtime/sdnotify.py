@@ -101,8 +101,9 @@ class SdNotifier:
         except OSError as err:
             self.errors += 1
             if self.errors == 1:
-                _logger.warning("sd_notify to %r failed: %s (further failures not logged)",
-                                self._address, err)
+                _logger.warning(
+                    "sd_notify to %r failed: %s (further failures not logged)", self._address, err
+                )
             return False
         self.sent += 1
         return True
