@@ -116,7 +116,8 @@ def _finish(args: argparse.Namespace, scenario: Any, trace: Any, summary: dict[s
 
 def _plot(path: Path, scenario: Any, trace: Any) -> None:
     """Fig. 10 in spirit: (a) b's disk-centre path projected on a's disk plane with a's
-    circle and the margin; (b) clearance vs time with the margin."""
+    circle and the margin; (c) a side view (cf. Fig. 12c); (b) clearance vs time with the
+    margin."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -131,7 +132,7 @@ def _plot(path: Path, scenario: Any, trace: Any) -> None:
     states = np.array(trace.state)
     rel = states[:, :3] - a.base
     u, v = rel @ e1 * 1e3, rel @ e2 * 1e3
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.8))
+    fig, (ax1, ax3, ax2) = plt.subplots(1, 3, figsize=(16, 4.8))
     theta = np.linspace(0, 2 * np.pi, 200)
     ra = a.radius * 1e3
     rm = ra + scenario.gains.margin * 1e3
@@ -153,6 +154,31 @@ def _plot(path: Path, scenario: Any, trace: Any) -> None:
     ax1.set_ylabel("e2 (mm)")
     ax1.legend(fontsize=7, loc="best")
     ax1.set_title(f"{scenario.name}: trajectory projected on a's disk plane")
+    # (c) side view (cf. Fig. 12c): across a's axis along the start->goal direction, and height
+    travel = (goal - start) - np.dot(goal - start, d) * d
+    h = travel / np.linalg.norm(travel) if np.linalg.norm(travel) > 1e-12 else e1
+    side, up = rel @ h * 1e3, -(rel @ d) * 1e3
+    ax3.fill(
+        [-ra, ra, ra, -ra],
+        [0.0, 0.0, min(up.min(), 0.0) - 1.0, min(up.min(), 0.0) - 1.0],
+        color="0.8",
+        label="a (side)",
+    )
+    ax3.plot(
+        [start @ h * 1e3, goal @ h * 1e3],
+        [-(start @ d) * 1e3, -(goal @ d) * 1e3],
+        "r--",
+        lw=0.8,
+        label="straight path",
+    )
+    ax3.plot(side, up, "m.-", ms=2, lw=0.8, label="C0_b (controlled)")
+    ax3.plot(side[0], up[0], "ks")
+    ax3.plot(goal @ h * 1e3, -(goal @ d) * 1e3, "b*", ms=10)
+    ax3.set_aspect("equal")
+    ax3.set_xlabel("across a's axis, toward the goal (mm)")
+    ax3.set_ylabel("height above a's disk (mm)")
+    ax3.legend(fontsize=7, loc="best")
+    ax3.set_title("side view")
     t = np.array(trace.t)
     ax2.plot(t, np.array(trace.clearance) * 1e3, label="clearance (true)")
     ax2.axhline(scenario.gains.margin * 1e3, color="k", ls="--", lw=0.8, label="margin r")
