@@ -7,7 +7,6 @@ from __future__ import annotations
 import os
 import shutil
 import statistics
-import subprocess
 import tempfile
 import time
 
@@ -94,48 +93,50 @@ def bench_sim_camera() -> None:
 
 
 def bench_aravis() -> None:
-    fake = shutil.which("arv-fake-gv-camera-0.8")
-    if fake is None:
+    if shutil.which("arv-fake-gv-camera-0.8") is None:
         print("aravis: arv-fake-gv-camera-0.8 missing, skipped")
         return
+    from tests.drivers.test_aravis_camera import FakeCamera, fake_camera_lock
+
+    with fake_camera_lock():  # one fake camera per machine: wait for a test run using it
+        fake_camera = FakeCamera(f"BENCH{os.getpid() % 100000}")
+        fake_camera.ensure()
+        try:
+            _bench_aravis(fake_camera)
+        finally:
+            fake_camera.stop()
+
+
+def _bench_aravis(fake_camera) -> None:  # type: ignore[no-untyped-def]
     from drivers.aravis_camera import AravisCamera
 
-    serial = f"BENCH{os.getpid() % 100000}"
-    proc = subprocess.Popen([fake, "-i", "127.0.0.1", "-s", serial], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    try:
-        time.sleep(1.0)
-        for rate, roi in ((50.0, (0, 0, 640, 480)), (200.0, (0, 0, 640, 480)), (15.0, None)):
-            cam = AravisCamera("cam0", address="127.0.0.1", serial=serial)
-            if roi:
-                cam.set_roi(*roi)
-            cam.set_frame_rate(rate)
-            with cam:
-                cam.grab(5.0)
-                n0 = cam.frames_received
-                t = time.perf_counter()
-                while time.perf_counter() - t < 2.0:
-                    cam.grab(5.0)
-                dt = time.perf_counter() - t
-                got = cam.frames_received - n0
-                label = f"{roi[2]}x{roi[3]}" if roi else "full 2048x2048"
-                print(f"aravis fake GigE {label} asked {rate:g} Hz: {got / dt:.1f} frames/s received, "
-                      f"{cam.dropped_frames} dropped")
+    serial = fake_camera.serial
+    for rate, roi in ((50.0, (0, 0, 640, 480)), (200.0, (0, 0, 640, 480)), (15.0, None)):
         cam = AravisCamera("cam0", address="127.0.0.1", serial=serial)
-        cam.set_roi(0, 0, 64, 64)
+        if roi:
+            cam.set_roi(*roi)
+        cam.set_frame_rate(rate)
         with cam:
             cam.grab(5.0)
-            proc.terminate()
-            proc.wait()
+            n0 = cam.frames_received
             t = time.perf_counter()
-            while cam.fault is None and time.perf_counter() - t < 60:
-                time.sleep(0.05)
-            print(f"aravis: killed camera reported as {type(cam.fault).__name__} after "
-                  f"{time.perf_counter() - t:.1f} s")
-    finally:
-        if proc.poll() is None:
-            proc.terminate()
-            proc.wait()
+            while time.perf_counter() - t < 2.0:
+                cam.grab(5.0)
+            dt = time.perf_counter() - t
+            got = cam.frames_received - n0
+            label = f"{roi[2]}x{roi[3]}" if roi else "full 2048x2048"
+            print(f"aravis fake GigE {label} asked {rate:g} Hz: {got / dt:.1f} frames/s received, "
+                  f"{cam.dropped_frames} dropped")
+    cam = AravisCamera("cam0", address="127.0.0.1", serial=serial)
+    cam.set_roi(0, 0, 64, 64)
+    with cam:
+        cam.grab(5.0)
+        fake_camera.stop()
+        t = time.perf_counter()
+        while cam.fault is None and time.perf_counter() - t < 60:
+            time.sleep(0.05)
+        print(f"aravis: killed camera reported as {type(cam.fault).__name__} after "
+              f"{time.perf_counter() - t:.1f} s")
 
 
 def bench_cia402() -> None:

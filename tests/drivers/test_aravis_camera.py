@@ -1,18 +1,23 @@
 """The Aravis driver against Aravis's fake GigE Vision camera on loopback (a real GVCP/GVSP peer),
 plus the pure parts (frame-rate feature plans, 16-bit block-id unwrapping).
 
-Only one fake camera can listen on 127.0.0.1 (GVCP port 3956) per machine; if another is up
-(another test run) we wait for it to go. Each run uses its own serial and the driver's identity
-check guarantees we talk to ours.
+Only one fake camera can listen on 127.0.0.1 (GVCP port 3956) per machine, and GigE control is
+exclusive: two test runs at once would steal each other's camera. So the module holds a
+machine-wide lock file (:func:`fake_camera_lock`) while it uses the fake; another run waits for
+it. Each run also uses its own serial, and the driver's identity check guarantees we talk to ours.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -41,6 +46,29 @@ pytestmark = pytest.mark.aravis
 FAKE = "arv-fake-gv-camera-0.8"
 ADDRESS = "127.0.0.1"
 SERIAL = f"MR{os.getpid() % 1000000:06d}"
+
+
+LOCK_PATH = os.path.join(tempfile.gettempdir(), "microrig-arv-fake-gv-camera.lock")
+
+
+@contextlib.contextmanager
+def fake_camera_lock(wait: float = 900.0) -> Iterator[None]:
+    """Hold the machine-wide right to run a fake camera on 127.0.0.1 (released on exit, or by
+    the kernel if the process dies)."""
+    with open(LOCK_PATH, "a+") as handle:
+        deadline = time.monotonic() + wait
+        while True:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"{LOCK_PATH} held by another run for {wait} s") from None
+                time.sleep(0.2)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def _serial_at_address() -> str | None:
@@ -90,9 +118,12 @@ class FakeCamera:
 
 @pytest.fixture(scope="module")
 def fake_process():
-    fake = FakeCamera(SERIAL)
-    yield fake
-    fake.stop()
+    with fake_camera_lock():
+        fake = FakeCamera(SERIAL)
+        try:
+            yield fake
+        finally:
+            fake.stop()
 
 
 @pytest.fixture
