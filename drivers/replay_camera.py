@@ -10,6 +10,8 @@
 * ``loop=True`` starts again at the end; frame ids and device timestamps keep increasing (each
   pass adds the recording's span), so a loop is not counted as dropped frames. Without ``loop``
   the end of the recording is a :class:`DisconnectedError` fault after the last frame.
+* Frame ids are the recorded ones, so frames the recorder skipped (it throttles images) count
+  as dropped frames of the replay.
 
 ROI and binning are honoured by cropping (and block-averaging, for a binning that is a multiple
 of the recorded one); an ROI outside the recorded region raises LimitError. Exposure, gain and

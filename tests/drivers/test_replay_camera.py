@@ -224,3 +224,43 @@ def test_missing_topic_file_and_garbage(tmp_path):
 
     with pytest.raises(ProtocolError, match="log time 0 ns"):
         ReplayCamera(bad, "cam0").configure()
+
+
+def test_replays_what_the_daemon_recorder_wrote_from_a_sim_camera(tmp_path):
+    """End to end: SimCamera -> daemon's McapRecorder (throttled frames) -> ReplayCamera."""
+    import time
+
+    from daemon.recording.recorder import McapRecorder, RecorderOptions
+    from daemon.vision.camera_model import orthographic_camera
+    from sim_backends.sim_camera import SimCamera
+    from sim_backends.world import SimClock
+
+    exposures = [0]
+
+    def numbered_render(cylinders, camera_model, roi, rng):
+        exposures[0] += 1  # frame k shows the value k: content and id can be matched
+        return np.full((roi[3], roi[2]), exposures[0] % 256, np.uint8)
+
+    model = orthographic_camera("cam0", view=(0.0, 1.0, 0.0))
+    cam = SimCamera("cam0", lambda: [], model, render=numbered_render, clock=SimClock())
+    cam.set_roi(40, 20, 32, 16)
+    cam.set_frame_rate(100.0)
+    path = tmp_path / "run.mcap"
+    recorder = McapRecorder(path, {"cam0": cam.latest}, RecorderOptions(image_period_s=0.02))
+    with cam:
+        recorder.start()
+        deadline = time.monotonic() + 20.0
+        while recorder.stats.images < 5 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        recorder.close()
+    assert recorder.stats.images >= 5
+    with ReplayCamera(path, "cam0", speed=None) as replay:
+        frames = []
+        with pytest.raises(DisconnectedError, match="end of recording"):
+            while True:
+                frames.append(replay.grab(5.0))
+    assert len(frames) == recorder.stats.images
+    for f in frames:
+        assert f.offset == (40, 20) and f.image.shape == (16, 32)
+        assert np.all(f.image == f.frame_id % 256)
+    assert all(b.frame_id > a.frame_id for a, b in zip(frames, frames[1:], strict=False))
