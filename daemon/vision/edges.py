@@ -242,3 +242,23 @@ def falling_crossings(
         frac = (y0 - level[:, 0]) / (y0 - y1)
     x = i1 - 1 + np.clip(frac, 0.0, 1.0)
     return np.where(valid, x, np.nan)
+
+
+@numba.njit(cache=True)
+def sample_bilinear(image: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Bilinear samples of ``image`` (any integer or float dtype, 2-D) at (xs, ys) (same shape,
+    2-D), coordinates clamped to the image: no float copy of the image is made."""
+    h, w = image.shape
+    out = np.empty(xs.shape)
+    for i in range(xs.shape[0]):
+        for j in range(xs.shape[1]):
+            x = min(max(xs[i, j], 0.0), w - 1.000001)
+            y = min(max(ys[i, j], 0.0), h - 1.000001)
+            x0 = int(x)
+            y0 = int(y)
+            fx = x - x0
+            fy = y - y0
+            top = image[y0, x0] * (1.0 - fx) + image[y0, x0 + 1] * fx
+            bot = image[y0 + 1, x0] * (1.0 - fx) + image[y0 + 1, x0 + 1] * fx
+            out[i, j] = top * (1.0 - fy) + bot * fy
+    return out

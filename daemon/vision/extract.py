@@ -22,10 +22,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-import cv2
 import numpy as np
 
-from daemon.vision.edges import falling_crossings, fit_erf_edges, fit_gap_edges, linear_crossings
+from daemon.vision.edges import (
+    falling_crossings,
+    fit_erf_edges,
+    fit_gap_edges,
+    linear_crossings,
+    sample_bilinear,
+)
 from daemon.vision.types import CylinderObservation, Quality, RejectReason, VisionRejectedError
 
 
@@ -108,21 +113,10 @@ def _huber_parallel_lines(
 
 
 def _sample(image: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
-    """Bilinear samples at (xs, ys); only the bounding box of the points is converted to float
-    (remap of an integer image would round the samples)."""
-    h, w = image.shape
-    x0 = max(int(np.floor(xs.min())) - 1, 0)
-    y0 = max(int(np.floor(ys.min())) - 1, 0)
-    x1 = min(int(np.ceil(xs.max())) + 2, w)
-    y1 = min(int(np.ceil(ys.max())) + 2, h)
-    crop = image[y0:y1, x0:x1].astype(np.float32)
-    return cv2.remap(
-        crop,
-        (xs - x0).astype(np.float32),
-        (ys - y0).astype(np.float32),
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    ).astype(np.float64)
+    """Bilinear samples at (xs, ys), straight from the integer image (no rounding, no copy)."""
+    return sample_bilinear(
+        image, np.ascontiguousarray(xs, dtype=np.float64), np.ascontiguousarray(ys, dtype=np.float64)
+    )
 
 
 def _one_pass(

@@ -1,0 +1,147 @@
+"""Vision figures: renderer ms/frame (640x480 ROI and full frame), extraction ms per cycle
+(2 cylinders x 2 views, tracking in ROIs), per-view and 3-D accuracy on seeded scenes with noise,
+defocus, vignetting and clutter, and the stage-grid Jacobian on rendered frames."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from calibration.fit import fit_jacobian
+from daemon.geometry.types import Cylinder
+from daemon.vision.reconstruct import triangulate
+from daemon.vision.tracker import StereoTracker
+from sim_backends.render import RenderParams, render
+from tests.vision.scenes import D, angle_between, perturbed_cameras, random_scene, render_views
+
+UP, DOWN = -math.pi / 2, math.pi / 2
+
+
+def _ms(fn, n: int) -> tuple[float, float]:
+    ts = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        ts.append((time.perf_counter() - t) * 1e3)
+    return float(np.median(ts)), float(np.percentile(ts, 90))
+
+
+def bench_render() -> None:
+    rng = np.random.default_rng(1)
+    cams = perturbed_cameras(rng)
+    scene = random_scene(rng, cams=cams)
+    cam = cams[0]
+    e = cam.project(scene.b.base)
+    roi = (int(e[0]) - 320, int(e[1]) - 240, 640, 480)
+    render(scene.objects, cam, roi, rng)  # compile / warm
+    render(scene.objects, cam, None, rng)
+    for label, r in (("640x480 ROI (both ends, jaws)", roi), ("full frame 2448x2050", None)):
+        med, p90 = _ms(lambda r=r: render(scene.objects, cam, r, rng), 30)
+        print(f"render {label}: {med:.2f} ms median, {p90:.2f} ms p90")
+
+
+def bench_extraction_and_accuracy(n_scenes: int = 20) -> None:
+    rng = np.random.default_rng(20261213)
+    cams = perturbed_cameras(rng)
+    cycle, pos, ang, lat, along, dang = [], [], [], [], [], []
+    for _ in range(n_scenes):
+        scene = random_scene(rng, cams=cams)
+        trackers = [StereoTracker(n, cams, D, expected_angles=[d, d]) for n, d in (("a", DOWN), ("b", UP))]
+        # Tracking ROIs of 768x1024 around the gap: both parts with ~3.5 half-widths of body
+        # each (what the side calipers read).
+        mid = 0.5 * (scene.a.base + scene.b.base)
+        imgs, offs = [], []
+        for cam in cams:
+            e = cam.project(mid)
+            x0, y0 = int(e[0]) - 384, int(e[1]) - 512
+            imgs.append(render(scene.objects, cam, (x0, y0, 768, 1024), rng))
+            offs.append((x0, y0))
+        full = render_views(scene, cams, rng)
+        for tr in trackers:
+            tr.update(full)  # acquire (coarse search) on full frames
+        for _ in range(5):
+            t = time.perf_counter()
+            poses = [tr.update(imgs, offs) for tr in trackers]
+            cycle.append((time.perf_counter() - t) * 1e3)
+        for tr, cyl, pose in zip(trackers, (scene.a, scene.b), poses, strict=True):
+            pos.append(float(np.linalg.norm(pose.end - cyl.base)))
+            ang.append(math.degrees(angle_between(pose.axis, cyl.axis)))
+            for cam, o in zip(cams, tr.last_observations, strict=True):
+                u = cam.project_direction(cyl.axis)
+                u /= np.linalg.norm(u)
+                d = o.end_px - cam.project(cyl.base)
+                lat.append(d @ [-u[1], u[0]])
+                along.append(d @ u)
+                dang.append(
+                    math.degrees((o.angle - math.atan2(u[1], u[0]) + math.pi) % (2 * math.pi) - math.pi)
+                )
+
+    def rms(v):
+        return float(np.sqrt(np.mean(np.square(v))))
+
+    print(
+        f"extraction per cycle (2 cylinders x 2 views, tracking, 768x1024 ROIs): {np.median(cycle):.2f} ms "
+        f"median, {np.percentile(cycle, 90):.2f} ms p90, best {min(cycle):.2f} ms"
+    )
+    print(
+        f"per view ({len(lat)}): lateral {rms(lat):.4f} px rms (max {np.max(np.abs(lat)):.4f}), along-axis "
+        f"{rms(along):.4f} px rms (mean {np.mean(along):+.4f}), angle {rms(dang):.5f} deg rms "
+        f"(max {np.max(np.abs(dang)):.5f})"
+    )
+    print(
+        f"3-D ({len(pos)} cylinders): end {rms(pos) * 1e6:.3f} um rms (max {max(pos) * 1e6:.3f}), axis "
+        f"{rms(ang):.5f} deg rms (max {max(ang):.5f})"
+    )
+
+
+def bench_calibration_grid() -> None:
+    """The Jacobian from a rendered 5x5x5 grid (+-100 um) against the true cameras."""
+    rng = np.random.default_rng(9)
+    cams = perturbed_cameras(rng)
+    a = Cylinder((0.0, 0.0, -0.4e-3), (0.0, 0.0, -1.0), math.inf, D)
+    g = np.linspace(-100e-6, 100e-6, 5)
+    Q = np.array(np.meshgrid(g, g, g, indexing="ij")).reshape(3, -1).T
+    trackers = StereoTracker("b", cams, D, expected_angles=[UP, UP])
+    E = {c.name: [] for c in cams}
+    t0 = time.perf_counter()
+    for q in Q:
+        b = Cylinder(q, (0.0, 0.0, 1.0), math.inf, D)
+        imgs = [render([a, b], cam, None, rng, RenderParams()) for cam in cams]
+        trackers.reset()
+        trackers.update(imgs)
+        for cam, o in zip(cams, trackers.last_observations, strict=True):
+            E[cam.name].append(o.end_px)
+    elapsed = time.perf_counter() - t0
+    fits = {c.name: fit_jacobian(Q, np.array(E[c.name])) for c in cams}
+    for c in cams:
+        f = fits[c.name]
+        print(
+            f"calibration grid camera {c.name}: residual {f.residual_rms_px:.4f} px rms, |dJ|/|J| "
+            f"{np.linalg.norm(f.J - c.J) / np.linalg.norm(c.J):.2e}"
+        )
+    models = [c.with_params(fits[c.name].J, fits[c.name].c) for c in cams]
+    held = rng.uniform(-100e-6, 100e-6, (30, 3))
+    errs = []
+    for q in held:
+        b = Cylinder(q, (0.0, 0.0, 1.0), math.inf, D)
+        imgs = [render([a, b], cam, None, rng) for cam in cams]
+        trackers.reset()
+        trackers.update(imgs)
+        X, _ = triangulate(models, [o.end_px for o in trackers.last_observations])
+        errs.append(float(np.linalg.norm(X - q)))
+    print(
+        f"calibration grid: 125 positions rendered and tracked in {elapsed:.1f} s; held-out 30 positions "
+        f"{np.sqrt(np.mean(np.square(errs))) * 1e6:.3f} um rms, {max(errs) * 1e6:.3f} um max"
+    )
+
+
+def main() -> None:
+    bench_render()
+    bench_extraction_and_accuracy()
+    bench_calibration_grid()
+
+
+if __name__ == "__main__":
+    main()
