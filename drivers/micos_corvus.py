@@ -26,7 +26,7 @@ from collections.abc import Iterable, Mapping
 
 from drivers.errors import DeviceError, LimitError, ProtocolError, WrongDeviceError
 from drivers.serial_link import SerialLink
-from drivers.stage import AxisConfig, AxisReading, StageController
+from drivers.stage import AxisConfig, AxisReading, ServoIncrements, StageController
 
 DEVICE = "micos-corvus"
 NM_PER_UM = 1000.0
@@ -131,7 +131,7 @@ class MicosCorvus(StageController):
         self.dim = 3
         self._range_nm: dict[int, tuple[float, float]] = {}
         self._controller_busy = False
-        self._servo_acc: dict[str, float] = dict.fromkeys(self.axes, 0.0)
+        self._increments = ServoIncrements(self.axes, servo_lead)
         self.link = SerialLink(
             self.device, port, baudrate=baudrate, tx_terminator=b" ", rx_terminator=b"\r\n", timeout=timeout
         )
@@ -222,26 +222,20 @@ class MicosCorvus(StageController):
         self._controller_busy = True
 
     def _do_velocity(self, velocities: Mapping[str, float], changed: bool, elapsed: float) -> None:
-        for axis, v in velocities.items():
-            cap = abs(v) * self.servo_lead
-            acc = self._servo_acc[axis] + v * elapsed if v else 0.0
-            self._servo_acc[axis] = max(-cap, min(cap, acc))
+        self._increments.add(velocities, elapsed)
         if self._controller_busy:
             return  # a move sent now would block the interpreter until the running one ends
-        send = {a: round(acc) for a, acc in self._servo_acc.items() if abs(acc) >= 1.0}
-        if not send:
-            return
-        for axis, steps in send.items():
-            self._servo_acc[axis] -= steps
-        self._do_move_by(send)
+        send = self._increments.take(velocities)
+        if send:
+            self._do_move_by(send)
 
     def _do_stop(self, axes: list[str]) -> None:
         self.link.send("abort")
-        self._servo_acc = dict.fromkeys(self.axes, 0.0)
+        self._increments.reset()
 
     def _do_emergency_stop(self) -> None:
         self.link.send_raw(b"\x03")
-        self._servo_acc = dict.fromkeys(self.axes, 0.0)
+        self._increments.reset()
 
     def _do_home(self, axes: list[str]) -> None:
         for axis in axes:

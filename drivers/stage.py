@@ -767,7 +767,8 @@ class StageController(abc.ABC):
                 with self._state_lock:
                     msg = f"axis {name}: servo stopped before soft limit at {pos:.6g}"
                     self._latch(LimitError(self.device, msg))
-        self._mark_commanded(self._velocity)
+        if changed:
+            self._mark_commanded(self._velocity)
         self._do_velocity(dict(self._velocity), changed, elapsed)
         if not self._velocity_pending():
             self._velocity.clear()
@@ -834,6 +835,38 @@ class StageController(abc.ABC):
             self._publish_locked()
 
 
+class ServoIncrements:
+    """The "small incremental moves" servo form: integrates commanded velocities (steps/s)
+    into pending displacements that a driver sends as relative moves whenever the axis is
+    free. At most ``lead`` seconds of travel are kept pending, so a slow or busy link makes
+    the axis lag by a bounded amount instead of running away."""
+
+    def __init__(self, axes: Iterable[str], lead: float) -> None:
+        if not lead > 0:
+            raise ValueError(f"servo lead must be > 0 s, got {lead!r}")
+        self.lead = lead
+        self._pending: dict[str, float] = dict.fromkeys(axes, 0.0)
+
+    def add(self, velocities: Mapping[str, float], elapsed: float) -> None:
+        for axis, v in velocities.items():
+            cap = abs(v) * self.lead
+            pending = self._pending[axis] + v * elapsed if v else 0.0
+            self._pending[axis] = max(-cap, min(cap, pending))
+
+    def take(self, axes: Iterable[str]) -> dict[str, int]:
+        """Whole steps ready to send for ``axes`` (removed from the pending amounts)."""
+        out = {}
+        for axis in axes:
+            steps = round(self._pending[axis])
+            if steps:
+                self._pending[axis] -= steps
+                out[axis] = steps
+        return out
+
+    def reset(self) -> None:
+        self._pending = dict.fromkeys(self._pending, 0.0)
+
+
 def axes_by_channel(axes: Mapping[str, AxisConfig]) -> dict[int, AxisConfig]:
     """Channel -> config, for drivers that address axes by number."""
     return {cfg.channel: cfg for cfg in axes.values()}
@@ -847,6 +880,7 @@ __all__ = [
     "ControllerState",
     "LimitSide",
     "Lifecycle",
+    "ServoIncrements",
     "StageController",
     "axes_by_channel",
 ]

@@ -10,9 +10,12 @@ Status: ``SB1?`` 0x40 busy, 0x02/0x04 limit; then ``SB2?`` 0x01 CW / 0x02 CCW ha
 The busy bit rises ~0.1 s after GO, so polls within ``busy_grace`` of a motion command count
 as moving.
 
-Servo form: **jog with speed**: ``AXIn:F0 <pps>:GO CWJ|CCWJ`` on each new velocity,
-``AXIn:STOP 1`` for zero. (Re-issuing GO CWJ while jogging to change speed is inferred from
-the manual's command list, not checked on hardware.)
+Servo form (option ``servo``): ``"jog"`` (default) — **jog with speed**:
+``AXIn:F0 <pps>:GO CWJ|CCWJ`` on each new velocity, ``AXIn:STOP 1`` for zero (re-issuing
+GO CWJ while jogging to change speed is inferred from the manual's command list, not checked
+on hardware); ``"increment"`` — **small incremental moves**: the displacement ``v * dt``
+accumulated since the last one, as ``PULS n:GO CW|CCW``, whenever the axis is not busy (the
+fallback if a unit ignores speed changes while jogging).
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from collections.abc import Iterable, Mapping
 
 from drivers.errors import DeviceError, NotConfiguredError, ProtocolError, WrongDeviceError
 from drivers.serial_link import SerialLink
-from drivers.stage import AxisConfig, AxisReading, StageController
+from drivers.stage import AxisConfig, AxisReading, ServoIncrements, StageController
 
 DEVICE = "suruga-ds102"
 _INT_REPLY = re.compile(rb"[+-]?\d{1,12}(\.0*)?")
@@ -90,7 +93,9 @@ def decode_limit(sb2: int, command: str = "SB2?", device: str = DEVICE) -> str |
 
 class SurugaDs102(StageController):
     """DS102 / DS112. Options: ``baudrate`` (38400), ``timeout`` (s, 0.5), ``origin_type``
-    (``MEMSW0`` value written before ``GO ORG``; None keeps the controller's stored one)."""
+    (``MEMSW0`` value written before ``GO ORG``; None keeps the controller's stored one),
+    ``servo`` (``"jog"`` / ``"increment"``), ``servo_lead`` (s of travel an increment may
+    carry, 0.3)."""
 
     driver_name = DEVICE
     DEFAULT_CHANNELS = (1, 2)
@@ -104,9 +109,15 @@ class SurugaDs102(StageController):
         baudrate: int = 38400,
         timeout: float = 0.5,
         origin_type: int | None = None,
+        servo: str = "jog",
+        servo_lead: float = 0.3,
         **options: float,
     ) -> None:
         super().__init__(port, axes, **options)
+        if servo not in ("jog", "increment"):
+            raise ValueError(f"{self.device}: servo must be 'jog' or 'increment', got {servo!r}")
+        self.servo = servo
+        self._increments = ServoIncrements(self.axes, servo_lead)
         for cfg in self.axes.values():
             if not 1 <= cfg.channel <= 6:
                 raise ValueError(f"{self.device}: axis {cfg.name} channel {cfg.channel} not in 1..6")
@@ -171,6 +182,14 @@ class SurugaDs102(StageController):
                 self.link.send(f"AXI{self._ch(axis)}:PULS {abs(int(steps))}:GO {direction}")
 
     def _do_velocity(self, velocities: Mapping[str, float], changed: bool, elapsed: float) -> None:
+        if self.servo == "increment":
+            self._increments.add(velocities, elapsed)
+            # "moving" includes the busy-bit grace after the last GO.
+            state = self.state().axes
+            send = self._increments.take(a for a in velocities if not state[a].moving)
+            self._do_move_by(send)
+            self._mark_commanded(send)  # its busy bit, too, rises late
+            return
         if not changed:
             return  # a jog runs on by itself
         for axis, v in velocities.items():
@@ -182,11 +201,13 @@ class SurugaDs102(StageController):
                 self.link.send(f"AXI{ch}:F0 {pps}:GO {'CWJ' if v > 0 else 'CCWJ'}")
 
     def _do_stop(self, axes: list[str]) -> None:
+        self._increments.reset()
         for axis in axes:
             self.link.send(f"AXI{self._ch(axis)}:STOP 1")
 
     def _do_emergency_stop(self) -> None:
         self.link.send("STOP 0")
+        self._increments.reset()
 
     def _do_home(self, axes: list[str]) -> None:
         for axis in axes:

@@ -45,10 +45,10 @@ def _wait(pred, timeout: float = 5.0) -> float:
     return time.monotonic() - t0
 
 
-def bench_driver(driver: str, latency: float) -> dict[str, float]:
+def bench_driver(driver: str, latency: float, **options: object) -> dict[str, float]:
     sim, emulator = _rig(driver, latency)
     with PtyServer(emulator) as server:
-        ctl = create_stage_controller(driver, server.path, _axes(driver), poll_interval=0.0)
+        ctl = create_stage_controller(driver, server.path, _axes(driver), poll_interval=0.0, **options)
         ctl.configure()
         ctl.activate()
         try:
@@ -141,9 +141,14 @@ def main() -> None:
     for latency in (0.0, 0.056):
         print(f"\nemulated reply latency {latency * 1e3:.0f} ms")
         print(f"{'driver':14s} " + " ".join(f"{c:>15s}" for c in cols))
-        for driver in ("suruga-ds102", "sigma-shot", "micos-corvus"):
-            row = bench_driver(driver, latency)
-            print(f"{driver:14s} " + " ".join(f"{row[c]:15.3f}" for c in cols), flush=True)
+        for label, driver, options in (
+            ("suruga-ds102", "suruga-ds102", {}),
+            ("ds102 increm.", "suruga-ds102", {"servo": "increment"}),
+            ("sigma-shot", "sigma-shot", {}),
+            ("micos-corvus", "micos-corvus", {}),
+        ):
+            row = bench_driver(driver, latency, **options)
+            print(f"{label:14s} " + " ".join(f"{row[c]:15.3f}" for c in cols), flush=True)
 
 
 if __name__ == "__main__":

@@ -29,10 +29,11 @@ class StageContract:
     identity_prefix: str
     other_emulator: str
     reject_blocks_motion: bool = True
+    options: dict = {}
 
     @pytest.fixture
     def rig(self):
-        rig = make_stage(self.driver, self.transport)
+        rig = make_stage(self.driver, self.transport, **self.options)
         yield rig
         rig.close()
 
@@ -290,6 +291,14 @@ class TestSurugaDs102(StageContract):
     identity_prefix = "SURUGA,DS1"
     reject_blocks_motion = False
     other_emulator = "sigma-shot"
+
+
+class TestSurugaDs102IncrementalServo(StageContract):
+    driver = "suruga-ds102"
+    identity_prefix = "SURUGA,DS1"
+    reject_blocks_motion = False
+    other_emulator = "sigma-shot"
+    options = {"servo": "increment"}
 
 
 class TestSigmaShot(StageContract):
