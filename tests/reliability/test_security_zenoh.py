@@ -54,8 +54,12 @@ def test_viewer_reads_and_asks_status_but_cannot_command(secured_rig):
             server.publish(make_snapshot(cycle))
             time.sleep(0.02)
         assert viewer.command("status")["ok"] is True
-        for name, body in (("goal", {"position_m": [0, 0, 1e-3]}), ("estop", None), ("resume", None),
-                           ("stop", None)):
+        for name, body in (
+            ("goal", {"position_m": [0, 0, 1e-3]}),
+            ("estop", None),
+            ("resume", None),
+            ("stop", None),
+        ):
             with pytest.raises(ClientError, match="not authorised"):
                 viewer.command(name, body, timeout_s=0.5)
         deadline = time.monotonic() + 2
@@ -99,8 +103,14 @@ def test_daemon_listens_only_where_told(tmp_path):
     ep = free_endpoint()
     port = int(ep.rsplit(":", 1)[1])
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen([sys.executable, "-m", "tests.telemetry.serve", "--listen", ep, "--rig", "sim"],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=REPO, env=env, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tests.telemetry.serve", "--listen", ep, "--rig", "sim"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        cwd=REPO,
+        env=env,
+        text=True,
+    )
     try:
         assert proc.stdout.readline().strip() == "READY"
         with RigClient(ep, "sim") as client:  # a live session, so any extra sockets exist by now
@@ -117,8 +127,14 @@ def test_microrig_run_listens_only_where_told():
     ep = free_endpoint()
     port = int(ep.rsplit(":", 1)[1])
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen([sys.executable, "-m", "daemon", "run", "--duration", "60", "--listen", ep],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=REPO, env=env, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "daemon", "run", "--duration", "60", "--listen", ep],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        cwd=REPO,
+        env=env,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 60
         while True:
@@ -135,3 +151,46 @@ def test_microrig_run_listens_only_where_told():
         proc.terminate()
         proc.wait(30)
     assert sockets == {BoundSocket("tcp", "127.0.0.1", port)}
+
+
+def _raw_client(ep: str, user: str, password: str) -> zenoh.Session:
+    from daemon.telemetry.session import client_config
+
+    return zenoh.open(client_config(ep, user, password))
+
+
+def test_clients_cannot_spoof_telemetry_or_answer_commands(secured_rig):
+    """Through the daemon, a viewer (or operator) cannot publish fake state to other clients,
+    nor declare a queryable that answers other clients' commands in the daemon's place."""
+    ep, server, loop = secured_rig
+    spoofers = [_raw_client(ep, "viewer", "view-pw"), _raw_client(ep, "operator", "op-pw")]
+    victim = _raw_client(ep, "operator", "op-pw")
+    try:
+        seen = []
+        sub = victim.declare_subscriber(
+            "microrig/rig1/state", lambda s: seen.append(json.loads(s.payload.to_bytes()))
+        )
+        rogues = [
+            s.declare_queryable(
+                f"microrig/rig1/cmd/{name}", lambda q: q.reply(q.key_expr, b'{"ok": true, "rogue": 1}')
+            )
+            for s in spoofers
+            for name in ("status", "estop")
+        ]
+        time.sleep(0.3)
+        for s in spoofers:
+            s.put("microrig/rig1/state", json.dumps({"cycle": -1, "mode": "spoofed"}))
+        server.publish(make_snapshot(5))
+        time.sleep(0.3)
+        replies = [
+            json.loads(r.ok.payload.to_bytes())
+            for name in ("status", "estop")
+            for r in victim.get(f"microrig/rig1/cmd/{name}", timeout=1.0, target=zenoh.QueryTarget.ALL)
+            if r.ok is not None
+        ]
+        del sub, rogues
+    finally:
+        for s in (*spoofers, victim):
+            s.close()
+    assert [m["cycle"] for m in seen] == [5]
+    assert len(replies) == 2 and not any("rogue" in r for r in replies)
