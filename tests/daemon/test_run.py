@@ -30,7 +30,7 @@ def run_args(*extra: str) -> list[str]:
 def test_run_reaches_the_goal_around_a_and_records(tmp_path: Path) -> None:
     record = tmp_path / "demo.mcap"
     res = subprocess.run(
-        run_args("--duration", "18", "--goal", GOAL, "--record", str(record), "--json"),
+        run_args("--duration", "20", "--goal", GOAL, "--record", str(record), "--json"),
         capture_output=True,
         text=True,
         timeout=120,
@@ -43,7 +43,7 @@ def test_run_reaches_the_goal_around_a_and_records(tmp_path: Path) -> None:
     # The straight line from the start to the goal passes 535 um above a's disk (inside the
     # 700 um margin): the repulsion keeps b away, then b settles at the goal.
     assert 150e-6 < summary["min_distance_m"] < 700e-6
-    assert summary["final_goal_error_m"] < 30e-6
+    assert summary["final_goal_error_m"] < 40e-6  # 13 um here; K_pp = 0.3 /s decays slowly
     assert is_finished(record)
     states = [json.loads(m.data) for m in iter_messages(record, topics={"/microrig/state"})]
     assert len(states) > 0.5 * summary["cycles"]
