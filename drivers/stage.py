@@ -155,8 +155,13 @@ class Lifecycle(enum.Enum):
 
 @dataclass
 class _Command:
-    kind: str  # "move_to" | "move_by" | "velocity" | "stop" | "home"
+    kind: str  # "move_to" | "move_by" | "velocity" | "stop" | "home" | "call"
     payload: dict[str, float] = field(default_factory=dict)
+    fn: Callable[[], None] | None = None  # for "call": a request run on the worker thread
+
+    def run(self) -> None:
+        if self.fn is not None:
+            self.fn()
 
 
 class StageController(abc.ABC):
@@ -570,7 +575,7 @@ class StageController(abc.ABC):
                 done.set()
 
         with self._changed:
-            self._queue.appendleft(_Command("call", {"fn": task}))  # type: ignore[dict-item]
+            self._queue.appendleft(_Command("call", fn=task))
             self._changed.notify_all()
         if not done.wait(timeout):
             raise DeviceTimeoutError(self.device, f"worker did not run the request within {timeout:g} s")
@@ -700,7 +705,7 @@ class StageController(abc.ABC):
             for c in calls:
                 self._queue.remove(c)
         for c in calls:
-            c.payload["fn"]()  # type: ignore[operator]
+            c.run()
 
     def _idle_wait(self) -> None:
         with self._changed:
@@ -714,7 +719,7 @@ class StageController(abc.ABC):
 
     def _execute(self, cmd: _Command) -> None:
         if cmd.kind == "call":
-            cmd.payload["fn"]()  # type: ignore[operator]
+            cmd.run()
             return
         if self._lifecycle is not Lifecycle.ACTIVE:
             return  # deactivated while queued
