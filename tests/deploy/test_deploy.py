@@ -109,13 +109,27 @@ def test_security_exposure_is_ok():
     assert float(match.group(1)) < 4.0  # systemd rates < 4 as "OK"
 
 
+def stand_in_calibration() -> str:
+    import datetime as dt
+
+    from daemon.vision.calibration_file import Calibration, CameraCalibration, dumps_calibration
+    from daemon.vision.camera_model import default_rig_cameras
+
+    cam_i, cam_j = default_rig_cameras()
+    cameras = {
+        name: CameraCalibration(model, 0.01, 0.03, 125) for name, model in (("i", cam_i), ("j", cam_j))
+    }
+    return dumps_calibration(Calibration("rig1", dt.datetime.now(dt.UTC), cameras))
+
+
 def test_production_config_passes_config_check(tmp_path, capsys):
     etc = tmp_path / "etc/microrig"
     (etc / "zenoh").mkdir(parents=True)
     shutil.copy(DEPLOY / "microrig.toml", etc)
     shutil.copy(DEPLOY / "zenoh/daemon.json5", etc / "zenoh")
-    # `config check` requires the calibration file to exist; the wizard writes it on the rig.
-    (etc / "calibration.toml").write_text("# written by microrig calibrate\n")
+    # `config check` loads the calibration the wizard writes on the rig: a stand-in with the
+    # ideal models of the two configured cameras.
+    (etc / "calibration.toml").write_text(stand_in_calibration())
     assert microrig(["config", "check", str(etc / "microrig.toml")]) == 0
     out = capsys.readouterr().out
     assert "OK: rig 'rig1' (hardware)" in out and "arz" in out
