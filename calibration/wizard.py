@@ -98,6 +98,8 @@ class WizardSettings:
         max_residual_px / max_max_residual_px: refuse a camera whose fit is worse.
         min_fraction: refuse when fewer grid points were tracked in a camera.
         rotary: rotary axis name -> angles (rad, absolute) to visit for locating it.
+        rotation_part / rotation_part_angles: the part the rotary axes turn (a on the lower
+            arm) and its image direction per camera (a stands up from below: +pi/2).
         max_rotation_residual: refuse a rotation axis fit worse than this (m).
         move_timeout: s per move.
     """
@@ -114,6 +116,7 @@ class WizardSettings:
     min_fraction: float = 0.8
     rotary: Mapping[str, Sequence[float]] = field(default_factory=dict)
     rotation_part: str = "a"
+    rotation_part_angles: Mapping[str, float] = field(default_factory=dict)
     max_rotation_residual: float = 2e-6
     move_timeout: float = 30.0
     max_exposure_fraction_saturated: float = 0.001
@@ -457,11 +460,13 @@ class Wizard:
         for axis, angles in s.rotary.items():
             start = self._positions([axis])[0]
             ends, dirs, got = [], [], []
-            tracker = StereoTracker(s.rotation_part, models, s.diameter)
+            exp = [s.rotation_part_angles.get(m.name) for m in models]
+            tracker = StereoTracker(s.rotation_part, models, s.diameter, expected_angles=exp)
             try:
                 for k, ang in enumerate(angles):
                     self._move({axis: float(ang)})
                     frames = self._frames()
+                    tracker.reset()  # a turn moves the part tens of px: acquire afresh each pose
                     try:
                         pose = tracker.update(
                             [frames[m.name].image for m in models], [frames[m.name].offset for m in models]

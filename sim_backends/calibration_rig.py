@@ -75,12 +75,11 @@ def perturbed_models(
 
 
 def _roi_around(model: CameraModel, end: np.ndarray) -> Roi:
-    """1024 px wide, from the top of the sensor to 384 px below the part's end: the end, the
-    grid's +-100 um of travel and ~3 half-widths of the body (the side calipers) in view."""
-    u, v = model.project(end)
+    """1024 px wide around the part's end, the full sensor height: the end, the grid's travel,
+    several half-widths of the body (the side calipers) and the mating part below."""
+    u, _ = model.project(end)
     x = int(min(max(u - 512, 0), model.width - 1024)) // 8 * 8
-    bottom = int(min(v + 384, model.height))
-    return Roi(x, 0, 1024, bottom // 8 * 8)
+    return Roi(x, 0, 1024, int(model.height))
 
 
 class CalibrationSimRig:

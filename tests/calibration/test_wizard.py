@@ -94,7 +94,7 @@ def test_grid_beyond_soft_limits_is_refused_before_any_motion() -> None:
 
 def test_poor_fit_is_refused_naming_the_camera() -> None:
     with CalibrationSimRig(seed=4) as rig:
-        wz = Wizard(rig.controllers, rig.cameras, _settings(rig, points_per_axis=3, max_residual_px=1e-4))
+        wz = Wizard(rig.controllers, rig.cameras, _settings(rig, points_per_axis=2, max_residual_px=1e-4))
         with pytest.raises(CalibrationRefusedError, match=r"camera i: fit residual .* px rms > 0.0001"):
             wz.run()
 
@@ -122,3 +122,38 @@ def test_ctrl_c_stops_every_axis_where_it_is() -> None:
         # Stopped at the second grid point: no further grid move and no return to the start.
         assert np.allclose(wz._positions(s.linear_axes), second, atol=1e-6)
         assert not np.allclose(second, start)
+
+
+def _config_with_goniometer():
+    """The default simulated rig with b started 0.5 mm above a and a goniometer (arx) under a."""
+    from daemon.config import default_config_path, parse_config_text
+
+    text = default_config_path().read_text()
+    text = text[: text.index("[sim.start]")] + (
+        '[sim.start]\nbx = "0 um"\nby = "0 um"\nbz = "-2.5 mm"\n\n'
+        '[stages.tilt]\ndriver = "suruga-ds102"\nport = "sim"\n'
+        '[stages.tilt.axes.arx]\nchannel = 1\nstep = "0.002 deg"\nsoft_min = "-10 deg"\n'
+        'soft_max = "10 deg"\nmax_velocity = "2 deg/s"\n'
+    )
+    return parse_config_text(text, "goniometer-test", default_config_path().parent)
+
+
+def test_rotation_axis_is_located_from_poses_as_it_turns() -> None:
+    with CalibrationSimRig(_config_with_goniometer(), seed=2) as rig:
+        s = _settings(
+            rig,
+            points_per_axis=2,
+            rotary={"arx": list(np.radians([-4.0, -2.0, 0.0, 2.0, 4.0]))},
+            rotation_part_angles={n: math.pi / 2 for n in rig.cameras},
+        )
+        result = Wizard(rig.controllers, rig.cameras, s).run()
+        pivot = rig.rig.kinematics.pivot  # the true axis: +x through the lower arm's pivot
+        arx = rig.controllers["tilt"].state().axes["arx"].position
+    fit = result.rotation_fits["arx"]
+    assert math.degrees(math.acos(min(1.0, abs(float(fit.direction[0]))))) < 0.3
+    off = fit.point - pivot
+    assert np.hypot(off[1], off[2]) < 3e-6  # the axis passes through the pivot
+    assert fit.residual_m < 0.2e-6
+    assert abs(arx) < 1e-4  # turned back to where it started
+    ax = result.calibration.rotation_axes["arx"]
+    np.testing.assert_allclose(ax.direction, fit.direction)
