@@ -63,6 +63,18 @@ def _channels(text: str) -> tuple[int, ...]:
     return values
 
 
+def _option(text: str) -> tuple[str, int | float | str]:
+    key, sep, raw = text.partition("=")
+    if not sep or not key.isidentifier():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE with KEY a name, got {text!r}")
+    for kind in (int, float):
+        try:
+            return key, kind(raw)
+        except ValueError:
+            pass
+    return key, raw
+
+
 def _add_link_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--driver", required=True, choices=DRIVERS, help="controller driver")
     parser.add_argument("--port", required=True, help="serial port, pyserial URL, or CAN channel (cia402)")
@@ -70,6 +82,14 @@ def _add_link_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--channels", type=_channels, help="axes to open, e.g. 1,2 (default: the driver's)")
     parser.add_argument("--timeout", type=float, default=0.5, help="reply timeout in s (serial drivers)")
     parser.add_argument("--can-interface", default="socketcan", help="python-can interface (cia402)")
+    parser.add_argument(
+        "--option",
+        action="append",
+        type=_option,
+        default=[],
+        metavar="KEY=VALUE",
+        help="driver option, e.g. axis_count=4 (sigma-shot), origin_type=4 (suruga-ds102)",
+    )
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -120,7 +140,7 @@ def _controller(args: argparse.Namespace) -> Iterator[StageController]:
     channels = args.channels or cls.DEFAULT_CHANNELS
     # One native step per "unit" and no soft limits: bring-up works in raw steps.
     axes = [AxisConfig(str(ch), ch, 1.0) for ch in channels]
-    options: dict[str, Any] = {}
+    options: dict[str, Any] = dict(args.option)
     if args.driver == "cia402":
         options["interface"] = args.can_interface
         if args.baudrate:
@@ -131,8 +151,8 @@ def _controller(args: argparse.Namespace) -> Iterator[StageController]:
             options["baudrate"] = args.baudrate
     try:
         controller = cls(args.port, axes, **options)
-    except ValueError as err:
-        raise CliError(str(err)) from None
+    except (ValueError, TypeError) as err:  # TypeError: an option the driver does not take
+        raise CliError(f"{args.driver}: {err}") from None
     try:
         controller.configure()
         yield controller

@@ -86,6 +86,15 @@ def test_probe_and_move_over_pty(driver: str, identity: str, steps: int):
         assert again["axes"]["2"]["position_steps"] == steps  # the emulator process kept the move
 
 
+def test_driver_options_pass_through():
+    with emulator("sigma-shot") as port:
+        shot = ("--driver", "sigma-shot", "--port", port)
+        # The emulated unit has 2 axes: a 4-axis status line is expected and not found.
+        four = microrig("devices", "probe", *shot, "--option", "axis_count=4")
+        one_line_failure(four, "wrong device", "Q:")
+        one_line_failure(microrig("devices", "probe", *shot, "--option", "colour=3"), "sigma-shot", "colour")
+
+
 def test_missing_port_is_one_line():
     result = microrig("devices", "probe", "--driver", "sigma-shot", "--port", "/dev/microrig-no-such-port")
     one_line_failure(result, "port unavailable", "/dev/microrig-no-such-port")
