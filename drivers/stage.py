@@ -15,11 +15,14 @@ Threading: commands are non-blocking. Public methods validate (lifecycle, axis n
 soft limits -> ``LimitError``, velocity limits) in the caller's thread, then queue work for a
 single worker thread per controller that owns the link (one transaction at a time). The worker
 drains the queue, merges consecutive velocity commands (latest wins), polls the axes
-round-robin and publishes an immutable ``ControllerState``; ``state()`` only returns the last
-snapshot, so a 50 Hz loop never waits on a serial round trip. Worker errors are latched in
-``state().fault`` (a ``DeviceError``), never raised into the caller; a lost link is
-reconnected with back-off and counted in ``state().reconnects``. ``emergency_stop()`` jumps
-the queue: it clears pending work and is executed before the worker's next transaction.
+(round-robin, or all at once where one reply holds every axis) and publishes an immutable
+``ControllerState``; ``state()`` only returns the last snapshot, so a 50 Hz loop never waits
+on a serial round trip. Worker errors are latched in ``state().fault`` (a ``DeviceError``; the
+first one stays until ``clear_fault()``, except that a lost link overrides it), never raised
+into the caller; a lost link is reconnected with back-off and counted in
+``state().reconnects``. ``emergency_stop()`` jumps the queue: it drops pending motion and goes
+out before the worker's next round trip (drivers call ``_checkpoint()`` between the round
+trips of a multi-query poll, where queued commands may also go out).
 
 Drivers subclass ``StageController`` and implement the ``_do_*`` hooks, which run on the
 worker thread (``_do_open``/``_do_identify`` also during ``configure()``) and speak native steps.
