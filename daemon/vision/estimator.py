@@ -1,0 +1,85 @@
+"""The daemon's pose estimator on real images: frames of every camera -> bodies in the stage
+frame (:class:`daemon.runtime.ports.PoseEstimator`).
+
+One :class:`~daemon.vision.tracker.StereoTracker` per body tracks the end of its first
+(enveloping) cylinder in every calibrated view; a body's image direction (free end -> body) is
+derived from the calibration: the upper arm's part hangs with its axis along stage +z, the
+lower arm's part stands with its axis along -z. A rejected body is left out of the measurement
+and named, with the typed reason, in ``rejected``; the loop then holds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from daemon.geometry.types import Body, Cylinder
+from daemon.runtime.ports import Measurement
+from daemon.vision.camera_model import CameraModel
+from daemon.vision.tracker import StereoTracker
+from daemon.vision.types import VisionRejectedError
+
+
+@dataclass(frozen=True)
+class BodySpec:
+    """A body to track: its enveloping cylinder's diameter and length (m) and whether its axis
+    (from the end disk into the body) runs along stage +z (upper arm) or -z (lower arm)."""
+
+    name: str
+    diameter: float
+    length: float = math.inf
+    axis_up: bool = True
+
+
+def image_direction(camera: CameraModel, axis: Sequence[float]) -> float:
+    """Image angle (rad, atan2(dv, du)) of a stage-frame direction."""
+    u = camera.J @ np.asarray(axis, dtype=float)
+    return math.atan2(u[1], u[0])
+
+
+class VisionPoseEstimator:
+    """``estimate(frames)`` with ``frames``: camera name -> :class:`drivers.camera.Frame`."""
+
+    def __init__(self, cameras: Sequence[CameraModel], bodies: Sequence[BodySpec]) -> None:
+        if len(cameras) < 2:
+            raise ValueError(f"pose estimation needs two or more calibrated cameras, got {len(cameras)}")
+        self.cameras = tuple(cameras)
+        self.bodies = tuple(bodies)
+        self.trackers = {
+            b.name: StereoTracker(
+                b.name,
+                self.cameras,
+                b.diameter,
+                expected_angles=[
+                    image_direction(c, (0.0, 0.0, 1.0 if b.axis_up else -1.0)) for c in self.cameras
+                ],
+            )
+            for b in self.bodies
+        }
+
+    def estimate(self, frames: Mapping[str, Any]) -> Measurement:
+        missing = [c.name for c in self.cameras if c.name not in frames]
+        stamp = min((f.host_timestamp for f in frames.values()), default=0.0)
+        if missing:
+            return Measurement({}, stamp, (f"no frame from camera {', '.join(missing)}",))
+        for c in self.cameras:
+            if tuple(frames[c.name].binning) != (1, 1):
+                return Measurement(
+                    {}, stamp, (f"camera {c.name}: binned frames are not supported by the vision",)
+                )
+        images = [frames[c.name].image for c in self.cameras]
+        offsets = [tuple(frames[c.name].offset) for c in self.cameras]
+        bodies: dict[str, Body] = {}
+        rejected: list[str] = []
+        for spec in self.bodies:
+            try:
+                pose = self.trackers[spec.name].update(images, offsets)
+            except VisionRejectedError as e:
+                rejected.append(f"body {spec.name}: {e}")
+                continue
+            bodies[spec.name] = Body(spec.name, (Cylinder(pose.end, pose.axis, spec.length, spec.diameter),))
+        return Measurement(bodies, stamp, tuple(rejected))
