@@ -25,7 +25,7 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import zenoh
 
@@ -38,10 +38,10 @@ from daemon.telemetry.session import TelemetryConfigError
 _logger = logging.getLogger(__name__)
 
 
-class Inbox:
+class Inbox(Protocol):
     """What the server needs of the loop: ``CommandInbox.submit``."""
 
-    def submit(self, command: Command) -> Future[dict[str, Any]]: ...  # pragma: no cover
+    def submit(self, command: Command) -> Future[dict[str, Any]]: ...
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,7 @@ class TelemetryServer:
         self._cond = threading.Condition()
         self._slot: CycleSnapshot | None = None
         self._events: deque[ModeEvent] = deque()
-        self._pending: queue.Queue[tuple[zenoh.Query, Future[dict[str, Any]], float] | None] = queue.Queue(
+        self._pending: queue.Queue[tuple[zenoh.Query, Future[dict[str, Any]], float]] = queue.Queue(
             self.options.max_pending)
         self._stopping = False
         self._session: zenoh.Session | None = None
@@ -139,10 +139,6 @@ class TelemetryServer:
         with self._cond:
             self._stopping = True
             self._cond.notify_all()
-        try:
-            self._pending.put_nowait(None)
-        except queue.Full:
-            pass
         for t in self._threads:
             t.join(5.0)
         self._threads.clear()
@@ -152,8 +148,7 @@ class TelemetryServer:
                 item = self._pending.get_nowait()
             except queue.Empty:
                 break
-            if item is not None:
-                self._answer(item[0], error_reply("daemon is stopping"))
+            self._answer(item[0], error_reply("daemon is stopping"))
         if self._session is not None:
             for d in self._declared:
                 try:
@@ -271,9 +266,12 @@ class TelemetryServer:
 
     def _reply_loop(self) -> None:
         while True:
-            item = self._pending.get()
-            if item is None:
-                return
+            try:
+                item = self._pending.get(timeout=0.1)
+            except queue.Empty:
+                if self._stopping:
+                    return  # close() answers whatever arrives later
+                continue
             query, future, deadline = item
             try:
                 reply = future.result(timeout=max(0.0, deadline - self._clock()))
