@@ -3,13 +3,19 @@ python-fcl on the same poses, timed per query and scored against the independent
 (tests/geometry/reference.py).
 
 Families: the paper's eleven cases (the poses of tests/geometry/test_cases.py, jittered), random
-finite pairs, overlapping pairs, degenerate poses (parallel, coaxial, perpendicular, facing disks,
-coplanar disks, touching, near-touch). Libraries get semi-infinite bodies as cylinders
-``LONG`` long, centred at C0 + (L/2) d; that is exact for a pose when the reference's closest
-points (or, for overlaps, a depth << LONG) lie within LONG of the bases, which is checked and
-reported. Timings: per pair the best of ``REPS`` calls (query only: shapes and transforms are
-built beforehand, a fresh result object per call as the libraries require), then median and
-p99 over the pairs, in microseconds, on this (noisy, shared) machine.
+finite pairs, overlapping pairs, each degenerate family (perpendicular, parallel, antiparallel,
+coaxial, facing disks, coplanar disks, touching, near-touch 1e-9..1e4 D) and each hard family
+(near-parallel 1e-9..1e-1 rad, thin disk on a rod, tilted facing caps).
+
+Libraries get semi-infinite bodies as cylinders ``LONG`` long, centred at C0 + (L/2) d; that is
+exact for a pose when the reference's closest points (or, for overlaps, a depth << LONG) lie
+within LONG of the bases, which is checked and reported.
+
+Timings: per pair the best of ``REPS`` calls (query only: shapes and transforms are built
+beforehand, a fresh result object per call as the libraries require), then median, p99 and
+mean over the pairs, in microseconds, on this (noisy, shared) machine. Errors are in units of
+D (the larger diameter of the pair); coal's tolerances are absolute (1e-6 m by default, i.e.
+1e-3 D at these 1 mm parts).
 """
 
 from __future__ import annotations
@@ -24,9 +30,11 @@ import numpy as np
 from daemon.geometry import Cylinder, separation, separation_batch
 from tests.geometry.ref_poses import (
     DEGENERATE_FAMILIES,
+    HARD_FAMILIES,
     SCALE,
     Pose,
     degenerate_pair,
+    hard_pair,
     overlapping_pair,
     random_pair,
     unit,
@@ -54,13 +62,18 @@ def _families(rng: np.random.Generator) -> dict[str, list[tuple[Pose, Pose]]]:
     fams["overlapping"] = [
         overlapping_pair(rng, bool(rng.random() < 0.5), bool(rng.random() < 0.5)) for _ in range(N_OVERLAP)
     ]
-    degenerate = []
-    while len(degenerate) < N_DEGENERATE:
-        fam = DEGENERATE_FAMILIES[int(rng.integers(len(DEGENERATE_FAMILIES)))]
-        a, b = degenerate_pair(rng, fam, bool(rng.random() < 0.5), bool(rng.random() < 0.5))
-        if np.linalg.norm(np.asarray(b.base) - np.asarray(a.base)) < 0.03:  # keep the stand-in exact
-            degenerate.append((a, b))
-    fams["degenerate"] = degenerate
+    per = max(4, N_DEGENERATE // len(DEGENERATE_FAMILIES))
+    for fam in DEGENERATE_FAMILIES:
+        chosen: list[tuple[Pose, Pose]] = []
+        while len(chosen) < per:
+            a, b = degenerate_pair(rng, fam, bool(rng.random() < 0.5), bool(rng.random() < 0.5))
+            if np.linalg.norm(np.asarray(b.base) - np.asarray(a.base)) < 0.03:  # keep the stand-in exact
+                chosen.append((a, b))
+        fams[f"deg {fam}"] = chosen
+    for fam in HARD_FAMILIES:
+        fams[f"hard {fam}"] = [
+            hard_pair(rng, fam, bool(rng.random() < 0.5), bool(rng.random() < 0.5)) for _ in range(per)
+        ]
     return fams
 
 
@@ -265,7 +278,7 @@ def main() -> None:
 
     methods = {"microrig": lambda p: _microrig(p), "coal default": lambda p: _coal(p, False),
                "coal tight": lambda p: _coal(p, True), "python-fcl": lambda p: _fcl(p)}
-    header = (f"{'family':<16} {'method':<13} {'n':>4} {'med us':>8} {'p99 us':>8} {'mean us':>8} "
+    header = (f"{'family':<20} {'method':<13} {'n':>4} {'med us':>8} {'p99 us':>8} {'mean us':>8} "
               f"{'dist err/D':>10} {'pts err/D':>10} {'pen err/D':>10} {'false pen':>9} "
               f"{'missed':>6} {'fail':>4}")
     print(header)
@@ -284,18 +297,18 @@ def main() -> None:
             if s["worst"][0] > worst_all[mname][0]:
                 worst_all[mname] = (s["worst"][0], s["worst"][1], name)
             med, p99 = np.median(times), np.percentile(times, 99)
-            print(f"{name:<16} {mname:<13} {len(pairs):>4} {med:8.2f} {p99:8.2f} {np.mean(times):8.2f} "
+            print(f"{name:<20} {mname:<13} {len(pairs):>4} {med:8.2f} {p99:8.2f} {np.mean(times):8.2f} "
                   f"{s['dist']:10.2e} {s['witness']:10.2e} {s['pen']:10.2e} {s['false_pen']:>9} "
                   f"{s['missed']:>6} {s['bad']:>4}")
         try:
             per_pair = f"{_batch_per_pair(pairs):8.2f}  (batch time / pairs)"
         except Exception as err:  # noqa: BLE001 - reported, the table goes on
             per_pair = f"raised {type(err).__name__}: {err}"
-        print(f"{name:<16} {'mrig batch':<13} {len(pairs):>4} {'':>8} {'':>8} {per_pair}")
+        print(f"{name:<20} {'mrig batch':<13} {len(pairs):>4} {'':>8} {'':>8} {per_pair}")
     print("-" * len(header))
     for mname, chunks in overall.items():
         t = np.concatenate(chunks)
-        print(f"all pairs        {mname:<13} {len(t):>4} {np.median(t):8.2f} {np.percentile(t, 99):8.2f} "
+        print(f"all pairs            {mname:<13} {len(t):>4} {np.median(t):8.2f} {np.percentile(t, 99):8.2f} "
               f"{np.mean(t):8.2f}")
     paper = [pair for name, pairs in fams.items() if name.startswith("paper") for pair in pairs]
     for what, seeds in (("random pairs (1/3 overlapping)", None), ("paper-case poses (apart)", paper)):
