@@ -29,7 +29,13 @@ from daemon.control import ControlGains, angles_from_axis, paper_gains
 from daemon.geometry.types import Body, Cylinder
 from daemon.kinematics import RIG_AXES, RigKinematics
 from sim_backends.world import MeasurementNoise, SimClock, SimWorld, rig_dynamics
-from sim_backends.world_loop import LoopTrace, run_closed_loop, straight_line_min_clearance, summarise
+from sim_backends.world_loop import (
+    LoopTrace,
+    closest_pair,
+    run_closed_loop,
+    straight_line_min_clearance,
+    summarise,
+)
 
 MM = 1e-3
 UM = 1e-6
@@ -92,14 +98,13 @@ def _build(
     # platform tilted so that a's axis is axis_a; b's rig axis is axis_b_start (fixed).
     a_plat = Body("a", (Cylinder([0.0, 0.0, pivot_depth], [0.0, 0.0, -1.0], length, diameter_a),))
     b_rig = Body("b", (Cylinder(offset_start, axis_b_start, length, diameter_b),))
-    kin = RigKinematics(a_plat, b_rig, np.zeros(3))
     # Tilt the platform: find arx, ary with R (-z) = axis_a.
     target = -np.asarray(axis_a, dtype=float) / np.linalg.norm(axis_a)
     ary = math.atan2(target[0], target[2])
     arx = math.asin(-target[1])
     q0 = {n: 0.0 for n in RIG_AXES}
     q0.update(arx=arx, ary=ary)
-    R = kin.platform_rotation(q0)
+    R = RigKinematics.platform_rotation(q0)
     # Put a's disk at the stage origin: pivot = -R a_disk.
     pivot = -R @ np.array([0.0, 0.0, pivot_depth])
     kin = RigKinematics(a_plat, b_rig, pivot)
@@ -199,8 +204,6 @@ def run_scenario(scenario: Scenario, disturbed: bool = False) -> tuple[LoopTrace
                 done.add(at)
                 q = world.axis_positions()
                 truth = world.true_bodies(q)
-                from sim_backends.world_loop import closest_pair
-
                 sep, _ = closest_pair(truth["a"], truth["b"])
                 clearance = max(sep.distance, 0.0)
                 world.push(-np.asarray(sep.normal) * fraction * clearance / 0.1, 0.1)
