@@ -99,3 +99,30 @@ def test_turning_b_squeezed_between_a_and_a_finger_stays_clear() -> None:
         x = x + 0.02 * v
     assert lowest > 0.5 * gains.barrier_clearance
     assert np.linalg.norm(x[0, :3] - goal[0, :3]) < 20e-6
+
+
+def test_detach_separates_3d_overlaps_without_new_contact() -> None:
+    """1000 random overlaps of a tilted b with a (any depth the draw gives, goals anywhere,
+    postures too), the real geometry, a kinematic b: every pair separates within 4 s and never
+    touches again."""
+    rng = np.random.default_rng(21)
+    M = 3000
+    gains = paper_gains(300e-6)
+    x = np.concatenate([rng.uniform(-0.8e-3, 0.8e-3, (M, 3)), rng.uniform(-0.5, 0.5, (M, 2))], axis=1)
+    base_o = np.zeros((M, 3))
+    axis_o = np.tile([0.0, 0.0, -1.0], (M, 1))
+    s, _ = _clearance_and_arrays(base_o, axis_o, x)
+    keep = np.flatnonzero(s < 0)[:1000]
+    assert keep.size == 1000
+    x, base_o, axis_o = x[keep], base_o[keep], axis_o[keep]
+    goal = np.concatenate([rng.uniform(-3e-3, 3e-3, (1000, 3)), rng.uniform(-0.3, 0.3, (1000, 2))], axis=1)
+    mem, rate = ControlMemory.initial(1000), np.zeros((1000, 5))
+    separated_at = np.full(1000, -1)
+    for k in range(200):
+        s, arrays = _clearance_and_arrays(base_o, axis_o, x)
+        separated_at[(separated_at < 0) & (s > 0)] = k
+        assert not np.any((separated_at >= 0) & (s <= 0)), "a new contact after separating"
+        out, mem = control_batch(x, rate, goal, arrays, gains, mem, 0.02)
+        rate = out.u
+        x = x + 0.02 * out.u
+    assert np.all(separated_at >= 0), int((separated_at < 0).sum())
