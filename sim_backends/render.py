@@ -352,6 +352,10 @@ def _cyl_sd(px: float, py: float, c: np.ndarray, limit: float) -> float:
             return sd1
     if sd_p >= 0.0 and sd0 >= 0.0 and sd1 >= 0.0:
         return min(sd_p, min(sd0, sd1))
+    if sd0 > limit and sd1 > limit:
+        # Inside the parallelogram only and more than ``limit`` from both end ellipses (hence
+        # from the chords and corners): the parallelogram's own depth is the outline's.
+        return sd_p
     depth = 1e30
     if c[10] != 0.0:
         depth = min(
