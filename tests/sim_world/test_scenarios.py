@@ -38,3 +38,23 @@ def test_experiment_v_b_avoids_a_and_converges() -> None:
     error = [np.linalg.norm(s[:3] - scenario.goal[:3]) for s in trace.state]
     assert error[-1] < 0.02 * error[0]
     assert max(error[-100:]) < max(error[-200:-100])  # still decaying at the end
+
+
+def test_noisy_runs_are_reproducible_from_the_seed() -> None:
+    t1, _ = run_scenario(paper_scenario(noise=True, seed=9), disturbed=True)
+    t2, _ = run_scenario(paper_scenario(noise=True, seed=9), disturbed=True)
+    t3, _ = run_scenario(paper_scenario(noise=True, seed=10), disturbed=True)
+    assert np.array_equal(np.array(t1.state), np.array(t2.state))
+    assert not np.array_equal(np.array(t1.state), np.array(t3.state))
+
+
+def test_monte_carlo_is_reproducible_from_the_seed() -> None:
+    from sim_backends.montecarlo import MonteCarloConfig, run_monte_carlo
+
+    keys = ("collisions", "reached", "min_clearance_m", "median_time_to_goal_s", "redrawn_infeasible")
+    r1 = run_monte_carlo(MonteCarloConfig(runs=40, bodies=3, seed=4))
+    r2 = run_monte_carlo(MonteCarloConfig(runs=40, bodies=3, seed=4))
+    r3 = run_monte_carlo(MonteCarloConfig(runs=40, bodies=3, seed=5))
+    assert all(r1[k] == r2[k] for k in keys)
+    assert r1["min_clearance_m"] != r3["min_clearance_m"]
+    assert r1["collisions"] == 0 and r1["reached"] == 40
