@@ -5,9 +5,10 @@ Written once, over arrays with a leading batch dimension M (independent runs or 
 same code. Pure: the only state carried between calls is the small :class:`ControlMemory`
 (stuck hysteresis and progress tracking), passed in and returned.
 
-Frame: one frame in which the obstacles are given (the daemon uses the stage frame; the
-simulations the frame of body a), metres and radians. Output u is the velocity of body b's
-state ``x = [C0_b, alpha, beta]`` (see :mod:`daemon.control.pose`): m/s then rad/s.
+Frame: any one frame in which all inputs are given; the daemon and the simulations use the
+lower platform's frame of :mod:`daemon.kinematics`, where a is static. Metres and radians.
+Output u is the velocity of body b's state ``x = [C0_b, alpha, beta]`` (see
+:mod:`daemon.control.pose`): m/s then rad/s.
 
 The four parts:
 
@@ -127,11 +128,6 @@ class BatchControlOutput:
     @property
     def u(self) -> np.ndarray:
         return self.u_a + self.u_r + self.u_s + self.u_d
-
-
-_OBSTACLE_FIELDS = (
-    "distance", "penetration", "normal", "point_b", "point_obstacle", "axis", "base", "velocity",
-)  # fmt: skip
 
 
 _PARAM_CACHE: dict[int, tuple[ControlGains, float, np.ndarray]] = {}
