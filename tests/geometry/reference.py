@@ -493,7 +493,7 @@ def reference(a_cyl: object, b_cyl: object) -> Reference:
     if not pr.contact and pr.value > 0:
         lb, n = certify_separation(a, b, pr.point_a, pr.point_b)
         if lb > 0 and pr.value - lb <= 1e-9 * scale:
-            return Reference(pr.value, pa, pb, n, pr.value, lb, pr.value - lb <= tol)
+            return _apart(pr.value, lb, pa, pb, n, tol)
         # The local certificate failed: a denser primal first (a missed rim minimum), ...
         dense = primal(a, b, n_samples=4096, n_refine=16)
         if dense.value < pr.value:
@@ -503,17 +503,24 @@ def reference(a_cyl: object, b_cyl: object) -> Reference:
                 return _overlap(a, b, origin, pr.point_a)
             lb, n = certify_separation(a, b, pr.point_a, pr.point_b)
             if lb > 0 and pr.value - lb <= 1e-9 * scale:
-                return Reference(pr.value, pa, pb, n, pr.value, lb, pr.value - lb <= tol)
+                return _apart(pr.value, lb, pa, pb, n, tol)
         # ... then decide globally.
         fmin, n = minimise_mtd_function(a, b, extra=n[None, :])
         if fmin < 0:
-            return Reference(pr.value, pa, pb, n, pr.value, -fmin, pr.value + fmin <= tol)
+            return _apart(pr.value, -fmin, pa, pb, n, tol)
         witness = alternating_projections(a, b, 0.5 * (pr.point_a + pr.point_b))
         if witness is None:  # touching within rounding, or unresolved: report the bounds
             return Reference(pr.value, pa, pb, n, pr.value, -fmin, False)
     else:
         witness = pr.point_a
     return _overlap(a, b, origin, witness)
+
+
+def _apart(ub: float, lb: float, pa: np.ndarray, pb: np.ndarray, n: np.ndarray, tol: float) -> Reference:
+    """Separated answer. LB > UB happens only by rounding, and then the primal is the one that
+    rounded: its points can sit 1e5 m out (near-parallel semi-infinite axes) while the dual
+    bound only involves the bases; so the larger of the two is the better distance."""
+    return Reference(max(ub, lb), pa, pb, n, ub, lb, ub - lb <= tol)
 
 
 def _overlap(a: Solid, b: Solid, origin: np.ndarray, witness: np.ndarray) -> Reference:
