@@ -129,7 +129,9 @@ def _controller(args: argparse.Namespace) -> Iterator[StageController]:
 
     # The one-line error below is the report; library warnings (drivers, canopen) printed by
     # logging's last-resort handler would repeat it on stderr.
-    logging.getLogger().addHandler(logging.NullHandler())
+    root = logging.getLogger()
+    if not any(isinstance(h, logging.NullHandler) for h in root.handlers):
+        root.addHandler(logging.NullHandler())
 
     try:
         cls = stage_controller_class(args.driver)

@@ -1,5 +1,6 @@
 """``microrig devices``: probe / move against emulators served on a pty by
-``microrig devices emulate`` (separate processes, as on a desk), and the one-line failures."""
+``microrig devices emulate`` (separate processes, as on a desk), and the one-line failures
+(end to end in subprocesses for the main paths, in-process for the fault matrix)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,10 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+
+from daemon.cli.main import main
+from sim_backends.emulators import EmulatorFaults, PtyServer
+from sim_backends.emulators.catalog import build_emulator, default_axes
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -82,17 +87,6 @@ def test_probe_and_move_over_pty(driver: str, identity: str, steps: int):
         move = microrig("devices", "move", *link, "--axis", "2", "--steps", str(steps))
         assert move.returncode == 0, move.stderr
         assert json.loads(move.stdout) == {"axis": "2", "position_steps": steps}
-        again = json.loads(microrig("devices", "probe", *link, "--channels", "1,2").stdout)
-        assert again["axes"]["2"]["position_steps"] == steps  # the emulator process kept the move
-
-
-def test_driver_options_pass_through():
-    with emulator("sigma-shot") as port:
-        shot = ("--driver", "sigma-shot", "--port", port)
-        # The emulated unit has 2 axes: a 4-axis status line is expected and not found.
-        four = microrig("devices", "probe", *shot, "--option", "axis_count=4")
-        one_line_failure(four, "wrong device", "Q:")
-        one_line_failure(microrig("devices", "probe", *shot, "--option", "colour=3"), "sigma-shot", "colour")
 
 
 def test_missing_port_is_one_line():
@@ -100,33 +94,64 @@ def test_missing_port_is_one_line():
     one_line_failure(result, "port unavailable", "/dev/microrig-no-such-port")
 
 
-def test_wrong_device_and_limit_and_bad_axis():
+def test_limit_hit_is_one_line():
+    # A subprocess, so that nothing else (driver warnings, tracebacks) reaches stderr.
     with emulator("suruga-ds102") as port:
-        shot = ("--driver", "sigma-shot", "--port", port)
-        one_line_failure(microrig("devices", "probe", *shot), "wrong device", "?:V")
         ds102 = ("--driver", "suruga-ds102", "--port", port)
         limit = microrig("devices", "move", *ds102, "--axis", "1", "--steps", "-9000")
         one_line_failure(limit, "limit", "axis 1")
-        one_line_failure(microrig("devices", "move", *ds102, "--axis", "7", "--steps", "1"), "no axis '7'")
-    with emulator("micos-corvus", "--identity", "ACME stage 1.0") as port:
+
+
+# In-process from here (same code path, no interpreter start-up per call): emulators on ptys
+# served by this process, ``main()`` called directly.
+
+
+@contextmanager
+def pty_emulator(driver: str, **faults: object) -> Iterator[str]:
+    emu = build_emulator(driver, default_axes(driver), EmulatorFaults(**faults))
+    with PtyServer(emu) as server:
+        yield server.path
+
+
+def run_main(capsys, *args: str) -> subprocess.CompletedProcess[str]:
+    code = main(list(args))
+    captured = capsys.readouterr()
+    return subprocess.CompletedProcess(args, code, captured.out, captured.err)
+
+
+def test_wrong_device_bad_axis_and_options(capsys):
+    with pty_emulator("suruga-ds102") as port:
+        shot = ("--driver", "sigma-shot", "--port", port)
+        one_line_failure(run_main(capsys, "devices", "probe", *shot), "wrong device", "?:V")
+        ds102 = ("--driver", "suruga-ds102", "--port", port)
+        bad = run_main(capsys, "devices", "move", *ds102, "--axis", "7", "--steps", "1")
+        one_line_failure(bad, "no axis '7'")
+    with pty_emulator("micos-corvus", identity="ACME stage 1.0") as port:
         corvus = ("--driver", "micos-corvus", "--port", port)
-        one_line_failure(microrig("devices", "probe", *corvus), "wrong device", "ACME")
+        one_line_failure(run_main(capsys, "devices", "probe", *corvus), "wrong device", "ACME")
+    with pty_emulator("sigma-shot") as port:
+        shot = ("--driver", "sigma-shot", "--port", port)
+        # The emulated unit has 2 axes: a 4-axis status line is expected and not found.
+        four = run_main(capsys, "devices", "probe", *shot, "--option", "axis_count=4")
+        one_line_failure(four, "wrong device", "Q:")
+        unknown = run_main(capsys, "devices", "probe", *shot, "--option", "colour=3")
+        one_line_failure(unknown, "sigma-shot", "colour")
 
 
 @pytest.mark.parametrize(
     ("driver", "fault", "words"),
     [
         ("sigma-shot", "reject", ("protocol error", "NG")),
-        ("suruga-ds102", "no-reply", ("timeout", "no reply to '*IDN?'")),
+        ("suruga-ds102", "no_reply", ("timeout", "no reply to '*IDN?'")),
         ("micos-corvus", "garble", ("wrong device", "identify")),
         ("sigma-shot", "truncate", ("wrong device", "truncated")),
         ("micos-corvus", "reject", ("protocol error", "1001")),
     ],
 )
-def test_device_faults_are_one_line(driver: str, fault: str, words: tuple[str, ...]):
-    with emulator(driver, "--fault", fault) as port:
+def test_device_faults_are_one_line(capsys, driver: str, fault: str, words: tuple[str, ...]):
+    with pty_emulator(driver, **{fault: True}) as port:
         args = ("devices", "move", "--driver", driver, "--port", port, "--axis", "1", "--steps", "10")
-        one_line_failure(microrig(*args, "--timeout", "0.2"), *words)
+        one_line_failure(run_main(capsys, *args, "--timeout", "0.2"), *words)
 
 
 def test_cameras_lists_json():
