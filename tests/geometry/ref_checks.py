@@ -67,5 +67,7 @@ def check_separation(a: Pose, b: Pose, sep: Separation, ref: Reference | None = 
         moved = Pose(np.asarray(b.base) + sep.penetration * (1 + 1e-9) * n, b.axis, b.length, b.diameter)
         out = reference(a, moved).signed_distance
         assert out >= -REF_FLOOR_REL * D, f"moving b by penetration*normal leaves {out:.3e} overlap: {where}"
-        assert out <= tol, f"moving b by penetration*normal over-separates by {out:.3e}: {where}"
+        # the (1 + 1e-9) margin itself separates by 1e-9 penetration
+        over = out - 1e-9 * sep.penetration
+        assert over <= tol, f"moving b by penetration*normal over-separates by {over:.3e}: {where}"
     return ref
