@@ -47,7 +47,9 @@ class RenderParams:
     background: float = 200.0  #: bright field, DN
     foreground: float = 30.0  #: fully covered (dark part), DN
     blur_sigma: float = 0.8  #: in-focus Gaussian PSF sigma, px
-    defocus_sigma_per_m: float = 7.0e3  #: blur sigma growth per metre of defocus, px/m (~NA/2/pixel)
+    #: Blur sigma growth per metre of defocus, px/m (~ NA / (2 pixel)): NA 0.02, a typical 1x telecentric
+    #: lens, so the paper's start pose 1.3 mm off camera i's focal plane is still measurable.
+    defocus_sigma_per_m: float = 3.0e3
     focus_depth: float = 0.0  #: focal plane {q : d . q = focus_depth}, m along the view
     vignetting: float = 0.15  #: relative fall-off at the sensor corner
     electrons_per_dn: float = 39.0  #: conversion gain K (shot noise var = I / K)
@@ -158,10 +160,11 @@ def _ellipse_foot(e0: float, e1: float, q0: float, q1: float) -> tuple[float, fl
         if r == 0.0:
             return -e0, e0, 0.0
         return r - e0, e0 * q0 / r, e0 * q1 / r
-    # Points within 1e-9 px of an ellipse axis are on it (avoids 1/(s+1) underflow).
-    if y0 < 1e-9:
+    # Points within 1e-7 semi-axes of an ellipse axis are on it: the Newton start s = z1 - 1
+    # would sit at the pole of 1/(s+1); the distance changes by < 1e-7 semi-axes.
+    if y0 < 1e-7 * e0:
         y0 = 0.0
-    if y1 < 1e-9:
+    if y1 < 1e-7 * e1:
         y1 = 0.0
     z0 = y0 / e0
     z1 = y1 / e1

@@ -14,7 +14,7 @@ from daemon.geometry.types import Cylinder
 from daemon.vision.reconstruct import triangulate
 from daemon.vision.tracker import StereoTracker
 from sim_backends.render import RenderParams, render
-from tests.vision.scenes import D, angle_between, perturbed_cameras, random_scene, render_views
+from tests.vision.scenes import HARD, D, angle_between, perturbed_cameras, random_scene, render_views
 
 UP, DOWN = -math.pi / 2, math.pi / 2
 
@@ -35,10 +35,10 @@ def bench_render() -> None:
     cam = cams[0]
     e = cam.project(scene.b.base)
     roi = (int(e[0]) - 320, int(e[1]) - 240, 640, 480)
-    render(scene.objects, cam, roi, rng)  # compile / warm
-    render(scene.objects, cam, None, rng)
+    render(scene.objects, cam, roi, rng, HARD)  # compile / warm
+    render(scene.objects, cam, None, rng, HARD)
     for label, r in (("640x480 ROI (both ends, jaws)", roi), ("full frame 2448x2050", None)):
-        med, p90 = _ms(lambda r=r: render(scene.objects, cam, r, rng), 30)
+        med, p90 = _ms(lambda r=r: render(scene.objects, cam, r, rng, HARD), 30)
         print(f"render {label}: {med:.2f} ms median, {p90:.2f} ms p90")
 
 
@@ -56,7 +56,7 @@ def bench_extraction_and_accuracy(n_scenes: int = 20) -> None:
         for cam in cams:
             e = cam.project(mid)
             x0, y0 = int(e[0]) - 384, int(e[1]) - 512
-            imgs.append(render(scene.objects, cam, (x0, y0, 768, 1024), rng))
+            imgs.append(render(scene.objects, cam, (x0, y0, 768, 1024), rng, HARD))
             offs.append((x0, y0))
         full = render_views(scene, cams, rng)
         for tr in trackers:

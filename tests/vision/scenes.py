@@ -103,10 +103,14 @@ def random_scene(
     return Scene(a, b, clutter)
 
 
+#: The test optics: defocus of an NA 0.05 lens, harder than the renderer's default (NA 0.02).
+HARD = RenderParams(defocus_sigma_per_m=7.0e3)
+
+
 def render_views(
     scene: Scene, cams, rng: np.random.Generator, params: RenderParams | None = None, roi=None
 ) -> list[np.ndarray]:
-    return [render(scene.objects, cam, roi, rng, params) for cam in cams]
+    return [render(scene.objects, cam, roi, rng, params or HARD) for cam in cams]
 
 
 def angle_between(u: np.ndarray, v: np.ndarray) -> float:

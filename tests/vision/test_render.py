@@ -92,7 +92,7 @@ def test_noise_statistics_follow_the_emva_model() -> None:
 
 def test_vignetting_darkens_corners_and_defocus_blurs_edges() -> None:
     cam, _ = default_rig_cameras()
-    p = RenderParams(noise=False)
+    p = RenderParams(noise=False, defocus_sigma_per_m=7.0e3)
     flat = render([], cam, None, None, p).astype(float)
     assert flat[1025, 1224] > flat[0, 0] + 0.1 * p.background
     sharp = Cylinder((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), math.inf, D)
