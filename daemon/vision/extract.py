@@ -240,9 +240,16 @@ def _one_pass(
     w_e = np.ones(len(t_e))
     for _ in range(4):
         if known_cap_px is None:
-            Amat = np.column_stack([np.ones_like(root), -root]) * w_e[:, None]
-            sol, *_ = np.linalg.lstsq(Amat, t_e * w_e, rcond=None)
-            t_c, b = float(sol[0]), float(sol[1])
+            # Weighted least squares of t = t_c - b root: 2x2 normal equations.
+            w2 = w_e * w_e
+            s0, s1, s2 = float(w2.sum()), float(w2 @ root), float(w2 @ (root * root))
+            r0, r1 = float(w2 @ t_e), float(w2 @ (t_e * root))
+            det = s0 * s2 - s1 * s1
+            if det <= 1e-12 * max(s0 * s2, 1e-300):
+                t_c, b = r0 / s0, 0.0
+            else:
+                t_c = (s2 * r0 - s1 * r1) / det
+                b = (s1 * r0 - s0 * r1) / det
         else:
             b = float(known_cap_px)
             t_c = float(np.sum(w_e * (t_e + b * root)) / np.sum(w_e))
