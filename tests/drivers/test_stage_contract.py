@@ -23,7 +23,10 @@ from tests.drivers.emulated_stage import EmulatedStage, make_stage, wait_for
 MM = 1e-3
 
 
-class StageContract:
+class TransportContract:
+    """What must hold over every transport (URL and pty): identity, motion, busy, e-stop,
+    servo, slow/garbled/missing replies, staleness, reconnect."""
+
     driver: str
     transport: str = "url"
     identity_prefix: str
@@ -47,8 +50,6 @@ class StageContract:
         """Position of the simulated axis in the rig frame (SI)."""
         cfg = rig.controller.axes[axis]
         return rig.sim[cfg.channel].position * cfg.direction
-
-    # ----------------------------------------------------------------- identity
 
     def test_identity_and_initial_state(self, rig: EmulatedStage):
         rig.sim[1].move_to(1 * MM)
@@ -76,8 +77,6 @@ class StageContract:
             assert not rig.sim[1].moving and rig.sim[1].position == 0.0
         finally:
             rig.close()
-
-    # ----------------------------------------------------------------- motion
 
     def test_move_to_and_move_by(self, active: EmulatedStage):
         ctl = active.controller
@@ -112,6 +111,85 @@ class StageContract:
             assert st.fault is None
             assert st.axes["a"].position == pytest.approx(target, abs=1e-8)
 
+    def test_emergency_stop(self, active: EmulatedStage):
+        ctl = active.controller
+        ctl.move_to({"a": 3.5 * MM})
+        assert wait_for(lambda: self.world(active, "a") > 0.3 * MM)
+        ctl.emergency_stop()
+        assert wait_for(lambda: not active.sim[1].moving, 1.0)
+        stopped = self.world(active, "a")
+        assert stopped < 3.0 * MM
+        st = ctl.wait_until_idle(3.0)
+        assert st.axes["a"].position == pytest.approx(stopped, abs=2e-8)
+
+    def test_servo_velocity_moves_with_sign_and_direction(self, active: EmulatedStage):
+        ctl = active.controller
+        ctl.command_velocity({"a": 2 * MM, "b": 2 * MM})
+        assert wait_for(lambda: self.world(active, "a") > 0.3 * MM and self.world(active, "b") > 0.3 * MM)
+        ctl.command_velocity({"a": 0.0, "b": 0.0})
+        ctl.wait_until_idle(3.0)
+        a, b = self.world(active, "a"), self.world(active, "b")
+        time.sleep(0.1)
+        assert self.world(active, "a") == a and self.world(active, "b") == b  # really stopped
+        assert ctl.state().axes["b"].position == pytest.approx(b, abs=2e-8)
+        assert ctl.state().fault is None
+
+    def test_timestamps_show_staleness(self, active: EmulatedStage):
+        ctl = active.controller
+        active.emulator.faults.no_reply = True
+        assert wait_for(lambda: ctl.state().fault is not None)
+        ts = max(s.timestamp for s in ctl.state().axes.values())
+        time.sleep(0.3)
+        assert max(s.timestamp for s in ctl.state().axes.values()) == ts
+        assert time.monotonic() - ts >= 0.3
+        active.emulator.faults.no_reply = False
+        assert wait_for(lambda: min(s.timestamp for s in ctl.state().axes.values()) > ts, 5.0)
+
+    @pytest.mark.parametrize(
+        ("knob", "kind", "words"),
+        [
+            ("garble", ProtocolError, "reply to"),
+            ("truncate", ProtocolError, "truncated"),
+            ("no_reply", (DeviceTimeoutError, DisconnectedError), "no reply"),
+        ],
+    )
+    def test_reply_faults_latch_and_recover(self, active: EmulatedStage, knob, kind, words):
+        ctl = active.controller
+        setattr(active.emulator.faults, knob, True)
+        assert wait_for(lambda: ctl.state().fault is not None, 3.0)
+        fault = ctl.state().fault
+        assert isinstance(fault, kind)
+        assert words in str(fault) and self.driver in str(fault)
+        setattr(active.emulator.faults, knob, False)
+        assert wait_for(lambda: ctl.state().connected, 5.0)
+        ctl.clear_fault()
+        ts = ctl.state().axes["a"].timestamp
+        assert wait_for(lambda: ctl.state().axes["a"].timestamp > ts, 3.0)
+        ctl.move_to({"a": 0.2 * MM})
+        ctl.wait_until_idle(5.0)
+        assert self.world(active, "a") == pytest.approx(0.2 * MM, abs=1e-8)
+
+    def test_disconnect_reconnects_and_reports(self, active: EmulatedStage):
+        ctl = active.controller
+        active.emulator.faults.disconnected = True
+        assert wait_for(lambda: not ctl.state().connected, 3.0)
+        assert isinstance(ctl.state().fault, DisconnectedError)
+        ctl.move_to({"a": 0.5 * MM})  # still accepted: queued, never raised into the caller
+        time.sleep(0.2)
+        assert not ctl.state().connected
+        active.emulator.faults.disconnected = False
+        assert wait_for(lambda: ctl.state().connected, 5.0)
+        st = ctl.state()
+        assert st.reconnects >= 1 and isinstance(st.fault, DisconnectedError)
+        ctl.clear_fault()
+        ctl.move_to({"a": 0.3 * MM})
+        ctl.wait_until_idle(5.0)
+        assert self.world(active, "a") == pytest.approx(0.3 * MM, abs=1e-8)
+
+
+class StageContract(TransportContract):
+    """The whole suite: adds the driver logic that does not depend on the transport."""
+
     def test_soft_limits_refuse_without_moving(self, active: EmulatedStage):
         ctl = active.controller
         n = len(active.emulator.received)
@@ -139,17 +217,6 @@ class StageContract:
         finally:
             rig.close()
 
-    def test_emergency_stop(self, active: EmulatedStage):
-        ctl = active.controller
-        ctl.move_to({"a": 3.5 * MM})
-        assert wait_for(lambda: self.world(active, "a") > 0.3 * MM)
-        ctl.emergency_stop()
-        assert wait_for(lambda: not active.sim[1].moving, 1.0)
-        stopped = self.world(active, "a")
-        assert stopped < 3.0 * MM
-        st = ctl.wait_until_idle(3.0)
-        assert st.axes["a"].position == pytest.approx(stopped, abs=2e-8)
-
     def test_stop_decelerates_and_forgets_queue(self, active: EmulatedStage):
         ctl = active.controller
         ctl.move_to({"a": 3.5 * MM})
@@ -157,18 +224,6 @@ class StageContract:
         ctl.stop()
         ctl.wait_until_idle(3.0)
         assert self.world(active, "a") < 3.4 * MM
-        assert ctl.state().fault is None
-
-    def test_servo_velocity_moves_with_sign_and_direction(self, active: EmulatedStage):
-        ctl = active.controller
-        ctl.command_velocity({"a": 2 * MM, "b": 2 * MM})
-        assert wait_for(lambda: self.world(active, "a") > 0.3 * MM and self.world(active, "b") > 0.3 * MM)
-        ctl.command_velocity({"a": 0.0, "b": 0.0})
-        ctl.wait_until_idle(3.0)
-        a, b = self.world(active, "a"), self.world(active, "b")
-        time.sleep(0.1)
-        assert self.world(active, "a") == a and self.world(active, "b") == b  # really stopped
-        assert ctl.state().axes["b"].position == pytest.approx(b, abs=2e-8)
         assert ctl.state().fault is None
 
     def test_home_only_when_asked(self, active: EmulatedStage):
@@ -202,8 +257,6 @@ class StageContract:
         ctl.wait_until_idle(5.0)
         assert self.world(active, "a") == pytest.approx(0.0, abs=1e-8)
 
-    # ----------------------------------------------------------------- non-blocking / staleness
-
     def test_commands_do_not_block_while_a_slow_reply_is_pending(self, active: EmulatedStage):
         ctl = active.controller
         active.emulator.faults.latency = 0.25
@@ -223,43 +276,6 @@ class StageContract:
         ctl.wait_until_idle(5.0)
         assert self.world(active, "b") == pytest.approx(0.1 * MM, abs=1e-8)
 
-    def test_timestamps_show_staleness(self, active: EmulatedStage):
-        ctl = active.controller
-        active.emulator.faults.no_reply = True
-        assert wait_for(lambda: ctl.state().fault is not None)
-        ts = max(s.timestamp for s in ctl.state().axes.values())
-        time.sleep(0.3)
-        assert max(s.timestamp for s in ctl.state().axes.values()) == ts
-        assert time.monotonic() - ts >= 0.3
-        active.emulator.faults.no_reply = False
-        assert wait_for(lambda: min(s.timestamp for s in ctl.state().axes.values()) > ts, 5.0)
-
-    # ----------------------------------------------------------------- faults
-
-    @pytest.mark.parametrize(
-        ("knob", "kind", "words"),
-        [
-            ("garble", ProtocolError, "reply to"),
-            ("truncate", ProtocolError, "truncated"),
-            ("no_reply", (DeviceTimeoutError, DisconnectedError), "no reply"),
-        ],
-    )
-    def test_reply_faults_latch_and_recover(self, active: EmulatedStage, knob, kind, words):
-        ctl = active.controller
-        setattr(active.emulator.faults, knob, True)
-        assert wait_for(lambda: ctl.state().fault is not None, 3.0)
-        fault = ctl.state().fault
-        assert isinstance(fault, kind)
-        assert words in str(fault) and self.driver in str(fault)
-        setattr(active.emulator.faults, knob, False)
-        assert wait_for(lambda: ctl.state().connected, 5.0)
-        ctl.clear_fault()
-        ts = ctl.state().axes["a"].timestamp
-        assert wait_for(lambda: ctl.state().axes["a"].timestamp > ts, 3.0)
-        ctl.move_to({"a": 0.2 * MM})
-        ctl.wait_until_idle(5.0)
-        assert self.world(active, "a") == pytest.approx(0.2 * MM, abs=1e-8)
-
     def test_rejected_command_is_a_protocol_fault(self, active: EmulatedStage):
         ctl = active.controller
         active.emulator.faults.reject = True
@@ -267,23 +283,6 @@ class StageContract:
         assert wait_for(lambda: isinstance(ctl.state().fault, ProtocolError), 3.0)
         if self.reject_blocks_motion:  # a DS102 never acknowledges set commands: only queries fail
             assert not active.sim[1].moving and active.sim[1].position == 0.0
-
-    def test_disconnect_reconnects_and_reports(self, active: EmulatedStage):
-        ctl = active.controller
-        active.emulator.faults.disconnected = True
-        assert wait_for(lambda: not ctl.state().connected, 3.0)
-        assert isinstance(ctl.state().fault, DisconnectedError)
-        ctl.move_to({"a": 0.5 * MM})  # still accepted: queued, never raised into the caller
-        time.sleep(0.2)
-        assert not ctl.state().connected
-        active.emulator.faults.disconnected = False
-        assert wait_for(lambda: ctl.state().connected, 5.0)
-        st = ctl.state()
-        assert st.reconnects >= 1 and isinstance(st.fault, DisconnectedError)
-        ctl.clear_fault()
-        ctl.move_to({"a": 0.3 * MM})
-        ctl.wait_until_idle(5.0)
-        assert self.world(active, "a") == pytest.approx(0.3 * MM, abs=1e-8)
 
 
 class TestSurugaDs102(StageContract):
@@ -313,7 +312,7 @@ class TestMicosCorvus(StageContract):
     other_emulator = "suruga-ds102"
 
 
-class TestSurugaDs102OverPty(StageContract):
+class TestSurugaDs102OverPty(TransportContract):
     driver = "suruga-ds102"
     transport = "pty"
     identity_prefix = "SURUGA,DS1"
@@ -321,14 +320,14 @@ class TestSurugaDs102OverPty(StageContract):
     other_emulator = "micos-corvus"
 
 
-class TestSigmaShotOverPty(StageContract):
+class TestSigmaShotOverPty(TransportContract):
     driver = "sigma-shot"
     transport = "pty"
     identity_prefix = "SIGMA SHOT V"
     other_emulator = "micos-corvus"
 
 
-class TestMicosCorvusOverPty(StageContract):
+class TestMicosCorvusOverPty(TransportContract):
     driver = "micos-corvus"
     transport = "pty"
     identity_prefix = "Corvus"
