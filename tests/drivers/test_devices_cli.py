@@ -160,3 +160,9 @@ def test_cameras_lists_json():
     cameras = json.loads(result.stdout)
     assert isinstance(cameras, list)
     assert all({"model", "serial"} <= set(cam) for cam in cameras)
+
+
+def test_cia402_probe_without_drive_is_one_line(capsys):
+    # The CAN driver comes from the registry like the serial ones; nobody answers on this bus.
+    bus = ("--port", "microrig-cli-empty", "--can-interface", "virtual")
+    one_line_failure(run_main(capsys, "devices", "probe", "--driver", "cia402", *bus), "cia402", "node 1")
