@@ -75,11 +75,14 @@ PERP_TOL = 1e-12
 NSAMP_FAST = 8
 NSAMP_DENSE = 64
 
-# Coarse sphere sampling that seeds the rim-rim search of the penetration normal.
+# Coarse sphere sampling that seeds the rim-rim search of the penetration normal, and the
+# samples per great circle n . d = 0.
 NSPHERE = 64
+NCIRCLE = 16
 
 # |n . d| below this counts as n . d = 0 for a semi-infinite body's support (rounding only).
-SNAP = 1e-15
+SNAP = 1e-12
+RESIDUE = 2e-16
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -195,6 +198,10 @@ def _support(n, c, d, length, r, tie_target):
         h_ax = 0.0
     h = _dot(n, c) + h_ax + r * wn
     if wn > 1e-12:
+        # Second projection: for n near +-d the first one leaves an along-axis residue of
+        # ~eps / |w| relative, which would put the rim point off the disk plane.
+        w = _perp(w, d)
+        wn = _norm(w)
         radial = _scale(w, r / wn)
         if abs(nd) <= 1e-12:
             # Shell generator: choose the axial position nearest to the target.
@@ -215,28 +222,45 @@ def _support(n, c, d, length, r, tie_target):
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
+def _snap(n, da, la, db, lb):
+    """n projected onto n . d_a = 0 (or n . d_b = 0) when rounding put it within SNAP on the
+    infinite side of a semi-infinite body."""
+    nd = _dot(n, da)
+    if la == INF and 0.0 < nd <= SNAP:
+        n = _unit(_axpy(-nd, da, n))
+    md = -_dot(n, db)
+    if lb == INF and 0.0 < md <= SNAP:
+        n = _unit(_axpy(md, db, n))
+    return n
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _sep_value(n, ca, da, la, ra, cb, db, lb, rb):
     """``t(n) = h_a(n) + h_b(-n)``: how far b must move along n to clear a (negative: gap)."""
     # The radial term uses |n - (n.d) d|, not sqrt(1 - (n.d)^2), which loses half the digits
-    # near n = +-d. A semi-infinite body is unbounded along +d: directions within SNAP of
-    # n.d = 0 count as on the shell (the optimum sits exactly there; rounding must not make
-    # it infinite).
+    # near n = +-d. A semi-infinite body is unbounded along +d: a direction within SNAP of
+    # n.d = 0 (rounding of a shell normal) is evaluated at its projection onto n.d = 0, so
+    # it is neither infinite nor (being exactly a feasible direction) better than feasible.
+    n = _snap(n, da, la, db, lb)
+    # After the projections only rounding may remain: a direction that still points into a
+    # semi-infinite body (e.g. outside the thin feasible lune of two nearly parallel ones)
+    # is infeasible, its t infinite.
     nd = _dot(n, da)
+    if la == INF and 0.0 < nd <= RESIDUE:
+        nd = 0.0
+    md = -_dot(n, db)
+    if lb == INF and 0.0 < md <= RESIDUE:
+        md = 0.0
     ha = _dot(n, ca) + ra * _norm(_axpy(-nd, da, n))
     if nd > 0.0:
         if la == INF:
-            if nd > SNAP:
-                return INF
-        else:
-            ha += la * nd
-    md = -_dot(n, db)
+            return INF
+        ha += la * nd
     hb = -_dot(n, cb) + rb * _norm(_axpy(md, db, n))
     if md > 0.0:
         if lb == INF:
-            if md > SNAP:
-                return INF
-        else:
-            hb += lb * md
+            return INF
+        hb += lb * md
     return ha + hb
 
 
@@ -438,14 +462,18 @@ def _shell_shell(ca, da, la, ra, cb, db, lb, rb):
     s = _dot(dc, da) + t * _dot(db, da)
     if not (0.0 < s < la):
         return False, 0.0, zero, zero, zero
-    w = _axpy(t, w1, w0)
-    dist = _norm(w)
     fa = _axpy(s, da, ca)
     fb = _axpy(t, db, cb)
+    # Distance and normal from the common normal n = d_a x (d_b - d_a) (= d_a x d_b, but
+    # accurate for nearly parallel axes): |dC . n| is well conditioned even when the feet
+    # lie far out, where w = w0 + t w1 rounds at the scale of t.
+    n = _unit(_cross(da, _sub(db, da)))
+    proj = _dot(dc, n)
+    dist = abs(proj)
     if dist > 0.0:
-        nrm = _scale(w, 1.0 / dist)
+        nrm = n if proj > 0.0 else _scale(n, -1.0)
     else:
-        nrm = _unit(_cross(da, db))
+        nrm = n
     return True, dist, fa, fb, nrm
 
 
@@ -552,8 +580,9 @@ def _penetration(ca, da, la, ra, cb, db, lb, rb, hint):
         val = _sep_value(n, ca, da, la, ra, cb, db, lb, rb)
         if val < best:
             best, bn, fam = val, n, C_P_DISK_B
-    cr = _cross(da, db)
-    if _norm(cr) > 1e-12:
+    # d_a x (d_b - d_a) = d_a x d_b exactly, but accurate for nearly parallel axes.
+    cr = _cross(da, _sub(db, da))
+    if _norm(cr) > 0.0:
         cu = _unit(cr)
         for sgn in (1.0, -1.0):
             n = _scale(cu, sgn)
@@ -561,11 +590,11 @@ def _penetration(ca, da, la, ra, cb, db, lb, rb, hint):
             if val < best:
                 best, bn, fam = val, n, C_P_SHELL_SHELL
     u, v = _basis(da)
-    val, n = _great_circle_min(u, v, ca, da, la, ra, cb, db, lb, rb, 32)
+    val, n = _great_circle_min(u, v, ca, da, la, ra, cb, db, lb, rb, NCIRCLE)
     if val < best and (best == INF or val < best - 1e-15 * abs(best)):
         best, bn, fam = val, n, C_P_SHELL_RIM
     u, v = _basis(db)
-    val, n = _great_circle_min(u, v, ca, da, la, ra, cb, db, lb, rb, 32)
+    val, n = _great_circle_min(u, v, ca, da, la, ra, cb, db, lb, rb, NCIRCLE)
     if val < best and (best == INF or val < best - 1e-15 * abs(best)):
         best, bn, fam = val, n, C_P_RIM_SHELL
     # Rim-rim family (general n): compass searches on the sphere from the best normal found
@@ -617,7 +646,7 @@ def _newton_sphere(n, val, ca, da, la, ra, cb, db, lb, rb):
     if val == INF:
         return val, n
     eps = 1e-6
-    for _ in range(30):
+    for _ in range(10):
         e1, e2 = _basis(n)
         g1, g2 = _sphere_grad(n, e1, e2, ca, da, la, ra, cb, db, lb, rb)
         np1 = _unit(_axpy(eps, e1, n))
@@ -642,7 +671,7 @@ def _newton_sphere(n, val, ca, da, la, ra, cb, db, lb, rb):
             scale = min(1e-2, 1e-2 * gn) / gn
             s1, s2 = -g1 * scale, -g2 * scale
         moved = False
-        for _ in range(40):
+        for _ in range(16):
             trial = _unit(_axpy(s2, e2, _axpy(s1, e1, n)))
             tv = _sep_value(trial, ca, da, la, ra, cb, db, lb, rb)
             if tv < val:
@@ -658,12 +687,12 @@ def _newton_sphere(n, val, ca, da, la, ra, cb, db, lb, rb):
 
 @njit(cache=True, fastmath=False, error_model="numpy")
 def _compass(bn, best, ca, da, la, ra, cb, db, lb, rb):
-    """Compass search of t(n) on the sphere from bn, to a step of 1e-7 rad (Newton then
+    """Compass search of t(n) on the sphere from bn, to a step of 1e-5 rad (Newton then
     finishes where t is smooth)."""
     step = 0.03
     e1, e2 = _basis(bn)
     for _ in range(400):
-        if step < 1e-7:
+        if step < 1e-5:
             break
         improved = False
         for kdir in range(4):
@@ -919,6 +948,7 @@ def solve_into(ca, da, la, ra, cb, db, lb, rb, out):
             return
     # Overlap: minimum translation distance of b along the best separating normal.
     depth, n, fam = _penetration(ca, da, la, ra, cb, db, lb, rb, _unit(_add(_sub(cb, ca), db)))
+    n = _snap(n, da, la, db, lb)  # the direction the depth was evaluated at
     if depth < 0.0:
         depth = 0.0
     _, sa = _support(n, ca, da, la, ra, w)

@@ -35,15 +35,68 @@ _new = object.__new__
 _set = object.__setattr__
 
 
+class _RowSeparation(Separation):
+    """A :class:`Separation` read lazily from the kernel's result row (the hot path builds
+    no arrays or floats the caller does not look at). Behaves as a frozen Separation."""
+
+    @property  # type: ignore[override]
+    def distance(self) -> float:
+        return float(self._row[0])
+
+    @property  # type: ignore[override]
+    def point_a(self) -> np.ndarray:
+        return self._row[1:4]
+
+    @property  # type: ignore[override]
+    def point_b(self) -> np.ndarray:
+        return self._row[4:7]
+
+    @property  # type: ignore[override]
+    def normal(self) -> np.ndarray:
+        return self._row[7:10]
+
+    @property  # type: ignore[override]
+    def penetration(self) -> float:
+        return float(self._row[10])
+
+    @property  # type: ignore[override]
+    def case(self) -> str:
+        return CASE_LABELS[int(self._row[11])]
+
+    @property
+    def vector(self) -> np.ndarray:
+        row = self._row
+        return row[4:7] - row[1:4]
+
+    @property
+    def overlapping(self) -> bool:
+        return self._row[10] > 0.0
+
+    def __repr__(self) -> str:
+        return (
+            f"Separation(distance={self.distance!r}, point_a={self.point_a!r}, "
+            f"point_b={self.point_b!r}, normal={self.normal!r}, "
+            f"penetration={self.penetration!r}, case={self.case!r})"
+        )
+
+    def __reduce__(self) -> tuple[object, tuple[object, ...]]:
+        # Pickle / copy as a plain Separation.
+        return (
+            Separation,
+            (
+                self.distance,
+                self.point_a.copy(),
+                self.point_b.copy(),
+                self.normal.copy(),
+                self.penetration,
+                self.case,
+            ),
+        )
+
+
 def _from_row(row: np.ndarray) -> Separation:
-    # Skips the dataclass __init__: the kernel's values need no checking (hot path).
-    sep = _new(Separation)
-    _set(sep, "distance", float(row[0]))
-    _set(sep, "point_a", row[1:4])
-    _set(sep, "point_b", row[4:7])
-    _set(sep, "normal", row[7:10])
-    _set(sep, "penetration", float(row[10]))
-    _set(sep, "case", CASE_LABELS[int(row[11])])
+    sep = _new(_RowSeparation)
+    _set(sep, "_row", row)
     return sep
 
 
