@@ -46,15 +46,67 @@ class ConsoleUi:
         return line.strip().lower() in ("y", "yes")
 
 
+def _stand_in_calibration(data: dict, path: Path) -> Path:
+    """A nominal calibration naming every configured camera (only so the config parses)."""
+    import datetime as dt
+
+    from daemon.vision.calibration_file import Calibration, CameraCalibration, save_calibration
+    from daemon.vision.camera_model import default_rig_cameras
+
+    names = list((data.get("cameras") or {}).keys()) or ["i", "j"]
+    nominal = default_rig_cameras()
+    cams = {}
+    for k, name in enumerate(names):
+        m = nominal[k % 2]
+        cams[name] = CameraCalibration(m.__class__(name, m.J, m.c, m.width, m.height), 0.0, 0.0, 0)
+    if len(cams) < 2:
+        cams["_stand_in"] = CameraCalibration(nominal[1], 0.0, 0.0, 0)
+    return save_calibration(Calibration("stand-in", dt.datetime.now(dt.UTC), cams), path)
+
+
+def _load_config_for_calibration(path: str):  # noqa: ANN202 - a RigConfig
+    """Load a config whose rig.calibration file may not exist yet (it is what we are about to
+    write): the loader requires an existing file, so a missing one is stood in for by an empty
+    temporary file while parsing."""
+    import tempfile
+    import tomllib
+
+    from daemon.config import parse_config
+    from daemon.config_schema import ConfigError
+
+    file = Path(path)
+    try:
+        data = tomllib.loads(file.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{file}: no such file") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(f"{file}: cannot read: {err}") from None
+    rig = data.get("rig")
+    target = rig.get("calibration") if isinstance(rig, dict) else None
+    if isinstance(target, str) and target != "ground-truth":
+        wanted = (file.parent / target) if not Path(target).is_absolute() else Path(target)
+        if not wanted.is_file():
+            with tempfile.TemporaryDirectory() as tmp:
+                rig["calibration"] = str(_stand_in_calibration(data, Path(tmp) / "stand-in.toml"))
+                config = parse_config(data, str(file), file.parent)
+            from dataclasses import replace
+
+            return replace(config, calibration=wanted)
+    return parse_config(data, str(file), file.parent)
+
+
 def _open_rig(args: argparse.Namespace):  # noqa: ANN202 - returns (context, controllers, cameras, settings)
     from calibration.wizard import WizardSettings
     from daemon.config import load_config
     from daemon.config_schema import ConfigError
 
     try:
-        config = load_config(args.config)
+        config = _load_config_for_calibration(args.config) if args.config else load_config(None)
     except ConfigError as e:
         raise CliError(str(e), 2) from None
+    if args.output is None:
+        # Where the daemon will read it: the config's rig.calibration (a path), else ./calibration.toml.
+        args.output = str(config.calibration) if isinstance(config.calibration, Path) else "calibration.toml"
     span = args.span
     upper = next(b for b in config.bodies.values() if b.arm == "upper")
     # b hangs from above: from its free end the body runs up the image (v is downward).
@@ -72,10 +124,14 @@ def _open_rig(args: argparse.Namespace):  # noqa: ANN202 - returns (context, con
             expected_angles=angles,
         )
         return rig, rig.controllers, rig.cameras, settings, config.rig_name
-    from daemon.runtime.assemble import close_stages, open_stages
+    from daemon.runtime.assemble import RigStartError, close_stages, open_stages
     from drivers.camera import CameraSettings, Roi, TriggerMode, create_camera
+    from drivers.errors import DeviceError
 
-    controllers = open_stages(config)
+    try:
+        controllers = open_stages(config)
+    except RigStartError as e:
+        raise CliError(f"stages did not start: {e}", 1) from None
     cameras = {}
     try:
         for name, c in config.cameras.items():
@@ -91,6 +147,11 @@ def _open_rig(args: argparse.Namespace):  # noqa: ANN202 - returns (context, con
             cam.configure()
             cam.activate()
             cameras[name] = cam
+    except (DeviceError, KeyError, ValueError) as e:
+        for cam in cameras.values():
+            cam.close()
+        close_stages(controllers)
+        raise CliError(f"cameras did not start: {e}", 1) from None
     except BaseException:
         for cam in cameras.values():
             cam.close()
@@ -157,7 +218,9 @@ def _run(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:  # noqa: SLF001
     p = sub.add_parser("calibrate", help="calibrate the cameras against the stages (wizard)")
     p.add_argument("--config", help="rig config TOML (default: the simulated rig)")
-    p.add_argument("--output", default="calibration.toml", help="where to save (default: %(default)s)")
+    p.add_argument(
+        "--output", help="where to save (default: the config's rig.calibration, else ./calibration.toml)"
+    )
     p.add_argument("--yes", action="store_true", help="no questions: move and save")
     p.add_argument("--check", metavar="CALIB", help="validate an existing calibration, report drift")
     p.add_argument("--grid", type=int, default=5, help="grid points per axis (default: %(default)s)")

@@ -157,3 +157,19 @@ def test_rotation_axis_is_located_from_poses_as_it_turns() -> None:
     assert abs(arx) < 1e-4  # turned back to where it started
     ax = result.calibration.rotation_axes["arx"]
     np.testing.assert_allclose(ax.direction, fit.direction)
+
+
+def test_config_naming_a_calibration_not_yet_written_is_calibrated_into_it(tmp_path) -> None:
+    from daemon.config import default_config_path, load_config
+
+    text = (
+        default_config_path()
+        .read_text()
+        .replace('calibration = "ground-truth"', 'calibration = "cal.toml"', 1)
+    )
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(text)
+    res = _cli("--config", str(cfg), "--grid", "2", "--yes")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert (tmp_path / "cal.toml").is_file()  # the default output is the config's rig.calibration
+    assert load_config(cfg).calibration == tmp_path / "cal.toml"  # and the config now loads
