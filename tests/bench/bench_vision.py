@@ -96,6 +96,27 @@ def bench_extraction_and_accuracy(n_scenes: int = 20) -> None:
     )
 
 
+def bench_heavy_blur(n_scenes: int = 10) -> None:
+    """Strong blur (4 px sigma in focus, NA 0.05 defocus) and ~7 DN noise, full frames."""
+    prm = RenderParams(blur_sigma=4.0, read_noise=6.5, defocus_sigma_per_m=7e3)
+    rng = np.random.default_rng(3)
+    cams = perturbed_cameras(rng)
+    pos, ang = [], []
+    for _ in range(n_scenes):
+        scene = random_scene(rng, cams=cams, clearance_range=(20.0, 80.0))
+        imgs = render_views(scene, cams, rng, prm)
+        for cyl, d in ((scene.a, DOWN), (scene.b, UP)):
+            pose = StereoTracker("x", cams, D, expected_angles=[d, d]).update(imgs)
+            pos.append(float(np.linalg.norm(pose.end - cyl.base)))
+            ang.append(math.degrees(angle_between(pose.axis, cyl.axis)))
+    p_rms = float(np.sqrt(np.mean(np.square(pos))))
+    a_rms = float(np.sqrt(np.mean(np.square(ang))))
+    print(
+        f"heavy blur + noise, 3-D ({len(pos)} cylinders): end {p_rms * 1e6:.3f} um rms "
+        f"(max {max(pos) * 1e6:.3f}), axis {a_rms:.4f} deg rms (max {max(ang):.4f})"
+    )
+
+
 def bench_calibration_grid() -> None:
     """The Jacobian from a rendered 5x5x5 grid (+-100 um) against the true cameras."""
     rng = np.random.default_rng(9)
@@ -140,6 +161,7 @@ def bench_calibration_grid() -> None:
 def main() -> None:
     bench_render()
     bench_extraction_and_accuracy()
+    bench_heavy_blur()
     bench_calibration_grid()
 
 
