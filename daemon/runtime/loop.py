@@ -41,7 +41,6 @@ from daemon.runtime.snapshot import (
     BodyPose,
     CommandInbox,
     CycleSnapshot,
-    CylinderPose,
     EStop,
     Goal,
     LoopTiming,
@@ -245,7 +244,7 @@ class ControlLoop:
             cycle=self.stats.cycles,
             mode=self.modes.mode.value,
             goal=self.goal,
-            bodies={name: _pose(body) for name, body in bodies.items()},
+            bodies={name: BodyPose.from_body(body) for name, body in bodies.items()},
             min_distance_m=min_distance,
             separations=pairs,
             u_a=forces[0],
@@ -336,17 +335,7 @@ class ControlLoop:
                 Hazard("geometry_error", f"geometry failed: {type(err).__name__}: {err}", latched=True)
             )
             return (), (), None
-        pairs = tuple(
-            PairSeparation(
-                p.body_a,
-                p.body_b,
-                float(p.separation.distance),
-                tuple(float(x) for x in p.separation.vector),
-                float(p.separation.penetration),
-                str(p.separation.case),
-            )
-            for p in result
-        )
+        pairs = tuple(PairSeparation.from_pair(p) for p in result)
         closest = min(pairs, key=lambda p: p.distance_m - p.penetration_m)
         min_distance = closest.distance_m
         hard = self.settings.hard_min_separation_m
@@ -556,14 +545,6 @@ def _try_realtime(priority: int | None) -> str:
     except (PermissionError, OSError, AttributeError) as err:
         return f"normal priority (SCHED_FIFO {priority} not permitted: {err.__class__.__name__})"
     return f"SCHED_FIFO {priority}"
-
-
-def _pose(body: Body) -> BodyPose:
-    cyls = tuple(
-        CylinderPose(tuple(c.base.tolist()), tuple(c.axis.tolist()), c.diameter, c.length)
-        for c in body.cylinders
-    )
-    return BodyPose(cyls[0].base_m, cyls[0].axis, cyls)
 
 
 def _resolve(future: Future[dict[str, Any]], reply: dict[str, Any]) -> None:

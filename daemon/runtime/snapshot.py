@@ -91,6 +91,15 @@ class BodyPose:
     axis: tuple[float, float, float]
     cylinders: tuple[CylinderPose, ...] = ()
 
+    @classmethod
+    def from_body(cls, body: Any) -> BodyPose:
+        """From a :class:`daemon.geometry.types.Body` (its cylinders' base, axis, size)."""
+        cyls = tuple(
+            CylinderPose(tuple(c.base.tolist()), tuple(c.axis.tolist()), c.diameter, c.length)
+            for c in body.cylinders
+        )
+        return cls(cyls[0].base_m, cyls[0].axis, cyls)
+
     def to_json_dict(self) -> dict[str, Any]:
         return {
             "base_m": list(self.base_m),
@@ -111,6 +120,19 @@ class PairSeparation:
     vector_m: tuple[float, float, float]
     penetration_m: float
     case: str
+
+    @classmethod
+    def from_pair(cls, pair: Any) -> PairSeparation:
+        """From a :class:`daemon.geometry.BodyPairSeparation`."""
+        sep = pair.separation
+        return cls(
+            pair.body_a,
+            pair.body_b,
+            float(sep.distance),
+            tuple(float(x) for x in sep.vector),
+            float(sep.penetration),
+            str(sep.case),
+        )
 
     def to_json_dict(self) -> dict[str, Any]:
         return {
