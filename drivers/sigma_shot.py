@@ -216,25 +216,29 @@ class SigmaShot(StageController):
         return AxisReading(status.positions[cfg.channel - 1], status.busy, limit, error)
 
     def _do_move_to(self, targets: Mapping[str, int]) -> None:
-        if len(targets) == 1:
-            ((axis, steps),) = targets.items()
-            ch = self.axes[axis].channel
-            current = self.state().axes[axis].position_steps
-            self._last_dir[axis] = 1 if steps > current else -1
-            self._cmd(f"A:{ch}{signed_pulses(steps)}")
-        else:
-            # All axes at once with W; axes not commanded are sent their last polled position.
-            state = self.state().axes
-            by_ch = {cfg.channel: name for name, cfg in self.axes.items()}
-            parts = []
-            for ch in range(1, self.axis_count + 1):
-                name = by_ch.get(ch)
-                current = state[name].position_steps if name else 0
-                value = targets.get(name, current) if name else 0
-                if name in targets:
-                    self._last_dir[name] = 1 if value > current else -1
-                parts.append(signed_pulses(value))
-            self._cmd("A:W" + "".join(parts))
+        all_configured = {cfg.channel for cfg in self.axes.values()} == set(range(1, self.axis_count + 1))
+        if len(targets) == 1 or not all_configured:
+            # One axis at a time (an A:W would also drive channels we do not manage).
+            for axis, steps in targets.items():
+                ch = self.axes[axis].channel
+                current = self.state().axes[axis].position_steps
+                self._last_dir[axis] = 1 if steps > current else -1
+                self._cmd(f"A:{ch}{signed_pulses(steps)}")
+                self._cmd("G:")
+            return
+        # Every channel is ours: all at once with W; axes not commanded are sent their last
+        # polled position (so one still moving would stop there).
+        state = self.state().axes
+        by_ch = {cfg.channel: name for name, cfg in self.axes.items()}
+        parts = []
+        for ch in range(1, self.axis_count + 1):
+            name = by_ch[ch]
+            current = state[name].position_steps
+            value = targets.get(name, current)
+            if name in targets:
+                self._last_dir[name] = 1 if value > current else -1
+            parts.append(signed_pulses(value))
+        self._cmd("A:W" + "".join(parts))
         self._cmd("G:")
 
     def _do_move_by(self, deltas: Mapping[str, int]) -> None:

@@ -17,8 +17,12 @@ from drivers.errors import (
     ProtocolError,
     WrongDeviceError,
 )
+from drivers.registry import create_stage_controller
 from drivers.stage import Lifecycle
-from tests.drivers.emulated_stage import EmulatedStage, make_stage, wait_for
+from sim_backends.emulators import register_url, unregister_url
+from sim_backends.emulators.shot import ShotEmulator
+from sim_backends.motion import SimAxis
+from tests.drivers.emulated_stage import DYNAMICS, EmulatedStage, axis_configs, make_stage, wait_for
 
 MM = 1e-3
 
@@ -349,3 +353,21 @@ def test_ds102_busy_bit_race_is_real():
         assert rig.sim[1].moving  # the naive wait ended while the stage was still running
     finally:
         rig.close()
+
+
+def test_shot_never_drives_channels_it_does_not_manage():
+    """A 4-axis SHOT with two configured axes: a two-axis move_to must leave 3 and 4 alone."""
+    dyn = DYNAMICS["sigma-shot"]
+    sim = {ch: SimAxis(f"shot-{ch}", dyn, position=0.001 * ch) for ch in (1, 2, 3, 4)}
+    url = register_url("shot-four-axes", ShotEmulator(sim, axis_count=4))
+    ctl = create_stage_controller("sigma-shot", url, axis_configs("sigma-shot"), axis_count=4, timeout=0.3)
+    try:
+        ctl.configure()
+        ctl.activate()
+        ctl.move_to({"a": 0.5 * MM, "b": -0.5 * MM})
+        ctl.wait_until_idle(5.0)
+        assert sim[1].position == pytest.approx(0.5 * MM) and sim[2].position == pytest.approx(0.5 * MM)
+        assert sim[3].position == pytest.approx(3 * MM) and sim[4].position == pytest.approx(4 * MM)
+    finally:
+        ctl.close()
+        unregister_url("shot-four-axes")
