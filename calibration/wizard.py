@@ -251,6 +251,11 @@ class Wizard:
                     if f.host_timestamp >= t0:
                         break
                 out[name] = f
+        for name, f in out.items():
+            if tuple(f.binning) != (1, 1):
+                raise CalibrationRefusedError(
+                    f"camera {name}: binned frames ({f.binning}); calibrate unbinned"
+                )
         return out
 
     # ------------------------------------------------------------------ steps
