@@ -131,6 +131,7 @@ class MicosCorvus(StageController):
         self.dim = 3
         self._range_nm: dict[int, tuple[float, float]] = {}
         self._controller_busy = False
+        self._last_nm: tuple[float, ...] = ()  # every channel's position at the last poll (nm)
         self._increments = ServoIncrements(self.axes, servo_lead)
         self.link = SerialLink(
             self.device, port, baudrate=baudrate, tx_terminator=b" ", rx_terminator=b"\r\n", timeout=timeout
@@ -184,6 +185,7 @@ class MicosCorvus(StageController):
             status = self._query_int("st")
             self._checkpoint()
             positions = parse_floats("pos", self.link.query("pos"), self.dim, self.device)
+            self._last_nm = tuple(p * NM_PER_UM for p in positions)
             self._checkpoint()
             error = error_for_code(self._query_int("ge"), self.device)
         self._controller_busy = bool(status & 0x01)
@@ -207,10 +209,12 @@ class MicosCorvus(StageController):
         return AxisReading(round(pos_nm), self._controller_busy, limit, error)
 
     def _do_move_to(self, targets: Mapping[str, int]) -> None:
-        state = self.state().axes
-        by_ch: dict[int, float] = {}
+        # ``move`` takes every dimension: channels we do not manage (and configured axes not
+        # commanded) are sent where the last poll saw them, so they stay put.
+        by_ch = dict(enumerate(self._last_nm, start=1))
         for name, cfg in self.axes.items():
-            by_ch[cfg.channel] = float(targets.get(name, state[name].position_steps))
+            if name in targets:
+                by_ch[cfg.channel] = float(targets[name])
         self.link.send(f"{self._vector_um(by_ch)} move")
         self._controller_busy = True
 

@@ -20,6 +20,7 @@ from drivers.errors import (
 from drivers.registry import create_stage_controller
 from drivers.stage import Lifecycle
 from sim_backends.emulators import register_url, unregister_url
+from sim_backends.emulators.corvus import CorvusEmulator
 from sim_backends.emulators.shot import ShotEmulator
 from sim_backends.motion import SimAxis
 from tests.drivers.emulated_stage import DYNAMICS, EmulatedStage, axis_configs, make_stage, wait_for
@@ -371,3 +372,21 @@ def test_shot_never_drives_channels_it_does_not_manage():
     finally:
         ctl.close()
         unregister_url("shot-four-axes")
+
+
+def test_corvus_never_drives_channels_it_does_not_manage():
+    """A 3-axis Corvus driven for axis 1 only: an absolute move leaves 2 and 3 alone."""
+    dyn = DYNAMICS["micos-corvus"]
+    sim = {ch: SimAxis(f"corvus-{ch}", dyn, position=0.001 * ch) for ch in (1, 2, 3)}
+    url = register_url("corvus-one-axis", CorvusEmulator(sim))
+    ctl = create_stage_controller("micos-corvus", url, axis_configs("micos-corvus")[:1], timeout=0.3)
+    try:
+        ctl.configure()
+        ctl.activate()
+        ctl.move_to({"a": -0.5 * MM})
+        ctl.wait_until_idle(5.0)
+        assert sim[1].position == pytest.approx(-0.5 * MM)
+        assert sim[2].position == pytest.approx(2 * MM) and sim[3].position == pytest.approx(3 * MM)
+    finally:
+        ctl.close()
+        unregister_url("corvus-one-axis")
