@@ -182,6 +182,11 @@ def _one_pass(
     contrast_all = fit[:, 3] - fit[:, 2]
     ok &= contrast_all > 0.5 * p.min_contrast * scale
     if np.count_nonzero(ok) < p.min_side_profiles:
+        step = float(np.median(bright0 - dark0))
+        if step < p.min_contrast * scale:
+            raise VisionRejectedError(
+                RejectReason.LOW_CONTRAST, f"part-to-field step {step:.1f} of full scale {scale:.0f}"
+            )
         raise VisionRejectedError(
             RejectReason.OCCLUDED, f"only {np.count_nonzero(ok)} of {len(ps)} side edge profiles fit"
         )

@@ -189,3 +189,34 @@ def test_tracking_follows_a_moving_part_with_one_coarse_search_in_an_roi() -> No
         errs.append(float(np.linalg.norm(pose.end - b.base)))
     assert [v.coarse_searches for v in tr.views] == [1, 1]
     assert max(errs) < 1e-6
+
+
+def _observation(cam: CameraModel, cyl: Cylinder):
+    from daemon.vision.types import CylinderObservation, Quality
+
+    u = cam.project_direction(cyl.axis)
+    return CylinderObservation(
+        cam.project(cyl.base), math.atan2(u[1], u[0]), 285.5, 0.0, Quality(0.01, 0.01, 170.0, 1.0, 1.0)
+    )
+
+
+def test_views_of_different_parts_are_flagged_inconsistent() -> None:
+    cams = perturbed_cameras(np.random.default_rng(30))
+    a = Cylinder((0.0, 0.0, 0.0), (0.02, 0.01, -1.0), math.inf, D)
+    b = Cylinder((30e-6, -20e-6, 120e-6), (0.0, 0.03, 1.0), math.inf, D)
+    good = reconstruct(cams, [_observation(c, b) for c in cams])
+    assert good.residual_px < 1e-6 and np.linalg.norm(good.end - b.base) < 1e-12
+    with pytest.raises(VisionRejectedError) as info:
+        reconstruct(cams, [_observation(cams[0], a), _observation(cams[1], b)])  # b mistaken for a in j
+    assert info.value.reason is RejectReason.INCONSISTENT_VIEWS
+
+
+def test_low_contrast_is_rejected() -> None:
+    rng = np.random.default_rng(31)
+    cam = perturbed_cameras(rng)[0]
+    part = Cylinder((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), math.inf, D)
+    img = render([part], cam, None, rng, RenderParams(foreground=185.0))  # 15 DN step
+    e = cam.project(part.base)
+    with pytest.raises(VisionRejectedError) as info:
+        refine(img, Prior((e[0], e[1]), UP, 0.5 * D * cam.pixels_per_metre(), uncertainty_px=2.0))
+    assert info.value.reason is RejectReason.LOW_CONTRAST
