@@ -28,7 +28,9 @@ def scale(a: Pose, b: Pose) -> float:
 
 def check_separation(a: Pose, b: Pose, sep: Separation, ref: Reference | None = None) -> Reference:
     """Assert every clause of the geometry contract for the pair (a, b); returns the reference."""
-    ref = reference(a, b) if ref is None else ref
+    # The reference reads the Cylinder objects, i.e. the very (normalised) floats the
+    # implementation gets.
+    ref = reference(cylinder(a), cylinder(b)) if ref is None else ref
     D = scale(a, b)
     tol = TOL_REL * D
     # Points (not the distance) also get the rounding of their coordinates: near-parallel
@@ -65,7 +67,7 @@ def check_separation(a: Pose, b: Pose, sep: Separation, ref: Reference | None = 
     if ref.penetration > tol:
         assert sep.distance <= tol, where
         moved = Pose(np.asarray(b.base) + sep.penetration * (1 + 1e-9) * n, b.axis, b.length, b.diameter)
-        out = reference(a, moved).signed_distance
+        out = reference(cylinder(a), cylinder(moved)).signed_distance
         assert out >= -REF_FLOOR_REL * D, f"moving b by penetration*normal leaves {out:.3e} overlap: {where}"
         # the (1 + 1e-9) margin itself separates by 1e-9 penetration
         over = out - 1e-9 * sep.penetration

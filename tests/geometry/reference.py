@@ -53,7 +53,6 @@ from dataclasses import dataclass
 import numpy as np
 
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
-_FEASIBLE_EPS = 4e-16  # |n.d| this small counts as on the kink circle of a semi-infinite cylinder
 
 
 @dataclass(frozen=True)
@@ -75,7 +74,12 @@ def solid(cyl: object) -> Solid:
     """Read any cylinder-like object (``base``, ``axis``, ``length``, ``diameter``)."""
     base = np.asarray(cyl.base, dtype=float).reshape(3)  # type: ignore[attr-defined]
     axis = np.asarray(cyl.axis, dtype=float).reshape(3)  # type: ignore[attr-defined]
-    axis = axis / np.linalg.norm(axis)
+    norm = float(np.linalg.norm(axis))
+    # An axis that is already unit to rounding is used bit for bit: renormalising would turn
+    # it by ~1e-16 rad, which moves closest points 1e5 m out (near-parallel semi-infinite
+    # axes) by ~1e-11 m, and the reference must see the very lines the implementation sees.
+    if abs(norm - 1.0) > 4 * np.finfo(float).eps:
+        axis = axis / norm
     return Solid(base, axis, float(cyl.length), 0.5 * float(cyl.diameter))  # type: ignore[attr-defined]
 
 
@@ -133,15 +137,21 @@ def surface_distance(s: Solid, x: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------- support functions
-def support(s: Solid, n: np.ndarray) -> np.ndarray:
-    """h(n) = max over the solid of n.x for unit rows n (N,3); +inf where unbounded."""
+def support(s: Solid, n: np.ndarray, on_circle: bool = False) -> np.ndarray:
+    """h(n) = max over the solid of n.x for unit rows n (N,3); +inf where unbounded.
+
+    A semi-infinite solid is unbounded along any n with n.d > 0, tested strictly: a tolerance
+    would let a search exploit directions just outside the feasible set, and where two
+    semi-infinite bodies leave only a lune of width theta that error is amplified by 1/theta.
+    ``on_circle=True`` is for directions built on the great circle n.d = 0 (value taken there).
+    """
     n = np.atleast_2d(n)
     nd = n @ s.axis
     perp = np.linalg.norm(n - nd[:, None] * s.axis, axis=1)
     h = n @ s.base + s.radius * perp
     if s.finite:
         return h + s.length * np.maximum(nd, 0.0)
-    return np.where(nd > _FEASIBLE_EPS, np.inf, h)
+    return h if on_circle else np.where(nd > 0.0, np.inf, h)
 
 
 def support_point(s: Solid, n: np.ndarray) -> np.ndarray:
@@ -159,10 +169,31 @@ def support_point(s: Solid, n: np.ndarray) -> np.ndarray:
     return s.base + t[:, None] * s.axis + s.radius * radial
 
 
-def mtd_function(a: Solid, b: Solid, n: np.ndarray) -> np.ndarray:
+def mtd_function(a: Solid, b: Solid, n: np.ndarray, on_a: bool = False, on_b: bool = False) -> np.ndarray:
     """F(n) = h_a(n) + h_b(-n): minus the separation of the slabs along n. min F over the unit
-    sphere is -distance when apart and the penetration depth (MTD) when overlapping."""
-    return support(a, n) + support(b, -np.atleast_2d(n))
+    sphere is -distance when apart and the penetration depth (MTD) when overlapping.
+    ``on_a`` / ``on_b``: n lies on the kink circle of a / b by construction."""
+    return support(a, n, on_a) + support(b, -np.atleast_2d(n), on_b)
+
+
+def parallel_axes(a: Solid, b: Solid) -> bool:
+    """Axes exactly parallel or antiparallel: their kink circles coincide."""
+    return vertex_direction(a, b) is None
+
+
+def thin_lune(a: Solid, b: Solid) -> bool:
+    """Two semi-infinite bodies with nearly the same axis direction: the directions that can
+    push them apart form a lune narrower than 1e-6 rad."""
+    c = float(a.axis @ b.axis)
+    return not a.finite and not b.finite and c > 0 and 1.0 - c * c < 1e-12 and not parallel_axes(a, b)
+
+
+def vertex_direction(a: Solid, b: Solid) -> np.ndarray | None:
+    """d_a x d_b formed as d_a x (d_b -+ d_a) (accurate for nearly parallel axes), unit."""
+    near = b.axis - a.axis if a.axis @ b.axis > 0 else b.axis + a.axis
+    c = cross(a.axis, near)
+    nc = float(np.linalg.norm(c))
+    return None if nc == 0.0 else c / nc
 
 
 # ------------------------------------------------------------------------------------ primal
@@ -235,7 +266,9 @@ def _rim_candidates(s: Solid, other: Solid, n_samples: int = 360, n_refine: int 
 
 def _shell_shell(a: Solid, b: Solid):
     """Common-perpendicular candidate of two non-parallel axes with both feet on the segments."""
-    c = cross(a.axis, b.axis)
+    # d_a x (d_b -+ d_a) = d_a x d_b, but accurate to relative rounding for nearly parallel axes
+    # (the plain product has absolute error ~1e-16, i.e. relative 1e-8 at 1e-8 rad).
+    c = cross(a.axis, b.axis - a.axis if a.axis @ b.axis > 0 else b.axis + a.axis)
     c2 = float(c @ c)
     if c2 == 0.0:
         return None
@@ -287,21 +320,6 @@ def fibonacci_sphere(m: int) -> np.ndarray:
     return np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=1)
 
 
-def snapped_normals(a: Solid, b: Solid, n: np.ndarray) -> np.ndarray:
-    """n and its snaps onto the feature normals of a and b (rows, unit)."""
-    n = np.asarray(n, dtype=float).reshape(3)
-    da, db = a.axis, b.axis
-    out = [n]
-    pa = n - (n @ da) * da
-    pb = n - (n @ db) * db
-    out += [pa, pb]
-    c = cross(da, db - da if da @ db > 0 else db + da)
-    if c @ c > 0:
-        out.append(c * math.copysign(1.0, float(c @ n)))
-    out += [da * math.copysign(1.0, float(n @ da)), db * math.copysign(1.0, float(n @ db))]
-    return _unit(np.array([v for v in out if np.linalg.norm(v) > 1e-300]))
-
-
 def _tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     k = np.argmin(np.abs(n), axis=1)
     e = np.eye(3)[k]
@@ -336,8 +354,11 @@ def pattern_search(
     return n, fn
 
 
-def _circle_search(a: Solid, b: Solid, d: np.ndarray, m: int = 720, n_refine: int = 3):
-    """min F on the great circle n.d = 0 (a kink of F): dense scan + golden section."""
+def _circle_search(a: Solid, b: Solid, which: str, m: int = 720, n_refine: int = 3):
+    """min F on the great circle n.d = 0 of a or b (a kink of F): dense scan + golden section."""
+    d = a.axis if which == "a" else b.axis
+    par = parallel_axes(a, b)
+    flags = {"on_a": which == "a" or par, "on_b": which == "b" or par}
     u, v = orthonormal_frame(d)
 
     def circle(psi: np.ndarray) -> np.ndarray:
@@ -345,7 +366,7 @@ def _circle_search(a: Solid, b: Solid, d: np.ndarray, m: int = 720, n_refine: in
 
     h = 2 * math.pi / m
     psi = np.arange(m) * h
-    fv = mtd_function(a, b, circle(psi))
+    fv = mtd_function(a, b, circle(psi), **flags)
     finite = np.isfinite(fv)
     if not finite.any():
         return np.empty((0, 3)), np.empty(0)
@@ -356,14 +377,14 @@ def _circle_search(a: Solid, b: Solid, d: np.ndarray, m: int = 720, n_refine: in
     for _ in range(80):
         x1 = hi - GOLDEN * (hi - lo)
         x2 = lo + GOLDEN * (hi - lo)
-        left = mtd_function(a, b, circle(x1)) <= mtd_function(a, b, circle(x2))
+        left = mtd_function(a, b, circle(x1), **flags) <= mtd_function(a, b, circle(x2), **flags)
         hi = np.where(left, x2, hi)
         lo = np.where(left, lo, x1)
     # keep both ends of the final bracket: a minimum on the edge of a semi-infinite body's
     # feasible arc is approached from the finite side
     cand = np.concatenate([psi[idx], 0.5 * (lo + hi), lo, hi])
     pts = circle(cand)
-    return pts, mtd_function(a, b, pts)
+    return pts, mtd_function(a, b, pts, **flags)
 
 
 def structured_directions(a: Solid, b: Solid, extra: np.ndarray | None = None) -> np.ndarray:
@@ -374,11 +395,6 @@ def structured_directions(a: Solid, b: Solid, extra: np.ndarray | None = None) -
     if a.finite:
         w = w - 0.5 * a.length * da
     rows = [da, db, w, w - (w @ da) * da, w - (w @ db) * db]
-    # d_a x d_b, the vertex of the kink circles, computed as d_a x (d_b -+ d_a): for nearly
-    # (anti)parallel axes the plain cross product leaves n.d ~ 1e-15, enough for a
-    # semi-infinite body's support to read +inf there.
-    near = db - da if da @ db > 0 else db + da
-    rows.append(cross(da, near))
     rows = [r for r in rows if np.linalg.norm(r) > 1e-300]
     rows = rows + [-r for r in rows]
     if extra is not None:
@@ -392,12 +408,20 @@ def minimise_mtd_function(a: Solid, b: Solid, extra: np.ndarray | None = None, n
     cands = [structured_directions(a, b, extra), fibonacci_sphere(n_fib)]
     vals = [mtd_function(a, b, c) for c in cands]
     best_n, best_f = [], []
-    for d in (a.axis, b.axis):
-        pts, fv = _circle_search(a, b, d)
+    vertex = vertex_direction(a, b)
+    if vertex is not None:  # on both kink circles by construction
+        pm = np.array([vertex, -vertex])
+        best_n.append(pm)
+        best_f.append(mtd_function(a, b, pm, on_a=True, on_b=True))
+    for which in ("a", "b"):
+        pts, fv = _circle_search(a, b, which)
         best_n.append(pts)
         best_f.append(fv)
     allc = np.concatenate(cands + best_n)
     allf = np.concatenate(vals + best_f)
+    nv = 0 if vertex is None else 2
+    if thin_lune(a, b) and vertex is not None:
+        allf = _drop_near_vertex(allc, allf, vertex, keep=sum(len(c) for c in cands), nv=nv)
     order = np.argsort(allf, kind="stable")
     starts: list[np.ndarray] = []
     for i in order:
@@ -406,10 +430,23 @@ def minimise_mtd_function(a: Solid, b: Solid, extra: np.ndarray | None = None, n
         if all(float(allc[i] @ s) < math.cos(0.03) for s in starts):
             starts.append(allc[i])
     n, fn = pattern_search(a, b, np.array(starts))
+    if thin_lune(a, b) and vertex is not None:
+        fn = np.where(np.abs(n @ vertex) > math.cos(1e-6), np.inf, fn)
     allc = np.concatenate([allc, n])
     allf = np.concatenate([allf, fn])
     k = int(np.argmin(allf))
     return float(allf[k]), allc[k]
+
+
+def _drop_near_vertex(
+    allc: np.ndarray, allf: np.ndarray, vertex: np.ndarray, keep: int, nv: int
+) -> np.ndarray:
+    """In a thin lune, directions within 1e-6 rad of the vertices +-d_a x d_b are judged on
+    rounding (n.d ~ 1e-17 against a lune ~1e-6 x theta wide there): keep only the exact vertex
+    candidates (rows keep .. keep+nv) for that neighbourhood."""
+    near = np.abs(allc @ vertex) > math.cos(1e-6)
+    near[keep : keep + nv] = False
+    return np.where(near, np.inf, allf)
 
 
 def certify_separation(a: Solid, b: Solid, pa: np.ndarray, pb: np.ndarray) -> tuple[float, np.ndarray]:
@@ -417,9 +454,27 @@ def certify_separation(a: Solid, b: Solid, pa: np.ndarray, pb: np.ndarray) -> tu
     n0 = pb - pa
     if np.linalg.norm(n0) == 0:
         return -math.inf, np.array([0.0, 0.0, 1.0])
-    cands = snapped_normals(a, b, n0 / np.linalg.norm(n0))
-    fv = mtd_function(a, b, cands)
+    n0 = n0 / np.linalg.norm(n0)
+    da, db = a.axis, b.axis
+    par = parallel_axes(a, b)
+    rows, flags = [n0], [(False, False)]
+    pa_, pb_ = n0 - (n0 @ da) * da, n0 - (n0 @ db) * db
+    for v, f in ((pa_, (True, par)), (pb_, (par, True))):
+        if np.linalg.norm(v) > 0:
+            rows.append(v / np.linalg.norm(v))
+            flags.append(f)
+    vertex = vertex_direction(a, b)
+    if vertex is not None:
+        rows.append(vertex * math.copysign(1.0, float(vertex @ n0)))
+        flags.append((True, True))
+    for d in (da, db):
+        rows.append(d * math.copysign(1.0, float(n0 @ d)))
+        flags.append((False, False))
+    cands = np.array(rows)
+    fv = np.array([mtd_function(a, b, c, on_a=f[0], on_b=f[1])[0] for c, f in zip(cands, flags, strict=True)])
     k = int(np.argmin(fv))
+    if thin_lune(a, b):  # a local search would only find rounding in a lune this thin
+        return float(-fv[k]), cands[k]
     n, fn = pattern_search(a, b, cands[k : k + 1], step=1e-4)
     if fn[0] < fv[k]:
         return float(-fn[0]), n[0]
@@ -490,10 +545,11 @@ def reference(a_cyl: object, b_cyl: object) -> Reference:
     # ~1e-12 D).
     tol = 1e-12 * scale + 1e-15 * pr.value + 1e-15 * coordinate_scale(pr.point_a, pr.point_b, b.base)
     pa, pb = pr.point_a + origin, pr.point_b + origin
+    base_scale = coordinate_scale(a0.base, b0.base) + scale
     if not pr.contact and pr.value > 0:
         lb, n = certify_separation(a, b, pr.point_a, pr.point_b)
         if lb > 0 and pr.value - lb <= 1e-9 * scale:
-            return _apart(pr.value, lb, pa, pb, n, tol)
+            return _apart(pr.value, lb, pa, pb, n, tol, base_scale)
         # The local certificate failed: a denser primal first (a missed rim minimum), ...
         dense = primal(a, b, n_samples=4096, n_refine=16)
         if dense.value < pr.value:
@@ -503,11 +559,11 @@ def reference(a_cyl: object, b_cyl: object) -> Reference:
                 return _overlap(a, b, origin, pr.point_a)
             lb, n = certify_separation(a, b, pr.point_a, pr.point_b)
             if lb > 0 and pr.value - lb <= 1e-9 * scale:
-                return _apart(pr.value, lb, pa, pb, n, tol)
+                return _apart(pr.value, lb, pa, pb, n, tol, base_scale)
         # ... then decide globally.
         fmin, n = minimise_mtd_function(a, b, extra=n[None, :])
         if fmin < 0:
-            return _apart(pr.value, -fmin, pa, pb, n, tol)
+            return _apart(pr.value, -fmin, pa, pb, n, tol, base_scale)
         witness = alternating_projections(a, b, 0.5 * (pr.point_a + pr.point_b))
         if witness is None:  # touching within rounding, or unresolved: report the bounds
             return Reference(pr.value, pa, pb, n, pr.value, -fmin, False)
@@ -516,11 +572,13 @@ def reference(a_cyl: object, b_cyl: object) -> Reference:
     return _overlap(a, b, origin, witness)
 
 
-def _apart(ub: float, lb: float, pa: np.ndarray, pb: np.ndarray, n: np.ndarray, tol: float) -> Reference:
-    """Separated answer. LB > UB happens only by rounding, and then the primal is the one that
-    rounded: its points can sit 1e5 m out (near-parallel semi-infinite axes) while the dual
-    bound only involves the bases; so the larger of the two is the better distance."""
-    return Reference(max(ub, lb), pa, pb, n, ub, lb, ub - lb <= tol)
+def _apart(
+    ub: float, lb: float, pa: np.ndarray, pb: np.ndarray, n: np.ndarray, tol: float, base_scale: float
+) -> Reference:
+    """Separated answer: the primal value (``base_scale`` is kept for the record: with the
+    accurate cross product the primal no longer rounds at far-out closest points)."""
+    del base_scale
+    return Reference(ub, pa, pb, n, ub, lb, ub - lb <= tol)
 
 
 def _overlap(a: Solid, b: Solid, origin: np.ndarray, witness: np.ndarray) -> Reference:

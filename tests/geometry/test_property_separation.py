@@ -137,7 +137,7 @@ def test_body_separations_take_the_closest_cylinder_pair(seed: int) -> None:
     assert [(r.i, r.j, r.body_a, r.body_b) for r in got] == [
         (0, 1, "body0", "body1"), (0, 2, "body0", "body2"), (1, 2, "body1", "body2")]
     for r in got:
-        refs = [reference(pa, pb) for pa in poses[r.i] for pb in poses[r.j]]
+        refs = [reference(cylinder(pa), cylinder(pb)) for pa in poses[r.i] for pb in poses[r.j]]
         best = min(refs, key=lambda x: x.signed_distance)
         D = max(p.diameter for p in poses[r.i] + poses[r.j])
         assert abs(r.separation.distance - best.distance) <= TOL_REL * D
