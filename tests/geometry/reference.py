@@ -29,9 +29,13 @@ How the reference works (all lengths in one consistent unit, e.g. metres):
   Fibonacci directions, structured candidates (+-d_a, +-d_b, +-d_a x d_b, centre offsets and their
   projections), dense 1-D scans of the two kink great circles n.d_a = 0 and n.d_b = 0 (where the
   minimiser often sits) refined by golden section, and a pattern search from the best starts.
-  For two semi-infinite bodies with nearly parallel axes the feasible directions form a lune
-  ~angle wide that no sampling resolves; its vertex d_a x d_b is formed as d_a x (d_b -+ d_a) so
-  that it stays feasible to rounding.
+  A semi-infinite body's +inf is tested strictly (n.d > 0), except for directions built on its
+  kink circle. For two semi-infinite bodies with nearly parallel axes the feasible directions
+  form a lune ~angle wide that no sampling resolves; its vertex d_a x d_b is formed as
+  d_a x (d_b -+ d_a) (accurate to relative rounding) and evaluated as lying on both circles, and
+  other directions within 1e-6 rad of it are not trusted (rounding of n.d, amplified by 1/angle).
+  Unit axes are read bit for bit (no renormalisation), so the reference sees the very lines the
+  implementation sees: with closest points 1e5 m out a 1e-16 rad turn moves the answer 1e-11 m.
   Overlap itself is certified by a point inside both solids (rim witness, common-perpendicular
   witness, or alternating projections).
 
