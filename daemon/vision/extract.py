@@ -183,6 +183,11 @@ def _one_pass(
     ok &= contrast_all > 0.5 * p.min_contrast * scale
     if np.count_nonzero(ok) < p.min_side_profiles:
         step = float(np.median(bright0 - dark0))
+        fitted_blur = float(np.median(fit[good_lin, 1])) if good_lin.any() else 0.0
+        if fitted_blur > p.max_blur_px:
+            raise VisionRejectedError(
+                RejectReason.OUT_OF_FOCUS, f"edge blur sigma ~{fitted_blur:.1f} px > {p.max_blur_px}"
+            )
         if step < p.min_contrast * scale:
             raise VisionRejectedError(
                 RejectReason.LOW_CONTRAST, f"part-to-field step {step:.1f} of full scale {scale:.0f}"

@@ -115,12 +115,13 @@ def _scene_images(seed: int, params: RenderParams | None = None):
     return cams, scene, render_views(scene, cams, rng, params)
 
 
-def test_out_of_focus_is_rejected_with_its_reason() -> None:
-    cams, scene, imgs = _scene_images(11, RenderParams(blur_sigma=11.0))
+@pytest.mark.parametrize("blur", [11.0, 14.0])
+def test_out_of_focus_is_rejected_with_its_reason(blur) -> None:
+    cams, scene, imgs = _scene_images(11, RenderParams(blur_sigma=blur))
     tr = ViewTracker(0.5 * D * cams[0].pixels_per_metre(), UP)
     with pytest.raises(VisionRejectedError) as info:
         tr.update(imgs[0])
-    assert info.value.reason in (RejectReason.OUT_OF_FOCUS, RejectReason.OCCLUDED)
+    assert info.value.reason is RejectReason.OUT_OF_FOCUS
     assert tr.last is None
 
 
