@@ -166,7 +166,7 @@ def _controller(args: argparse.Namespace) -> Iterator[StageController]:
 
 def _axes_json(controller: StageController) -> dict[str, dict[str, Any]]:
     return {
-        name: {"position_steps": s.position_steps, "moving": s.moving, "at_limit": s.at_limit}
+        name: {"position_steps": s.position_steps, "moving": s.moving}
         for name, s in controller.state().axes.items()
     }
 

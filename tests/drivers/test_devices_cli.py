@@ -81,8 +81,8 @@ def test_probe_and_move_over_pty(driver: str, identity: str, steps: int):
         report = json.loads(probe.stdout)
         assert report["identity"].startswith(identity)
         assert report["axes"] == {
-            "1": {"position_steps": 0, "moving": False, "at_limit": None},
-            "2": {"position_steps": 0, "moving": False, "at_limit": None},
+            "1": {"position_steps": 0, "moving": False},
+            "2": {"position_steps": 0, "moving": False},
         }
         move = microrig("devices", "move", *link, "--axis", "2", "--steps", str(steps))
         assert move.returncode == 0, move.stderr
