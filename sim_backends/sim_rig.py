@@ -32,8 +32,8 @@ import numpy as np
 
 from daemon.config_schema import RigConfig, StageSettings
 from daemon.geometry.types import Body, Cylinder
-from daemon.kinematics import RIG_AXES, RigKinematics, default_rig
-from daemon.runtime.assemble import close_stages, open_stages
+from daemon.kinematics import RIG_AXES, RigKinematics
+from daemon.runtime.assemble import close_stages, open_stages, rig_kinematics
 from daemon.runtime.ports import Measurement
 from daemon.vision.camera_model import CameraModel, default_rig_cameras
 from drivers.camera import Frame
@@ -182,15 +182,7 @@ class SimRig:
         self.config = config
         self.clock = clock
         self.controlled_body = next(b.name for b in config.bodies.values() if b.arm == "upper")
-        lower = next(b for b in config.bodies.values() if b.arm == "lower")
-        upper = config.bodies[self.controlled_body]
-        rig = default_rig(
-            diameter_a=lower.diameter_m, diameter_b=upper.diameter_m, length=_finite_length(lower.length_m)
-        )
-        # The world's bodies carry the configured names (telemetry and the controller use them).
-        self.kinematics = RigKinematics(
-            Body(lower.name, rig.body_a.cylinders), Body(upper.name, rig.body_b.cylinders), rig.pivot
-        )
+        self.kinematics: RigKinematics = rig_kinematics(config)
         self.axes: dict[str, SimAxis | _FixedAxis] = {name: _FixedAxis() for name in RIG_AXES}
         for name, a in config.axes.items():
             rotary = a.kind == "rotary"
@@ -257,8 +249,3 @@ class SimRig:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _finite_length(length: float) -> float:
-    # The world draws a semi-infinite body as a long one (10 mm: far beyond the field of view).
-    return 10e-3 if math.isinf(length) else length

@@ -17,8 +17,9 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 from contextlib import ExitStack
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -54,10 +55,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 @dataclass
 class _Events:
-    """A sink that counts events and logs them (off the loop thread)."""
+    """A sink that counts events, keeps the latest ones and logs them (off the loop thread)."""
 
     count: int = 0
     last: str = ""
+    recent: deque[str] = field(default_factory=lambda: deque(maxlen=50))
 
     def publish(self, snapshot: Any) -> None:
         pass
@@ -65,6 +67,7 @@ class _Events:
     def on_event(self, event: Any) -> None:
         self.count += 1
         self.last = f"{event.old_mode} -> {event.new_mode}: {event.reason}"
+        self.recent.append(f"t={event.t:.2f} s {self.last}")
         _logger.info("t=%.2f s %s", event.t, self.last)
 
 
@@ -135,10 +138,15 @@ def _start_rig(config: RigConfig, stack: ExitStack) -> Any:
             raise CliError(f"simulated rig did not start: {err}") from None
         stack.callback(rig.close)
         return rig
-    raise CliError(
-        f"{config.source}: the hardware rig needs daemon.vision's pose estimation from camera "
-        "images, which is not wired into `microrig run` yet; run the simulated rig (no --config)"
-    )
+    from daemon.runtime.hardware import HardwareRig
+
+    try:
+        rig = HardwareRig(config)
+        rig.start()
+    except (RigStartError, ValueError) as err:  # CalibrationFileError is a ValueError
+        raise CliError(f"rig did not start: {err}") from None
+    stack.callback(rig.close)
+    return rig
 
 
 def _image_sources(rig: Any) -> dict[str, Any]:
@@ -270,6 +278,7 @@ def _summary(
         "holds": stats.holds,
         "events": events.count,
         "last_event": events.last,
+        "recent_events": list(events.recent),
         "goal": None if loop.goal is None else loop.goal.to_json_dict(),
         "goal_reply": goal_reply,
         "final_goal_error_m": goal_error,

@@ -7,6 +7,7 @@ and the loop's settings. The simulated rig (``sim_backends.sim_rig``) and the ha
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import replace
 from typing import Any
@@ -16,7 +17,8 @@ import numpy as np
 from daemon.config_schema import RigConfig, StageSettings
 from daemon.control import ControlGains
 from daemon.geometry import body_separations
-from daemon.kinematics import RigKinematics
+from daemon.geometry.types import Body
+from daemon.kinematics import RigKinematics, default_rig
 from daemon.runtime.actuation import AxisBinding, RigAxes
 from daemon.runtime.control_adapter import PaperControl
 from daemon.runtime.loop import ControlLoop, LoopSettings
@@ -112,6 +114,22 @@ def loop_settings(config: RigConfig) -> LoopSettings:
         auto_resume_s=config.limits.auto_resume_s,
         realtime_priority=config.loop.realtime_priority,
         controlled_body=controlled,
+    )
+
+
+#: A semi-infinite body is modelled 10 mm long by the kinematics (far beyond the view).
+_LONG = 10e-3
+
+
+def rig_kinematics(config: RigConfig) -> RigKinematics:
+    """:func:`daemon.kinematics.default_rig` with the configured bodies' sizes and names (the
+    mounting geometry, which the config does not give, is that function's)."""
+    lower = next(b for b in config.bodies.values() if b.arm == "lower")
+    upper = next(b for b in config.bodies.values() if b.arm == "upper")
+    length = _LONG if math.isinf(lower.length_m) else lower.length_m
+    rig = default_rig(diameter_a=lower.diameter_m, diameter_b=upper.diameter_m, length=length)
+    return RigKinematics(
+        Body(lower.name, rig.body_a.cylinders), Body(upper.name, rig.body_b.cylinders), rig.pivot
     )
 
 
