@@ -209,6 +209,17 @@ def _ellipse_distance(e0: float, e1: float, y0: float, y1: float) -> float:
 
 
 @numba.njit(cache=True)
+def _coverage(sd: float, sig: float) -> float:
+    """0.5 erfc(sd / (sig sqrt 2)): Abramowitz & Stegun 7.1.26 (|error| < 1.5e-7, i.e. < 3e-5 DN
+    on a 200 DN step), ~3x cheaper than math.erfc."""
+    x = abs(sd) / (sig * 1.4142135623730951)
+    t = 1.0 / (1.0 + 0.3275911 * x)
+    poly = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))))
+    half_erfc = 0.5 * poly * math.exp(-x * x)
+    return half_erfc if sd >= 0.0 else 1.0 - half_erfc
+
+
+@numba.njit(cache=True)
 def _segment_distance(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
     dx = bx - ax
     dy = by - ay
@@ -462,7 +473,7 @@ def _render_kernel(cyl, w, h, blur, defocus, level_bg, level_fg, sig_bg, sig_fg,
                         if sd > c[16]:
                             continue
                         sig = _sigma_at(float(xx), float(yy), c, blur, defocus)
-                        total += 0.5 * math.erfc(sd / (sig * math.sqrt(2.0)))
+                        total += _coverage(sd, sig)
                     cov = min(total, 1.0)
                     b = level_bg[yy, xx]
                     val = b - (b - level_fg[yy, xx]) * cov
