@@ -568,6 +568,10 @@ def _great_circle_min(e1, e2, ca, da, la, ra, cb, db, lb, rb, nsamp):
 @njit(cache=True, fastmath=False, error_model="numpy")
 def _penetration(ca, da, la, ra, cb, db, lb, rb, hint):
     """Minimum translation distance of b out of a: (depth, unit normal, family case id)."""
+    if la == INF and lb == INF and _dot(da, db) > 0.0:
+        cr = _cross(da, _sub(db, da))
+        if _norm(cr) < 1e-6:
+            return _thin_lune(ca, da, ra, cb, db, rb, cr)
     best = INF
     bn = hint
     fam = C_P_RIM_RIM
@@ -628,6 +632,46 @@ def _penetration(ca, da, la, ra, cb, db, lb, rb, hint):
         if val < best and (best == INF or val < best - 1e-15 * abs(best)):
             best, bn, fam = val, n, C_P_RIM_RIM
     return best, bn, fam
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _thin_lune(ca, da, ra, cb, db, rb, cr):
+    """Penetration of two semi-infinite bodies with (nearly) the same axis direction, closed
+    form. b can only leave along n with n . d_a <= 0 <= n . d_b: a lune narrower than the
+    axis angle (< 1e-6 rad) around the great circle between the axes, where
+    t(n) = r_a + r_b - n . (C0_b - C0_a) up to r phi^2. Its minimum over the lune is at the
+    lune's vertices +-d_a x d_b or at the maximiser of n . (C0_b - C0_a) on a boundary arc
+    when that point is feasible. (A search would wander off the lune by rounding.)"""
+    dc = _sub(cb, ca)
+    best = INF
+    bn = da
+    has_vertex = _norm(cr) > 0.0
+    cu = _unit(cr)
+    for kk in range(4):
+        if kk < 2:
+            if not has_vertex:
+                continue
+            n = cu if kk == 0 else _scale(cu, -1.0)
+        elif kk == 2:
+            # Projected twice: for a coaxial pose the first projection is rounding noise.
+            n = _unit(_perp(_unit(_perp(dc, da)), da))
+            if has_vertex and _dot(n, _sub(db, da)) < 0.0:
+                continue  # n . d_b < 0: outside the lune (n . d_a = 0)
+        else:
+            n = _unit(_perp(_unit(_perp(dc, db)), db))
+            if has_vertex and _dot(n, _sub(da, db)) > 0.0:
+                continue  # n . d_a > 0
+        if n[0] == 0.0 and n[1] == 0.0 and n[2] == 0.0:
+            u, _ = _basis(da)  # coaxial: every direction on the circle is as good
+            n = u
+        val = (
+            _dot(n, _sub(ca, cb))
+            + ra * _norm(_axpy(-_dot(n, da), da, n))
+            + rb * _norm(_axpy(-_dot(n, db), db, n))
+        )
+        if val < best:
+            best, bn = val, n
+    return best, bn, C_P_SHELL_SHELL
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
