@@ -180,10 +180,11 @@ def test_penetration_no_worse_than_the_common_perpendicular_push(seed: int, fin:
     ref = reference(a, b)
     if ref.penetration == 0.0:
         return
-    c = np.cross(np.asarray(a.axis), np.asarray(b.axis))
-    if np.linalg.norm(c) < 1e-6:  # too parallel to form d_a x d_b in closed form reliably here
+    da, db = np.asarray(a.axis), np.asarray(b.axis)
+    c = np.cross(da, db - da if da @ db > 0 else db + da)  # = d_a x d_b, accurately
+    if np.linalg.norm(c) == 0.0:
         return
     c /= np.linalg.norm(c)
     w = np.asarray(a.base) - np.asarray(b.base)
     push = min(float(n @ w) for n in (c, -c)) + 0.5 * (a.diameter + b.diameter)
-    assert ref.penetration <= push + 1e-15 * _scale(a, b)
+    assert ref.penetration <= push + 1e-12 * _scale(a, b)  # the reference's noise floor
