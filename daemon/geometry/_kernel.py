@@ -833,7 +833,8 @@ def _outward(q, feat, cy, dy, ly):
     or a zero vector on a rim. Taken from the feature, not from the tiny gap vector, whose
     direction is only accurate to eps * |q| / gap."""
     if feat == FEAT_SHELL:
-        return _unit(_perp(_sub(q, cy), dy))
+        # Projected twice: far out along the axis one projection leaves eps |q - c| / r.
+        return _unit(_perp(_unit(_perp(_sub(q, cy), dy)), dy))
     if feat == FEAT_DISK:
         t = _dot(_sub(q, cy), dy)
         if ly == INF or t <= 0.5 * ly:
