@@ -31,6 +31,48 @@ class _Counter:
         self.events.append(f"{event.old_mode}->{event.new_mode}: {event.reason}")
 
 
+def vision_at_roi(config, n: int = 50) -> None:
+    """daemon.vision's estimator (what the hardware path runs each cycle) on rendered frames of
+    the start pose at the configured ROIs: its share of the cycle on real images."""
+    import math
+
+    from daemon.runtime.assemble import rig_kinematics
+    from daemon.vision.camera_model import CameraModel, default_rig_cameras
+    from daemon.vision.estimator import BodySpec, VisionPoseEstimator
+    from drivers.camera import Frame
+    from sim_backends.render import render
+
+    start = {**dict.fromkeys(("bx", "by", "bz", "az", "arx", "ary", "arz"), 0.0), **config.sim.start_axes}
+    a, b = rig_kinematics(config).poses(start)
+    models = [
+        CameraModel(n, m.J, m.c, m.width, m.height)
+        for n, m in zip(config.cameras, default_rig_cameras(), strict=True)
+    ]
+    rng = np.random.default_rng(0)
+    frames = {}
+    for m in models:
+        roi = config.cameras[m.name].roi
+        frames[m.name] = Frame(render([*a.cylinders, *b.cylinders], m, roi, rng), 0, 0, 0.0, roi[:2])
+    specs = [BodySpec(x.name, x.diameter_m, math.inf, x.arm == "upper") for x in config.bodies.values()]
+    estimator = VisionPoseEstimator(models, specs)
+    estimator.estimate(frames)  # first call: coarse search
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        m = estimator.estimate(frames)
+        times.append(time.perf_counter() - t0)
+    ms = np.array(times) * 1e3
+    err = {
+        k: np.linalg.norm(v.cylinders[0].base - {"a": a, "b": b}[k].cylinders[0].base) * 1e6
+        for k, v in m.bodies.items()
+    }
+    print(
+        f"daemon.vision at the ROIs ({', '.join(str(c.roi) for c in config.cameras.values())}): "
+        f"tracking p50 {np.percentile(ms, 50):.1f} ms, p99 {np.percentile(ms, 99):.1f} ms per cycle; "
+        f"rejected {m.rejected}; end error {', '.join(f'{k} {e:.2f} um' for k, e in err.items())}"
+    )
+
+
 def main() -> None:
     duration = float(os.environ.get("MICRORIG_BENCH_LOOP_S", "60"))
     config = load_config()
@@ -68,6 +110,7 @@ def main() -> None:
     loop_share, process_share = 100 * s.thread_cpu_s / wall, 100 * cpu / wall
     print(f"CPU share: loop thread {loop_share:.1f} %, whole process {process_share:.1f} % of one core")
     print(f"minimum distance {s.min_distance_m * 1e6:.1f} um")
+    vision_at_roi(config)
 
 
 if __name__ == "__main__":
