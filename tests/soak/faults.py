@@ -1,0 +1,229 @@
+"""The faults the soak injects, built on the simulated rig's fault knobs only
+(:class:`sim_backends.emulators.base.EmulatorFaults`, ``SimAxis.stuck``, the truth cameras'
+``stopped`` / ``frozen`` / ``drop_every``, the truth vision's ``jump`` / ``reject`` / ``hide``).
+
+Each :class:`FaultSpec` says how to set and clear its knob, which text the loop's hazard
+message must contain (``needle``), and what the operator expects:
+
+* ``HOLD_LATCHED``: hold in the cycle the fault is first seen, an event naming it, and after
+  the knob is cleared an operator ``Resume`` (retried while refused) gets the rig running;
+* ``HOLD_AUTO``: hold + event as above, then the rig resumes by itself once healthy;
+* ``TOLERATED``: the loop rides through it (e.g. one frame in three lost); no hold is needed,
+  but the rig must be running once the knob is cleared.
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+HOLD_LATCHED = "hold, operator resume"
+HOLD_AUTO = "hold, automatic resume"
+TOLERATED = "tolerated"
+
+#: The upper arm's linear axes (the ones the servo moves; a stuck one must be detected).
+B_AXES = ("bx", "by", "bz")
+
+
+@dataclass
+class Injection:
+    """One armed fault: what was done, how to undo it, what the loop must say."""
+
+    kind: str
+    detail: str
+    needle: str
+    expect: str
+    hold_s: float  # how long the knob stays set (s)
+    clear: Callable[[], None]
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """A kind of fault. ``arm(sim, rng, snapshot)`` sets the knob and returns the
+    :class:`Injection`, or ``None`` when the fault cannot be provoked right now (e.g. a stuck
+    axis while b is nearly at rest, which no following check could notice)."""
+
+    kind: str
+    arm: Callable[[Any, random.Random, Any], Injection | None]
+
+
+def _stage(rng: random.Random) -> str:
+    # The upper arm's DS102 carries b; the lift's Corvus is polled but never moved by the servo.
+    return rng.choice(("upper", "upper", "lift"))
+
+
+def _link_knob(knob: str) -> Callable[[Any, random.Random, Any], Injection]:
+    def arm(sim: Any, rng: random.Random, snap: Any) -> Injection:
+        stage = _stage(rng)
+        faults = sim.emulators[stage].faults
+        setattr(faults, knob, True)
+        return Injection(
+            f"serial {knob}",
+            f"{knob} on {stage}",
+            f"device fault on {stage}",
+            HOLD_LATCHED,
+            rng.uniform(0.3, 1.5),
+            lambda: setattr(faults, knob, False),
+        )
+
+    return arm
+
+
+def _disconnect(sim: Any, rng: random.Random, snap: Any) -> Injection:
+    stage = _stage(rng)
+    faults = sim.emulators[stage].faults
+    faults.disconnected = True
+    # Short: an unplugged controller goes on with its last jog (only a hardware e-stop stops it).
+    return Injection(
+        "disconnect",
+        f"{stage} unplugged",
+        f"device fault on {stage}",
+        HOLD_LATCHED,
+        rng.uniform(0.15, 0.4),
+        lambda: setattr(faults, "disconnected", False),
+    )
+
+
+def _latency_beyond_timeout(sim: Any, rng: random.Random, snap: Any) -> Injection:
+    stage = _stage(rng)
+    faults = sim.emulators[stage].faults
+    faults.latency = rng.uniform(0.7, 1.2)  # the drivers' reply timeout is 0.5 s
+    return Injection(
+        "serial latency > timeout",
+        f"{faults.latency * 1e3:.0f} ms replies on {stage}",
+        f"device fault on {stage}",
+        HOLD_LATCHED,
+        rng.uniform(0.5, 1.5),
+        lambda: setattr(faults, "latency", 0.0),
+    )
+
+
+def _latency_small(sim: Any, rng: random.Random, snap: Any) -> Injection:
+    stage = _stage(rng)
+    faults = sim.emulators[stage].faults
+    faults.latency = rng.uniform(0.005, 0.03)
+    return Injection(
+        "serial latency (small)",
+        f"{faults.latency * 1e3:.0f} ms replies on {stage}",
+        "",
+        TOLERATED,
+        rng.uniform(1.0, 3.0),
+        lambda: setattr(faults, "latency", 0.0),
+    )
+
+
+def _camera_knob(knob: str, message: str) -> Callable[[Any, random.Random, Any], Injection]:
+    def arm(sim: Any, rng: random.Random, snap: Any) -> Injection:
+        name = rng.choice(sorted(sim.cameras))
+        cam = sim.cameras[name]
+        setattr(cam, knob, True)
+        return Injection(
+            f"camera {knob}",
+            f"camera {name} {knob}",
+            f"{message} from camera {name}",
+            HOLD_AUTO,
+            rng.uniform(0.2, 1.5),
+            lambda: setattr(cam, knob, False),
+        )
+
+    return arm
+
+
+def _dropped_frames(sim: Any, rng: random.Random, snap: Any) -> Injection:
+    name = rng.choice(sorted(sim.cameras))
+    cam = sim.cameras[name]
+    cam.drop_every = rng.choice((3, 4, 5))
+    return Injection(
+        "dropped frames",
+        f"camera {name} loses one frame in {cam.drop_every}",
+        "",
+        TOLERATED,
+        rng.uniform(1.0, 3.0),
+        lambda: setattr(cam, "drop_every", 0),
+    )
+
+
+def _stuck_axis(sim: Any, rng: random.Random, snap: Any) -> Injection | None:
+    # Only an axis asked to move well above the following check's 5 % threshold can be caught.
+    speeds = {n: abs(snap.axes[n].velocity_command) for n in B_AXES if n in snap.axes}
+    if not speeds:
+        return None
+    name = max(speeds, key=speeds.__getitem__)
+    if speeds[name] < 0.25 * sim.config.axes[name].max_velocity:
+        return None
+    axis = sim.axes[name]
+    axis.stuck = True
+    return Injection(
+        "stuck axis",
+        f"axis {name} stuck at {speeds[name] * 1e6:.0f} um/s commanded",
+        f"axis {name} does not follow its commands",
+        HOLD_LATCHED,
+        rng.uniform(0.3, 1.0),
+        lambda: setattr(axis, "stuck", False),
+    )
+
+
+def _pose_jump(sim: Any, rng: random.Random, snap: Any) -> Injection:
+    limit = sim.config.limits.max_pose_jump_m
+    direction = [rng.gauss(0.0, 1.0) for _ in range(3)]
+    norm = sum(x * x for x in direction) ** 0.5 or 1.0
+    size = rng.uniform(1.3, 3.0) * limit
+    jump = tuple(size * x / norm for x in direction)
+    sim.vision.knobs.jump = jump  # one measurement only (the knob resets itself)
+    body = sim.controlled_body
+    return Injection(
+        "pose jump",
+        f"body {body} measured {size * 1e6:.0f} um off for one cycle",
+        f"pose jump of body {body}",
+        HOLD_AUTO,
+        0.0,
+        lambda: None,
+    )
+
+
+def _rejected(sim: Any, rng: random.Random, snap: Any) -> Injection:
+    reason = f"soak: edge-fit residual {rng.uniform(0.6, 2.0):.1f} px"
+    knobs = sim.vision.knobs
+    knobs.reject = reason
+    return Injection(
+        "rejected measurement",
+        reason,
+        "rejected measurement: soak",
+        HOLD_AUTO,
+        rng.uniform(0.2, 1.0),
+        lambda: setattr(knobs, "reject", None),
+    )
+
+
+def _body_lost(sim: Any, rng: random.Random, snap: Any) -> Injection:
+    name = rng.choice(sorted(snap.bodies))
+    knobs = sim.vision.knobs
+    knobs.hide = name
+    return Injection(
+        "body lost",
+        f"body {name} not found by vision",
+        f"body {name} not measured",
+        HOLD_AUTO,
+        rng.uniform(0.2, 1.0),
+        lambda: setattr(knobs, "hide", None),
+    )
+
+
+CATALOG: tuple[FaultSpec, ...] = (
+    FaultSpec("serial timeout", _link_knob("no_reply")),
+    FaultSpec("serial garble", _link_knob("garble")),
+    FaultSpec("serial truncate", _link_knob("truncate")),
+    FaultSpec("serial reject", _link_knob("reject")),
+    FaultSpec("serial latency > timeout", _latency_beyond_timeout),
+    FaultSpec("serial latency (small)", _latency_small),
+    FaultSpec("disconnect", _disconnect),
+    FaultSpec("camera frame timeout", _camera_knob("stopped", "stale frame")),
+    FaultSpec("camera frozen", _camera_knob("frozen", "frozen frame")),
+    FaultSpec("dropped frames", _dropped_frames),
+    FaultSpec("stuck axis", _stuck_axis),
+    FaultSpec("pose jump", _pose_jump),
+    FaultSpec("rejected measurement", _rejected),
+    FaultSpec("body lost", _body_lost),
+)
