@@ -14,6 +14,8 @@ message must contain (``needle``), and what the operator expects:
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import random
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -165,6 +167,44 @@ def _stuck_axis(sim: Any, rng: random.Random, snap: Any) -> Injection | None:
     )
 
 
+def _limit_switch(sim: Any, rng: random.Random, snap: Any) -> Injection | None:
+    # A switch mis-set inside the travel (or a part fouling it) just ahead of a moving b axis.
+    # The operator's remedy: remove the cause, jog the axis back off the switch, resume.
+    speeds = {n: snap.axes[n].velocity_command for n in B_AXES if n in snap.axes}
+    if not speeds:
+        return None
+    name = max(speeds, key=lambda n: abs(speeds[n]))
+    v = speeds[name]
+    if abs(v) < 0.25 * sim.config.axes[name].max_velocity:
+        return None
+    axis = sim.axes[name]
+    original = axis.limits
+    ahead = rng.uniform(20e-6, 60e-6)
+    side = "max" if v > 0 else "min"
+    if side == "max":
+        axis.limits = dataclasses.replace(original, hard_max=axis.position + ahead)
+    else:
+        axis.limits = dataclasses.replace(original, hard_min=axis.position - ahead)
+    controller = sim.controllers[sim.config.axes[name].stage]
+    done = []
+
+    def clear() -> None:
+        if done:
+            return
+        done.append(True)
+        axis.limits = original
+        controller.move_by({name: -math.copysign(2 * ahead, v)})
+
+    return Injection(
+        "limit switch",
+        f"{side} switch of {name} {ahead * 1e6:.0f} um ahead",
+        f"axis {name} hit its {side} limit switch",
+        HOLD_LATCHED,
+        rng.uniform(0.3, 1.0),
+        clear,
+    )
+
+
 def _pose_jump(sim: Any, rng: random.Random, snap: Any) -> Injection:
     limit = sim.config.limits.max_pose_jump_m
     direction = [rng.gauss(0.0, 1.0) for _ in range(3)]
@@ -223,6 +263,7 @@ CATALOG: tuple[FaultSpec, ...] = (
     FaultSpec("camera frozen", _camera_knob("frozen", "frozen frame")),
     FaultSpec("dropped frames", _dropped_frames),
     FaultSpec("stuck axis", _stuck_axis),
+    FaultSpec("limit switch", _limit_switch),
     FaultSpec("pose jump", _pose_jump),
     FaultSpec("rejected measurement", _rejected),
     FaultSpec("body lost", _body_lost),

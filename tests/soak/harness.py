@@ -318,7 +318,7 @@ class Soak:
             self.unprovoked += 1
             return
         t_inject = self.now()
-        rec = FaultRecord(inj.kind, inj.detail, inj.expect, round(t_inject, 3), survived=False)
+        rec = FaultRecord(spec.kind, inj.detail, inj.expect, round(t_inject, 3), survived=False)
         self.faults.append(rec)
         try:
             self._check(inj, watch, rec)
