@@ -161,6 +161,8 @@ class RigAxes:
                 if limited:
                     self.limited_commands += 1
                 out[b.controller_axis] = v
+                if v != 0.0 and self._commanded.get(b.name, 0.0) == 0.0:
+                    self._follow.pop(b.name, None)  # starting from rest: a fresh following window
                 self._commanded[b.name] = v
                 samples[b.name] = AxisSample(self._positions.get(b.name), v, limited)
             self.controllers[name].command_velocity(out)

@@ -307,3 +307,16 @@ def test_a_refused_command_holds_with_the_device_message() -> None:
     assert snap.mode == "hold"
     assert "device refused the command: suruga-ds102 /dev/pts/3: axis by" in h.sink.events[-1].reason
     assert h.command(Resume())["mode"] == "running"  # a refusal is acknowledged by the resume
+
+
+@pytest.mark.parametrize("idle_cycles", range(18, 28))
+def test_following_check_gives_a_starting_axis_a_full_window(idle_cycles: int) -> None:
+    h = make_harness()
+    h.tick(idle_cycles)  # idle: the following windows run with nothing commanded
+    h.stage.velocity_ignored = True  # the controller takes 0.06 s to start moving
+    assert h.command(SetGoal((0.0, 5e-3, 3e-3)))["ok"]
+    h.tick(2)
+    h.stage.velocity_ignored = False
+    h.stage.velocity.update(h.stage.commanded)
+    for _ in range(50):
+        assert h.tick().mode == "running", h.sink.events[-1].reason

@@ -81,6 +81,7 @@ class FakeStage:
         self.clock = clock
         self.position = {a: 0.0 for a in axes}
         self.velocity = {a: 0.0 for a in axes}
+        self.commanded = {a: 0.0 for a in axes}
         self.at_limit: dict[str, str | None] = {a: None for a in axes}
         self.fault: Exception | None = None
         self.frozen_state = False
@@ -108,6 +109,7 @@ class FakeStage:
     def command_velocity(self, velocities: Mapping[str, float]) -> None:
         self._advance()
         self.calls.append("velocity")
+        self.commanded.update(velocities)
         if not self.velocity_ignored:
             self.velocity.update(velocities)
 
