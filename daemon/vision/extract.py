@@ -119,6 +119,52 @@ def _sample(image: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     )
 
 
+def _end_levels(
+    profiles: np.ndarray,
+    centre: int,
+    pts: np.ndarray,
+    side_at: np.ndarray,
+    side_dark: np.ndarray,
+    side_bright: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """End profiles corrected for a multiplicative illumination gradient along them, and their
+    dark and bright levels.
+
+    The part-to-field ratio rho = D/B does not depend on the illumination, so the side profiles
+    give it; each end profile's inner (dark) and outer (bright) plateaus then fix the gradient g
+    of I(x) = (1 + g x) f(x) along it (x from the expected edge). g and the bright level are
+    medians over the profiles whose outer end is bright field (not the mating part); with fewer
+    than three such profiles the levels are planes fitted to the side profiles' levels.
+    """
+    n = profiles.shape[1]
+    rho = float(np.median(side_dark / np.maximum(side_bright, 1e-9)))
+    # Plateaus: 5 samples at each end (the profiles reach 4 sigma + 3 px beyond the edge).
+    i_in = profiles[:, :5].mean(axis=1)
+    i_out = profiles[:, -5:].mean(axis=1)
+    x_in, x_out = 2.0 - centre, (n - 3.0) - centre
+    mid = 0.5 * float(np.median(side_dark) + np.median(side_bright))
+    # The outer plateau is usable where the profile stays bright after its first rise.
+    rise = np.argmax(profiles >= mid, axis=1)
+    idx = np.arange(n)[None, :]
+    stays = ~np.any((profiles < mid) & (idx > rise[:, None] + 1), axis=1)
+    valid = stays & (i_out > mid) & (i_in < mid)
+    if np.count_nonzero(valid) >= 3:
+        R = i_in[valid] / (rho * i_out[valid])
+        g = float(np.median((1.0 - R) / (R * x_out - x_in)))
+        corr = 1.0 + g * (np.arange(n) - centre)
+        out = profiles / corr[None, :]
+        bright = np.full(len(profiles), float(np.median(i_out[valid] / (1.0 + g * x_out))))
+        return out, rho * bright, bright
+    A = np.column_stack([np.ones(len(side_at)), side_at - side_at.mean(axis=0)])
+    cd, *_ = np.linalg.lstsq(A, side_dark, rcond=None)
+    cb, *_ = np.linalg.lstsq(A, side_bright, rcond=None)
+    rel = pts - side_at.mean(axis=0)
+    D = cd[0] + rel[..., 0] * cd[1] + rel[..., 1] * cd[2]
+    B = cb[0] + rel[..., 0] * cb[1] + rel[..., 1] * cb[2]
+    m = len(profiles)
+    return (profiles - D) / np.maximum(B - D, 1e-9), np.zeros(m), np.ones(m)
+
+
 def _one_pass(
     image: np.ndarray,
     offset: np.ndarray,
@@ -213,8 +259,9 @@ def _one_pass(
     bright = float(np.median(fit[ok, 3]))
     blur = float(np.median(fit[ok, 1]))
     # --- end outline (levels from the sides) ---
-    dk = np.full(len(pe), dark)
-    br = np.full(len(pe), bright)
+    # Vignetting makes the levels vary across the field (else the end shifts by ~0.1 px at 4 px
+    # blur): see _end_levels.
+    pe, dk, br = _end_levels(pe, W_in, pts_end, edge_pts[kept], fit[ok, 2][kept], fit[ok, 3][kept])
     x_lin_e = linear_crossings(pe, dk, br)
     good_e = np.isfinite(x_lin_e)
     x_e = np.where(good_e, x_lin_e, W_in)
