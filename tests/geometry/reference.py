@@ -180,8 +180,13 @@ def mtd_function(a: Solid, b: Solid, n: np.ndarray, on_a: bool = False, on_b: bo
     return support(a, n, on_a) + support(b, -np.atleast_2d(n), on_b)
 
 
+# |d_a x d_b| below this: the axes are parallel to rounding (~100 ulps); the feet of a common
+# perpendicular would carry an error ~eps |w| / |d_a x d_b|, i.e. anywhere.
+_PARALLEL_CROSS = 1e-14
+
+
 def parallel_axes(a: Solid, b: Solid) -> bool:
-    """Axes exactly parallel or antiparallel: their kink circles coincide."""
+    """Axes parallel or antiparallel to rounding: their kink circles coincide (to 1e-14 rad)."""
     return vertex_direction(a, b) is None
 
 
@@ -197,7 +202,7 @@ def vertex_direction(a: Solid, b: Solid) -> np.ndarray | None:
     near = b.axis - a.axis if a.axis @ b.axis > 0 else b.axis + a.axis
     c = cross(a.axis, near)
     nc = float(np.linalg.norm(c))
-    return None if nc == 0.0 else c / nc
+    return None if nc < _PARALLEL_CROSS else c / nc
 
 
 # ------------------------------------------------------------------------------------ primal
@@ -274,7 +279,7 @@ def _shell_shell(a: Solid, b: Solid):
     # (the plain product has absolute error ~1e-16, i.e. relative 1e-8 at 1e-8 rad).
     c = cross(a.axis, b.axis - a.axis if a.axis @ b.axis > 0 else b.axis + a.axis)
     c2 = float(c @ c)
-    if c2 == 0.0:
+    if c2 < _PARALLEL_CROSS**2:  # parallel to rounding: no common perpendicular (the rims decide)
         return None
     w = b.base - a.base
     s = float(cross(w, b.axis) @ c) / c2
@@ -453,6 +458,27 @@ def _drop_near_vertex(
     return np.where(near, np.inf, allf)
 
 
+def feature_normals(a: Solid, b: Solid, x: np.ndarray) -> np.ndarray:
+    """Candidate push directions from the local features at a contact point x (both signs):
+    the radial and axial normals of a and of b there, and t_a x t_b (rim tangents), the common
+    normal of a rim-rim contact. Touching poses need them: pb - pa is then rounding noise."""
+    rows = []
+    tangents = []
+    for s in (a, b):
+        rel = x - s.base
+        radial = rel - (rel @ s.axis) * s.axis
+        nr = float(np.linalg.norm(radial))
+        rows.append(s.axis)
+        if nr > 0:
+            radial = radial / nr
+            rows.append(radial)
+            tangents.append(cross(s.axis, radial))
+    if len(tangents) == 2:
+        rows.append(cross(tangents[0], tangents[1]))
+    rows = [r for r in rows if np.linalg.norm(r) > 1e-300]
+    return _unit(np.array(rows + [-r for r in rows]))
+
+
 def certify_separation(a: Solid, b: Solid, pa: np.ndarray, pb: np.ndarray) -> tuple[float, np.ndarray]:
     """Best lower bound LB(n) on the distance near the primal normal: (LB, n)."""
     n0 = pb - pa
@@ -565,7 +591,8 @@ def reference(a_cyl: object, b_cyl: object) -> Reference:
             if lb > 0 and pr.value - lb <= 1e-9 * scale:
                 return _apart(pr.value, lb, pa, pb, n, tol, base_scale)
         # ... then decide globally.
-        fmin, n = minimise_mtd_function(a, b, extra=n[None, :])
+        extra = np.vstack([n[None, :], feature_normals(a, b, pr.point_a), feature_normals(a, b, pr.point_b)])
+        fmin, n = minimise_mtd_function(a, b, extra=extra)
         if fmin < 0:
             return _apart(pr.value, -fmin, pa, pb, n, tol, base_scale)
         witness = alternating_projections(a, b, 0.5 * (pr.point_a + pr.point_b))
@@ -587,7 +614,7 @@ def _apart(
 
 def _overlap(a: Solid, b: Solid, origin: np.ndarray, witness: np.ndarray) -> Reference:
     """Overlapping (or touching) pair with a common point: depth by the global MTD search."""
-    fmin, n = minimise_mtd_function(a, b)
+    fmin, n = minimise_mtd_function(a, b, extra=feature_normals(a, b, witness))
     pa = support_point(a, n)[0]
     pb = support_point(b, -n)[0]
     if fmin < 0:  # contact witness on the boundary but a separating plane: exactly touching
