@@ -539,6 +539,8 @@ def _great_circle_min(e1, e2, ca, da, la, ra, cb, db, lb, rb, nsamp):
                 if hi - lo <= 1e-12:
                     break
                 if glo == -INF or ghi == INF:
+                    if hi - lo <= 1e-7:
+                        break  # at the wall itself: that is +-d_a x d_b, a candidate already
                     x = 0.5 * (lo + hi)
                 else:
                     x = lo - glo * (hi - lo) / (ghi - glo)
@@ -996,6 +998,12 @@ def solve_into(ca, da, la, ra, cb, db, lb, rb, out):
     n = _snap(n, da, la, db, lb)  # the direction the depth was evaluated at
     if depth < 0.0:
         depth = 0.0
+    # Support ties (a shell generator, a face) resolve towards the witness; a witness far
+    # out along nearly parallel semi-infinite axes would give points that round at its
+    # scale, so then resolve towards the bases (the support points are equally valid).
+    near = max(ra, rb) + _norm(_sub(cb, ca))
+    if _norm(_sub(w, ca)) > 1e3 * near:
+        w = _scale(_add(ca, cb), 0.5)
     _, sa = _support(n, ca, da, la, ra, w)
     _, sb = _support(_scale(n, -1.0), cb, db, lb, rb, w)
     out[OUT_DISTANCE] = 0.0
