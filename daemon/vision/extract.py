@@ -1,16 +1,20 @@
 """Per-view cylinder extraction: calipers + erf edges + robust lines + end-ellipse fit.
 
 Given a prior (end point, axis angle, half-width; from the previous frame, from the stage
-prediction, or from :func:`coarse_search`), two passes of:
+prediction, or from :func:`~daemon.vision.coarse.coarse_search`), one pass when tracking (the
+previous frame is close enough) or two passes from a coarse prior, each:
 
-1. ~48 side calipers across the two side edges (0.2 to 3 half-widths from the end) and 25 end
-   calipers along the axis across the end outline (|s| < 0.8 half-width), all sampled in one
-   bilinear ``cv2.remap``;
-2. a subpixel erf edge per profile (:mod:`daemon.vision.edges`); the end profiles take their grey
-   levels from the side profiles, since their far end may lie on the mating part;
+1. 48 side calipers across the two side edges (0.2 to 3 half-widths from the end; from 1 half-
+   width for a coarse prior, clear of an unknown end ellipse) and 25 end calipers along the axis
+   across the end outline (|s| < 0.8 half-width), sampled bilinearly straight from the image;
+2. a subpixel erf edge per profile (:mod:`daemon.vision.edges`). The end profiles use fixed
+   levels: the part/field ratio from the side profiles, the illumination gradient and level from
+   the profiles' plateaus where they reach bright field; a profile that turns dark again beyond
+   the end sees the mating part and is fitted with both edges of the gap;
 3. a robust (Huber IRLS) fit of two parallel lines -> angle, midline, width;
 4. the end outline t(s) = t_c - b sqrt(1 - (s/hw)^2) (the end disk's ellipse; b = 0 untilted),
-   linear least squares in (t_c, b), or in t_c alone when b is known from the 3-D axis.
+   weighted least squares in (t_c, b), or in t_c alone when b is known from the 3-D axis
+   (:func:`refit_end`).
 
 Everything the calipers do not touch is ignored, so gripper jaws further up the body and the
 mating part beyond the end do not disturb the result. Coordinates: full-sensor pixels; an
