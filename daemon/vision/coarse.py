@@ -1,11 +1,14 @@
 """Coarse search for cylinders (start-up, after losing track, ``vision detect``).
 
-Downscale (``INTER_AREA``) -> Otsu -> outer contours -> per blob the free end (the short side of
-the bounding box away from the image border) -> re-fit the box on contour points within 3.5
-half-widths of that end, so gripper jaws and fixtures further up the body are ignored. The axis
-is taken from ``boxPoints``, never from ``minAreaRect``'s angle field (its convention changed
-between OpenCV releases). The result is a :class:`~daemon.vision.extract.Prior` good to a few
-pixels and ~0.5 deg for :func:`~daemon.vision.extract.refine`.
+Downscale to ~1000 px (``INTER_AREA``) -> threshold at the lower of Otsu's level and 35 % of the
+part-to-field step (a thin bright gap between two facing ends stays open) -> outer contours ->
+per blob the free end (the short side of the bounding box away from the image border) -> re-fit
+the box on contour points within 3 (then 1.5) half-widths of that end, so gripper jaws and
+fixtures further up the body are ignored. If nothing is found the search is repeated at full
+resolution. The axis is taken from ``boxPoints``, never from ``minAreaRect``'s angle field (its
+convention changed between OpenCV releases). The result is a
+:class:`~daemon.vision.extract.Prior` good to a few pixels and ~0.5 deg for
+:func:`~daemon.vision.extract.refine`.
 """
 
 from __future__ import annotations
