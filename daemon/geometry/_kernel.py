@@ -265,7 +265,7 @@ def _sep_value(n, ca, da, la, ra, cb, db, lb, rb):
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _rim_eval(ct, st, cr, u, v, rx, cy, dy, ly, ry):
+def _rim_eval(ct, st, cr, u, v, rx, cy, dy, ly, ry, need_gp=True):
     """Rim point at angle (cos, sin) = (ct, st): squared distance to the solid y, its first
     and second derivatives / 2 along the angle, the rim point, the point on y, its feature.
 
@@ -283,6 +283,8 @@ def _rim_eval(ct, st, cr, u, v, rx, cy, dy, ly, ry):
     g = _dot(e, dp)
     if feat == FEAT_INSIDE:
         return d2, 0.0, 1.0, p, q, feat
+    if not need_gp:
+        return d2, g, 0.0, p, q, feat  # sampling only brackets on the sign of g
     dpd = _dot(dp, dy)
     if feat == FEAT_DISK:
         jj = dpd * dpd
@@ -361,7 +363,7 @@ def _rim_min(cr, dx, rx, cy, dy, ly, ry, nsamp, bound):
     bq = cr
     bf = FEAT_INSIDE
     ct, st = 1.0, 0.0
-    d2_0, g_0, _, p, q, feat = _rim_eval(1.0, 0.0, cr, u, v, rx, cy, dy, ly, ry)
+    d2_0, g_0, _, p, q, feat = _rim_eval(1.0, 0.0, cr, u, v, rx, cy, dy, ly, ry, False)
     if d2_0 == 0.0:
         return 0.0, p, q, FEAT_INSIDE
     best, bp, bq, bf = d2_0, p, q, feat
@@ -373,7 +375,7 @@ def _rim_min(cr, dx, rx, cy, dy, ly, ry, nsamp, bound):
             # Rotation recurrence instead of sin/cos: samples only bracket, so its
             # rounding drift (~k eps) does not matter; refinement uses exact angles.
             ct, st = ct * ch - st * sh, st * ch + ct * sh
-            d2, g, _, p, q, feat = _rim_eval(ct, st, cr, u, v, rx, cy, dy, ly, ry)
+            d2, g, _, p, q, feat = _rim_eval(ct, st, cr, u, v, rx, cy, dy, ly, ry, False)
             if d2 < best:
                 best, bp, bq, bf = d2, p, q, feat
                 if d2 == 0.0:
