@@ -39,6 +39,10 @@ class _RowSeparation(Separation):
     """A :class:`Separation` read lazily from the kernel's result row (the hot path builds
     no arrays or floats the caller does not look at). Behaves as a frozen Separation."""
 
+    def __new__(cls, *args: object, **kwargs: object) -> Separation:
+        # Constructed by field values (dataclasses.replace, copy): a plain Separation.
+        return Separation(*args, **kwargs)  # type: ignore[arg-type]
+
     @property  # type: ignore[override]
     def distance(self) -> float:
         return float(self._row[0])
