@@ -743,9 +743,12 @@ def _compass(bn, best, ca, da, la, ra, cb, db, lb, rb):
         if step < 1e-5:
             break
         improved = False
-        for kdir in range(4):
-            s1 = step if kdir == 0 else (-step if kdir == 1 else 0.0)
-            s2 = step if kdir == 2 else (-step if kdir == 3 else 0.0)
+        # Eight directions: at a face normal t has a cone-shaped kink whose descent
+        # directions can fall between the four axis moves.
+        for kdir in range(8):
+            ang = kdir * (math.pi / 4.0)
+            s1 = step * math.cos(ang)
+            s2 = step * math.sin(ang)
             trial = _unit(_axpy(s2, e2, _axpy(s1, e1, bn)))
             val = _sep_value(trial, ca, da, la, ra, cb, db, lb, rb)
             if val < best and (best == INF or val < best - 1e-15 * abs(best)):
