@@ -9,6 +9,7 @@ import pytest
 
 from daemon.geometry import CASE_LABELS, PAPER_CASES, Cylinder, separation
 from daemon.geometry.paper_poses import paper_poses
+from tests.geometry.test_core_oracle import clearance, fibonacci_sphere
 from tests.geometry.test_core_separation import assert_certified
 
 DOWN = [0.0, 0.0, -1.0]
@@ -101,3 +102,18 @@ def test_rim_rim_penetration_family() -> None:
     assert sep.penetration > 0.1
     assert abs(sep.normal @ a.axis) > 1e-3 and abs(sep.normal @ b.axis) > 1e-3
     assert_certified(a, b)
+
+
+def test_penetration_leaves_a_face_normal_kink() -> None:
+    # The deepest family candidate is b's face normal, but the minimum translation lies 3.5
+    # deg away in the rim-rim family, reachable only through a narrow cone of descent.
+    a = Cylinder([0.0947426, -0.17688415, -1.0798184], [0.65633535, 0.7462536, -0.11103817],
+                 2.8309072546671232, 1.4162005162702873)  # fmt: skip
+    b = Cylinder([0.92770525, -0.44174293, -2.1821512], [-0.82883334, -0.47244637, -0.29971606],
+                 0.3235889508131319, 2.4572971664189343)  # fmt: skip
+    sep = separation(a, b)
+    assert sep.penetration > 0.0
+    dense = fibonacci_sphere(40000)
+    sampled = min(clearance(n, a, b) for n in dense)
+    assert sep.penetration <= sampled + 1e-9
+    assert abs(clearance(sep.normal, a, b) - sep.penetration) <= 1e-12
