@@ -69,8 +69,11 @@ def format_report(r: SoakReport) -> str:
         lines.append(
             f"  t={x['t_s']:.1f} s period {x['period_ms']:.1f} ms (compute {x['compute_ms']:.2f} ms), "
             f"{x['mode']}, during {x['during_fault'] or 'no injected fault'}"
+            + (f", gc pause {x['gc_pause_ms']:.0f} ms" if x["gc_pause_ms"] else "")
         )
+    g = r.gc_pauses
     lines += [
+        f"gc pauses > 5 ms: {g['count']:.0f} (generation 2: {g['gen2']:.0f}), max {g['max_ms']:.1f} ms",
         f"goals: {r.goals_given} given, {r.goals_reached} reached, {r.goals_timed_out} timed out, "
         f"{r.goals_refused} random picks refused by the controller",
         f"faults: {sum(f.survived for f in r.faults)}/{len(r.faults)} survived "

@@ -58,7 +58,9 @@ def _stage(rng: random.Random) -> str:
 
 def _link_knob(knob: str) -> Callable[[Any, random.Random, Any], Injection]:
     def arm(sim: Any, rng: random.Random, snap: Any) -> Injection:
-        stage = _stage(rng)
+        # A controller refusing commands is noticed when it is commanded: the servo sends the
+        # lift (az, kept still) nothing, so a refusing lift goes unseen (soak 2026-12-13).
+        stage = "upper" if knob == "reject" else _stage(rng)
         faults = sim.emulators[stage].faults
         setattr(faults, knob, True)
         return Injection(

@@ -14,11 +14,13 @@ Frames and units: goals are b's end-disk centre in the rig frame (m); times in s
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import random
 import socket
 import time
+from collections import deque
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -110,6 +112,7 @@ class SoakReport:
     memory: MemoryFigures
     late_count: int  # cycles whose period exceeded 1.5 nominal periods
     late_cycles: list[dict[str, Any]]  # the worst of them
+    gc_pauses: dict[str, float]  # the cyclic collector's pauses > 5 ms: count, max (ms), gen 2 count
     telemetry_published: int | None
     emulator_lines_trimmed: int
     goals: dict[str, bool] = field(default_factory=dict)
@@ -158,12 +161,26 @@ class Soak:
         self._next_truth = 0.0
         self._next_trim = 0.0
         self.emulator_lines_trimmed = 0
+        self.gc_pauses: deque[tuple[float, float, int]] = deque(maxlen=1000)  # t, pause (s), gen
+        self._gc_started: float | None = None
         self._event_cursor = 0
         self.t0 = 0.0
 
     # --- set-up ----------------------------------------------------------------------------
 
+    def _on_gc(self, phase: str, info: dict[str, Any]) -> None:
+        # Collector pauses stop every thread (the loop's too): kept to explain late cycles.
+        now = time.monotonic()
+        if phase == "start":
+            self._gc_started = now
+        elif self._gc_started is not None:
+            pause = now - self._gc_started
+            self._gc_started = None
+            if pause > 0.005:
+                self.gc_pauses.append((now - self.t0 - pause, pause, int(info.get("generation", -1))))
+
     def start(self) -> None:
+        gc.callbacks.append(self._on_gc)
         self.sim.start()
         sinks: list[Any] = []
         if self.o.telemetry:
@@ -190,6 +207,8 @@ class Soak:
         self.loop.start()
 
     def close(self) -> None:
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
         if self.loop is not None:
             self.loop.request_stop()
             try:
@@ -454,6 +473,11 @@ class Soak:
             memory=memory,
             late_count=self.sink.late_count,
             late_cycles=self._late_cycles(),
+            gc_pauses={
+                "count": len(self.gc_pauses),
+                "max_ms": max((p for _, p, _ in self.gc_pauses), default=0.0) * 1e3,
+                "gen2": sum(1 for *_, g in self.gc_pauses if g == 2),
+            },
             telemetry_published=None if self.dispatcher is None else self.dispatcher.published,
             emulator_lines_trimmed=self.emulator_lines_trimmed,
         )
@@ -473,6 +497,7 @@ class Soak:
         out = []
         for t, period, compute, mode in sorted(self.sink.late, key=lambda x: -x[1])[:worst]:
             during = next((f.kind for f in self.faults if f.t_s <= t <= (f.t_end_s or math.inf)), None)
+            gc_ms = sum(p for g0, p, _ in self.gc_pauses if t - period - 0.005 <= g0 <= t) * 1e3
             out.append(
                 {
                     "t_s": round(t, 3),
@@ -480,6 +505,7 @@ class Soak:
                     "compute_ms": compute * 1e3,
                     "mode": mode,
                     "during_fault": during,
+                    "gc_pause_ms": round(gc_ms, 1),
                 }
             )
         return out
