@@ -147,6 +147,7 @@ def test_rates_and_units_are_parsed_through_daemon_units() -> None:
 
 def test_rotary_axes_take_angles(tmp_path: Path) -> None:
     data = edited(
+        stages__yaw=None,
         stages__rot={
             "driver": "sigma-shot",
             "port": "sim",

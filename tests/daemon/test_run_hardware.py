@@ -75,7 +75,7 @@ def test_hardware_path_measures_the_parts_with_daemon_vision(tmp_path: Path, sta
     data = copy.deepcopy(tomllib.loads(default_config_path().read_text()))
     data["rig"] = {"name": "bench", "calibration": "calib.toml"}
     del data["sim"]
-    del data["stages"]["lift"]
+    data["stages"] = {"upper": data["stages"]["upper"]}  # the arm of b only
     data["stages"]["upper"]["port"] = stage_pty
     for name, cam in data["cameras"].items():
         cam.update(driver="replay", device="frames.mcap", roi=list(ROIS[name]))
@@ -119,7 +119,7 @@ def test_hardware_start_failure_is_one_line_naming_every_device(tmp_path: Path) 
     data = copy.deepcopy(tomllib.loads(default_config_path().read_text()))
     data["rig"] = {"name": "bench", "calibration": "calib.toml"}
     del data["sim"]
-    del data["stages"]["lift"]
+    data["stages"] = {"upper": data["stages"]["upper"]}  # the arm of b only
     data["stages"]["upper"]["port"] = str(tmp_path / "ttyUSB9")
     for cam in data["cameras"].values():
         cam.update(driver="replay", device="missing.mcap")

@@ -131,16 +131,20 @@ def resume_when_clear(rig: Rig, timeout: float = 10.0) -> None:
     raise AssertionError(f"resume still refused: {reply}")
 
 
-def goal_error(s: CycleSnapshot) -> float:
-    return sum((p - g) ** 2 for p, g in zip(s.bodies["b"].base_m, GOAL, strict=True)) ** 0.5
-
-
 def moves_on(rig: Rig) -> None:
-    """Running again: b gets closer to the goal over the next half second, no collision."""
+    """Running again: b moves (at least 20 um within a second), no collision. (Its distance to
+    the goal may grow for a while as it goes round a.)"""
     start = rig.wait("running", lambda s: s.mode == "running" and "b" in s.bodies)
-    later = rig.wait("half a second later", lambda s: s.t > start.t + 0.5 and "b" in s.bodies)
+
+    def moved(s: CycleSnapshot) -> bool:
+        if "b" not in s.bodies:
+            return False
+        d = sum((p - q) ** 2 for p, q in zip(s.bodies["b"].base_m, start.bodies["b"].base_m, strict=True))
+        return d**0.5 > 20e-6
+
+    later = rig.wait("b moving again", moved, timeout=1.0 + 5.0)
+    assert later.t - start.t < 1.0, later.t - start.t
     assert later.mode == "running"
-    assert goal_error(later) < goal_error(start) - 10e-6
     assert_no_collision(rig)
 
 
