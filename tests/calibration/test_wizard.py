@@ -129,12 +129,13 @@ def _config_with_goniometer():
     from daemon.config import default_config_path, parse_config_text
 
     text = default_config_path().read_text()
-    text = text[: text.index("[sim.start]")] + (
-        '[sim.start]\nbx = "0 um"\nby = "0 um"\nbz = "-2.5 mm"\n\n'
-        '[stages.tilt]\ndriver = "suruga-ds102"\nport = "sim"\n'
-        '[stages.tilt.axes.arx]\nchannel = 1\nstep = "0.002 deg"\nsoft_min = "-10 deg"\n'
-        'soft_max = "10 deg"\nmax_velocity = "2 deg/s"\n'
-    )
+    text = text[: text.index("[sim.start]")] + '[sim.start]\nbx = "0 um"\nby = "0 um"\nbz = "-2.5 mm"\n\n'
+    if "[stages.tilt]" not in text:  # the default rig may already carry the goniometers
+        text += (
+            '[stages.tilt]\ndriver = "suruga-ds102"\nport = "sim"\n'
+            '[stages.tilt.axes.arx]\nchannel = 1\nstep = "0.002 deg"\nsoft_min = "-10 deg"\n'
+            'soft_max = "10 deg"\nmax_velocity = "2 deg/s"\n'
+        )
     return parse_config_text(text, "goniometer-test", default_config_path().parent)
 
 
