@@ -927,9 +927,317 @@ def _search(ca, da, la, ra, cb, db, lb, rb, nsamp, out):
     return False
 
 
+# ------------------------------------------------------------------ the paper's own path
+# Two semi-infinite cylinders apart: after _paper_case has classified the pose, each case is
+# computed with the construction the paper gives for it (closed forms for I.1, I.2, I.3,
+# II.1; 1-D searches converged by Newton to ~1 ulp for the others). The answer is then
+# certified by the separating-axis bound exactly as the general method's is; when it does
+# not close, solve_into falls back to the general method (status PAPER_FALLBACK).
+PAPER_NONE = -1  # not a paper pose (finite body, or overlapping)
+PAPER_FALLBACK = 0  # paper path uncertified: the general method answered
+PAPER_TAKEN = 1  # the paper path's answer, certified
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _ellipse_eval(x, aa, uu, vv):
+    """Squared distance (from the line) of the point ``aa + cos x uu + sin x vv`` of the
+    projected rim ellipse, its half-derivative g and the derivative of g."""
+    cx = math.cos(x)
+    sx = math.sin(x)
+    p = (aa[0] + cx * uu[0] + sx * vv[0], aa[1] + cx * uu[1] + sx * vv[1], aa[2] + cx * uu[2] + sx * vv[2])
+    dp = (cx * vv[0] - sx * uu[0], cx * vv[1] - sx * uu[1], cx * vv[2] - sx * uu[2])
+    g = _dot(p, dp)
+    gp = _dot(dp, dp) - (_dot(p, uu) * cx + _dot(p, vv) * sx)
+    return _dot(p, p), g, gp
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rim_to_axis(cr, dr, rr, cy, dy):
+    """Point of the rim circle (centre cr, normal dr, radius rr) nearest to the axis line of
+    y (point cy, unit dy): the projection method's 1-D problem. Projected onto the plane
+    normal to dy the rim is the ellipse ``A + cos x U + sin x V`` and the squared distance
+    to the line is ``|A + cos x U + sin x V|^2``, smooth in x: 8 samples bracket the
+    minima (sign changes of g), Newton inside the bracket converges each to a step below
+    1e-10 rad (the next error is below 1 ulp), bisection safeguards it; 60 steps at most.
+    Returns (squared distance, angle, rim point)."""
+    u, v = _basis(dr)
+    aa = _perp(_sub(cr, cy), dy)
+    uu = _scale(_perp(u, dy), rr)
+    vv = _scale(_perp(v, dy), rr)
+    h = TWO_PI / NSAMP_FAST
+    f0, g0, _ = _ellipse_eval(0.0, aa, uu, vv)
+    best, bx = f0, 0.0
+    fprev, gprev = f0, g0
+    for kk in range(1, NSAMP_FAST + 1):
+        if kk == NSAMP_FAST:
+            f, g = f0, g0
+        else:
+            f, g, _ = _ellipse_eval(kk * h, aa, uu, vv)
+            if f < best:
+                best, bx = f, kk * h
+        if gprev < 0.0 and g >= 0.0:
+            lo, hi = (kk - 1) * h, kk * h
+            x = lo if fprev <= f else hi
+            for _ in range(60):
+                fx, gx, gpx = _ellipse_eval(x, aa, uu, vv)
+                if fx <= best:
+                    best, bx = fx, x
+                if gx == 0.0:
+                    break
+                if gx < 0.0:
+                    lo = x
+                else:
+                    hi = x
+                if hi - lo <= 4e-16 * (abs(lo) + 1.0):
+                    break
+                if gpx > 0.0 and lo < x - gx / gpx < hi:
+                    step = -gx / gpx
+                    x = x + step
+                    if abs(step) <= 1e-10:
+                        fx, gx, gpx = _ellipse_eval(x, aa, uu, vv)
+                        if fx <= best:
+                            best, bx = fx, x
+                        break
+                else:
+                    x = 0.5 * (lo + hi)
+        fprev, gprev = f, g
+    p = _axpy(rr * math.sin(bx), v, _axpy(rr * math.cos(bx), u, cr))
+    return best, bx, p
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rim_to_shell(cr, dr, rr, cy, dy, ry):
+    """A rim circle against the (semi-infinite) shell of y: (ok, distance, rim point, shell
+    point). Not ok when the foot on y's axis falls before y's disk or the rim reaches
+    inside the shell's radius (then the shell is not the closest feature)."""
+    f, _, p = _rim_to_axis(cr, dr, rr, cy, dy)
+    t = _dot(_sub(p, cy), dy)
+    w = _perp(_perp(_sub(p, cy), dy), dy)
+    rho = _norm(w)
+    if t < 0.0 or rho <= ry:
+        return False, INF, p, p
+    q = _axpy(t, dy, _axpy(ry / rho, w, cy))
+    return True, rho - ry, p, q
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rim_to_solid(cr, dr, rr, cy, dy, ry, rim_is_a):
+    """A rim circle against the whole semi-infinite solid y (disk face, rim and shell), by
+    the general 1-D rim search: (distance, point on a, point on b, normal a -> b)."""
+    d2, p, q, feat = _rim_min(cr, dr, rr, cy, dy, INF, ry, NSAMP_FAST, INF)
+    if rim_is_a:
+        pa, pb = p, q
+        n = _scale(_outward(q, feat, cy, dy, INF), -1.0)
+    else:
+        pa, pb = q, p
+        n = _outward(q, feat, cy, dy, INF)
+    if n[0] == 0.0 and n[1] == 0.0 and n[2] == 0.0:
+        n = _unit(_sub(pb, pa))
+    return math.sqrt(d2) if d2 < INF else INF, pa, pb, n
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _disk_point(p, c, d, r):
+    """Point of the disk (centre c, unit normal d, radius r) nearest to p: p projected onto
+    the disk's plane, then pulled onto the circle when outside it (eqs. 16-19)."""
+    w = _perp(_sub(p, c), d)
+    wn = _norm(w)
+    if wn > r:
+        w = _scale(w, r / wn)
+    return _add(c, w)
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _disk_disk(ca, da, ra, cb, db, rb):
+    """Case I.4, the paper's alternating projections between the two disk planes: P_b from
+    C0_b, P_a the point of a's disk nearest P_b, P_b the point of b's disk nearest P_a, until
+    P_b moves by no more than 4 ulp of the coordinates (at most 400 rounds; it converges
+    linearly, so slow poses end uncertified and fall back). (distance, P_a, P_b)."""
+    pb = cb
+    pa = ca
+    scale = 4.0 * 2.220446049250313e-16 * (_norm(ca) + _norm(cb) + ra + rb)
+    for _ in range(400):
+        pa = _disk_point(pb, ca, da, ra)
+        pn = _disk_point(pa, cb, db, rb)
+        moved = _norm(_sub(pn, pb))
+        pb = pn
+        if moved <= scale:
+            break
+    return _norm(_sub(pb, pa)), pa, pb
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _paper_compute(case, ca, da, ra, cb, db, rb):
+    """The paper's construction for ``case``: (distance, point on a, point on b, unit normal
+    a -> b); distance ``inf`` when the construction does not apply to the pose."""
+    dc = _sub(cb, ca)
+    zero = (0.0, 0.0, 0.0)
+    if case == C_I1:
+        # Eq. 11: b's lowest shell generator over a's disk; the gap is along d_a. The point of
+        # b's half-axis nearest to C0_a in projection, taken on b's own axis (t >= 0).
+        t = max(0.0, -_dot(dc, db))
+        pb = _axpy(rb, _unit(_perp(da, db)), _axpy(t, db, cb))
+        depth = _dot(_sub(pb, ca), da)
+        pa = _axpy(-depth, da, pb)
+        if depth >= 0.0 or _norm(_perp(_sub(pa, ca), da)) > ra:
+            return INF, pa, pb, zero
+        return -depth, pa, pb, _scale(da, -1.0)
+    if case == C_I2:
+        # Eqs. 12-13: the common perpendicular of b's axis with a's axis line; its foot on a
+        # clamped to a's disk (b above the plane: a's rim), then both radii truncated (chi).
+        w1 = _perp(db, da)
+        t = -_dot(_perp(dc, da), w1) / _dot(w1, w1)
+        f = _axpy(t, db, cb)
+        v = _perp(_sub(f, ca), da)
+        vn = _norm(v)
+        if t <= 0.0 or vn <= ra:
+            return INF, f, f, zero
+        pa = _axpy(max(0.0, _dot(_sub(f, ca), da)), da, _axpy(ra / vn, v, ca))
+        e = _sub(f, pa)
+        en = _norm(e)
+        if en <= rb:
+            return INF, pa, f, zero
+        n = _scale(e, 1.0 / en)
+        return en - rb, pa, _axpy(-rb, n, f), n
+    if case == C_I3:
+        # Eqs. 14-15: b's disk stands on its edge across a's plane; the point of its diameter
+        # along d_a x d_b nearest a's axis (the corner when beyond b's radius), then a's
+        # shell (the foot's depth h >= 0 lies on a's axis range).
+        e2 = _unit(_cross(da, db))
+        tw = -_dot(dc, e2)
+        tw = min(rb, max(-rb, tw))
+        pb = _axpy(tw, e2, cb)
+        v = _perp(_perp(_sub(pb, ca), da), da)
+        vn = _norm(v)
+        s = _dot(_sub(pb, ca), da)
+        if vn <= ra or s < 0.0:
+            return INF, pb, pb, zero
+        pa = _axpy(s, da, _axpy(ra / vn, v, ca))
+        n = _scale(v, 1.0 / vn)
+        return _norm(_sub(pb, pa)), pa, pb, n
+    if case == C_II1:
+        # Eq. 31: shell to shell, the common perpendicular found on the projection plane.
+        ok, dist, ffa, ffb, nrm = _shell_shell(ca, da, INF, ra, cb, db, INF, rb)
+        c = _dot(da, db)
+        hb = _dot(dc, da)
+        if not ok and _norm(_perp(db, da)) <= 1e-12 and hb > 0.0:
+            # Parallel axes (p d_b = 0, no common perpendicular): the generators face each
+            # other over the depths 0..h (antiparallel; its midpoint stands for the segment)
+            # or h..inf (same direction; b's disk edge stands for it).
+            v = _perp(_perp(dc, da), da)
+            vn = _norm(v)
+            if vn <= ra + rb:
+                return INF, ca, cb, zero
+            nrm = _scale(v, 1.0 / vn)
+            depth = 0.5 * hb if c < 0.0 else hb
+            pa = _axpy(ra, nrm, _axpy(depth, da, ca))
+            pb = _axpy(-rb, nrm, _axpy((depth - hb) / c, db, cb))
+            return vn - ra - rb, pa, pb, nrm
+        if not ok or dist - ra - rb <= 0.0:
+            return INF, ca, cb, zero
+        return dist - ra - rb, _axpy(ra, nrm, ffa), _axpy(-rb, nrm, ffb), nrm
+    if case == C_II2:
+        # Eqs. 32-35: b's rim (an ellipse on the projection plane) against a's shell (a
+        # circle there): the rim point nearest a's axis, by Newton on the rim angle.
+        ok, dist, p, q = _rim_to_shell(cb, db, rb, ca, da, ra)
+        if not ok:
+            return INF, ca, cb, zero
+        n = _unit(_perp(_unit(_perp(_sub(q, ca), da)), da))
+        return dist, q, p, n
+    if case == C_II3 or case == C_III2:
+        # Eqs. 21-29 / 44: a's rim (its disk's border) against b's shell, a 1-D convex search
+        # along the rim; for III.2 b's rim may also sit over a's disk face, for II.3 the
+        # shells' common perpendicular may be the nearer (the "line" of eq. 29).
+        best = INF
+        bpa, bpb, bn = ca, cb, zero
+        ok, dist, p, q = _rim_to_shell(ca, da, ra, cb, db, rb)
+        if ok:
+            best, bpa, bpb = dist, p, q
+            bn = _scale(_unit(_perp(_unit(_perp(_sub(q, cb), db)), db)), -1.0)
+        if case == C_III2:
+            d, pa, pb, n = _rim_to_solid(cb, db, rb, ca, da, ra, False)
+            if d < best:
+                best, bpa, bpb, bn = d, pa, pb, n
+        else:
+            ok, dist, ffa, ffb, nrm = _shell_shell(ca, da, INF, ra, cb, db, INF, rb)
+            if ok and 0.0 < dist - ra - rb < best:
+                best, bpa, bpb, bn = dist - ra - rb, _axpy(ra, nrm, ffa), _axpy(-rb, nrm, ffb), nrm
+        return best, bpa, bpb, bn
+    if case == C_I4:
+        d, pa, pb = _disk_disk(ca, da, ra, cb, db, rb)
+        return d, pa, pb, _unit(_sub(pb, pa))
+    # III.1 (eqs. 36-43), IV.1 (eqs. 45-51): disk to disk by a 1-D search. The closest pair
+    # of two disks has a rim point on one side: each rim against the other solid by the
+    # 1-D rim search (Newton on the rim angle to ~1 ulp).
+    d1, pa1, pb1, n1 = _rim_to_solid(ca, da, ra, cb, db, rb, True)
+    d2, pa2, pb2, n2 = _rim_to_solid(cb, db, rb, ca, da, ra, False)
+    if d2 < d1:
+        return d2, pa2, pb2, n2
+    return d1, pa1, pb1, n1
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _paper_sub_case(case, ca, da, ra, cb, db, rb):
+    """IV.2 is computed "as below the plane": the II.x case its projections give."""
+    if case != C_IV2:
+        return case
+    dc = _sub(cb, ca)
+    c = _dot(da, db)
+    if c == 0.0:
+        return C_II3
+    hb = _dot(dc, da)
+    dpc0 = _perp(dc, da)
+    pdb_raw = _perp(db, da)
+    pdb = _unit(pdb_raw)
+    dpc1 = _axpy(-hb / c, pdb_raw, dpc0)
+    if _dot(dpc0, pdb) * _dot(dpc1, pdb) <= 0.0:
+        return C_II1
+    if _norm(dpc0) - _norm(dpc1) <= 0.0:
+        return C_II2
+    return C_II3
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _paper_solve(ca, da, ra, cb, db, rb, tol, out):
+    """Paper path for two semi-infinite cylinders not shown overlapping: writes the answer
+    and returns True when the separating-axis certificate closes, else returns False."""
+    case = _paper_case(ca, da, ra, cb, db, rb)
+    d, pa, pb, n = _paper_compute(_paper_sub_case(case, ca, da, ra, cb, db, rb), ca, da, ra, cb, db, rb)
+    if case == C_IV2:
+        # b's disk crosses the plane: "as below" covers only its part below a's disk plane;
+        # the part above meets a's disk or rim, which is IV.1's disk-to-disk search, and a
+        # shell pair may be nearer than the sub-case's feature (measured: without these two
+        # the certificate fails on ~2/3 of random IV.2 poses).
+        d1, pa1, pb1, n1 = _paper_compute(C_IV1, ca, da, ra, cb, db, rb)
+        if d1 < d:
+            d, pa, pb, n = d1, pa1, pb1, n1
+        ok, dist, ffa, ffb, nrm = _shell_shell(ca, da, INF, ra, cb, db, INF, rb)
+        if ok and 0.0 < dist - ra - rb < d:
+            d, pa, pb, n = dist - ra - rb, _axpy(ra, nrm, ffa), _axpy(-rb, nrm, ffb), nrm
+    if not (0.0 < d < INF) or (n[0] == 0.0 and n[1] == 0.0 and n[2] == 0.0):
+        return False
+    if -_sep_value(n, ca, da, INF, ra, cb, db, INF, rb) < d - tol:
+        return False
+    out[OUT_DISTANCE] = d
+    out[OUT_PA], out[OUT_PA + 1], out[OUT_PA + 2] = pa[0], pa[1], pa[2]
+    out[OUT_PB], out[OUT_PB + 1], out[OUT_PB + 2] = pb[0], pb[1], pb[2]
+    out[OUT_NORMAL], out[OUT_NORMAL + 1], out[OUT_NORMAL + 2] = n[0], n[1], n[2]
+    out[OUT_PENETRATION] = 0.0
+    out[OUT_CASE] = case
+    return True
+
+
 @njit(cache=True, fastmath=False, error_model="numpy")
 def solve_into(ca, da, la, ra, cb, db, lb, rb, out):
     """Solve one pair into ``out`` (length OUT_SIZE). Vectors are 3-tuples, ``r`` radii."""
+    solve_status(ca, da, la, ra, cb, db, lb, rb, out, True)
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def solve_status(ca, da, la, ra, cb, db, lb, rb, out, use_paper):
+    """:func:`solve_into` that also says which path answered (``PAPER_NONE``, ``PAPER_FALLBACK``
+    or ``PAPER_TAKEN``); ``use_paper=False`` forces the general method (for comparison)."""
+    status = PAPER_NONE
     overlap = False
     w = ca
     n = da
@@ -948,6 +1256,10 @@ def solve_into(ca, da, la, ra, cb, db, lb, rb, out):
                 break
     if not overlap:
         tol = 1e-11 * max(ra, rb) + 1e-15 * (_norm(ca) + _norm(cb))
+        if use_paper and la == INF and lb == INF:
+            if _paper_solve(ca, da, ra, cb, db, rb, tol, out):
+                return PAPER_TAKEN
+            status = PAPER_FALLBACK
         best_d = INF
         best_pa = ca
         best_pb = cb
@@ -997,7 +1309,7 @@ def solve_into(ca, da, la, ra, cb, db, lb, rb, out):
             out[OUT_CASE] = best_case
             if la == INF and lb == INF:
                 out[OUT_CASE] = _paper_case(ca, da, ra, cb, db, rb)
-            return
+            return status
     # Overlap: minimum translation distance of b along the best separating normal.
     depth, n, fam = _penetration(ca, da, la, ra, cb, db, lb, rb, _unit(_add(_sub(cb, ca), db)))
     n = _snap(n, da, la, db, lb)  # the direction the depth was evaluated at
@@ -1017,6 +1329,7 @@ def solve_into(ca, da, la, ra, cb, db, lb, rb, out):
     out[OUT_NORMAL], out[OUT_NORMAL + 1], out[OUT_NORMAL + 2] = n[0], n[1], n[2]
     out[OUT_PENETRATION] = depth
     out[OUT_CASE] = fam
+    return status
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -1025,6 +1338,17 @@ def solve_one(ax, ay, az, dax, day, daz, la, ra, bx, by, bz, dbx, dby, dbz, lb, 
     out = np.empty(OUT_SIZE)
     solve_into((ax, ay, az), (dax, day, daz), la, ra, (bx, by, bz), (dbx, dby, dbz), lb, rb, out)
     return out
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def solve_one_status(ax, ay, az, dax, day, daz, la, ra, bx, by, bz, dbx, dby, dbz, lb, rb, use_paper):
+    """:func:`solve_one` plus the path status (see :func:`solve_status`), for tests and the
+    bench: ``(row, status)``."""
+    out = np.empty(OUT_SIZE)
+    st = solve_status(
+        (ax, ay, az), (dax, day, daz), la, ra, (bx, by, bz), (dbx, dby, dbz), lb, rb, out, use_paper
+    )
+    return out, st
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", parallel=False)

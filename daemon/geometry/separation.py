@@ -122,6 +122,19 @@ def separation(a: Cylinder, b: Cylinder) -> Separation:
     return _from_row(k.solve_one(*a._packed, *b._packed))  # noqa: SLF001
 
 
+PATH_NAMES = {k.PAPER_NONE: "general", k.PAPER_FALLBACK: "fallback", k.PAPER_TAKEN: "paper"}
+"""Which path answered a pair (see :func:`separation_path`)."""
+
+
+def separation_path(a: Cylinder, b: Cylinder, paper: bool = True) -> tuple[Separation, str]:
+    """:func:`separation` plus the path that answered, for tests and the bench: ``"paper"``
+    (two semi-infinite cylinders apart, the paper's construction for the case, certified),
+    ``"fallback"`` (the paper's answer did not certify: the general method answered) or
+    ``"general"`` (not a paper pose, or ``paper=False``, which forces the general method)."""
+    row, status = k.solve_one_status(*a._packed, *b._packed, paper)  # noqa: SLF001
+    return _from_row(row), PATH_NAMES[int(status)]
+
+
 def separation_arrays(
     base_a: object,
     axis_a: object,
