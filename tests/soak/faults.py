@@ -51,16 +51,20 @@ class FaultSpec:
     arm: Callable[[Any, random.Random, Any], Injection | None]
 
 
-def _stage(rng: random.Random) -> str:
-    # The upper arm's DS102 carries b; the lift's Corvus is polled but never moved by the servo.
-    return rng.choice(("upper", "upper", "lift"))
+def _stage(sim: Any, rng: random.Random) -> str:
+    # Half the link faults hit the upper arm (it carries b); the rest any other controller,
+    # which the servo polls (lift, goniometers, rotation stage) but may never move.
+    others = sorted(n for n in sim.emulators if n != "upper")
+    if "upper" not in sim.emulators or (others and rng.random() < 0.5):
+        return rng.choice(others)
+    return "upper"
 
 
 def _link_knob(knob: str) -> Callable[[Any, random.Random, Any], Injection]:
     def arm(sim: Any, rng: random.Random, snap: Any) -> Injection:
         # A controller refusing commands is noticed when it is commanded: the servo sends the
-        # lift (az, kept still) nothing, so a refusing lift goes unseen (soak 2026-12-13).
-        stage = "upper" if knob == "reject" else _stage(rng)
+        # axes it keeps still nothing, so a refusing lift went unseen (soak, 2026-12-13).
+        stage = "upper" if knob == "reject" else _stage(sim, rng)
         faults = sim.emulators[stage].faults
         setattr(faults, knob, True)
         return Injection(
@@ -76,7 +80,7 @@ def _link_knob(knob: str) -> Callable[[Any, random.Random, Any], Injection]:
 
 
 def _disconnect(sim: Any, rng: random.Random, snap: Any) -> Injection:
-    stage = _stage(rng)
+    stage = _stage(sim, rng)
     faults = sim.emulators[stage].faults
     faults.disconnected = True
     # Short: an unplugged controller goes on with its last jog (only a hardware e-stop stops it).
@@ -91,7 +95,7 @@ def _disconnect(sim: Any, rng: random.Random, snap: Any) -> Injection:
 
 
 def _latency_beyond_timeout(sim: Any, rng: random.Random, snap: Any) -> Injection:
-    stage = _stage(rng)
+    stage = _stage(sim, rng)
     faults = sim.emulators[stage].faults
     faults.latency = rng.uniform(0.7, 1.2)  # the drivers' reply timeout is 0.5 s
     return Injection(
@@ -105,7 +109,7 @@ def _latency_beyond_timeout(sim: Any, rng: random.Random, snap: Any) -> Injectio
 
 
 def _latency_small(sim: Any, rng: random.Random, snap: Any) -> Injection:
-    stage = _stage(rng)
+    stage = _stage(sim, rng)
     faults = sim.emulators[stage].faults
     faults.latency = rng.uniform(0.005, 0.03)
     return Injection(

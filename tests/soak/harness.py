@@ -14,6 +14,7 @@ Frames and units: goals are b's end-disk centre in the rig frame (m); times in s
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import logging
 import math
@@ -44,9 +45,11 @@ from tests.soak.recorder import (
 
 _logger = logging.getLogger(__name__)
 
-#: Goals for b's end-disk centre (m, rig frame): inside both cameras' ROIs (about +-2.7 mm in
-#: x and y, +-2.2 mm in z) with a margin; goals too near a are refused by the controller.
-GOAL_BOX = ((-2.2e-3, 2.2e-3), (-2.2e-3, 2.2e-3), (-1.5e-3, 1.8e-3))
+#: Goals for b's end-disk centre are drawn in this box (m, rig frame) and kept when they lie
+#: at least VIEW_MARGIN_M inside both cameras' ROIs (under the true camera models); goals too
+#: near a are refused by the controller.
+GOAL_BOX = ((-3e-3, 3e-3), (-3e-3, 3e-3), (-3e-3, 3e-3))
+VIEW_MARGIN_M = 300e-6
 GOAL_REACHED_M = 20e-6
 
 
@@ -135,7 +138,7 @@ class Soak:
     def __init__(self, options: SoakOptions) -> None:
         self.o = options
         self.rng = random.Random(options.seed)
-        self.config = load_config()
+        self.config = _truth_cameras(load_config())
         self.sim = SimRig(self.config)
         self.inbox = CommandInbox()
         self.server: Any = None
@@ -316,7 +319,7 @@ class Soak:
         if self.goal is not None and self.reached_at is None:
             self.goals_timed_out += 1
         for _ in range(50):
-            goal = tuple(self.rng.uniform(lo, hi) for lo, hi in GOAL_BOX)
+            goal = self._goal_in_view()
             reply = self.command(SetGoal(goal))
             if reply["ok"]:
                 self.goal, self.goal_since, self.reached_at = goal, now, None
@@ -324,6 +327,25 @@ class Soak:
                 return
             self.goals_refused += 1
         raise SoakError(f"50 random goals refused in a row; last: {reply}")
+
+    def _goal_in_view(self) -> tuple[float, float, float]:
+        for _ in range(10_000):
+            goal = tuple(self.rng.uniform(lo, hi) for lo, hi in GOAL_BOX)
+            corners = np.array(goal) + VIEW_MARGIN_M * np.array(
+                [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
+            )
+            if all(self._in_view(c) for c in corners):
+                return goal
+        raise SoakError("no goal found inside the cameras' view")
+
+    def _in_view(self, point: np.ndarray) -> bool:
+        for name, model in self.sim.camera_models.items():
+            u, v = model.project(point.reshape(1, 3))[0]
+            roi = self.config.cameras[name].roi
+            x, y, w, h = (0, 0, model.width, model.height) if roi is None else roi
+            if not (x <= u < x + w and y <= v < y + h):
+                return False
+        return True
 
     # --- faults ------------------------------------------------------------------------------
 
@@ -520,6 +542,14 @@ def run_soak(options: SoakOptions) -> SoakReport:
     finally:
         soak.close()
     return soak.report()
+
+
+def _truth_cameras(config: Any) -> Any:
+    """The soak runs the ground-truth cameras and vision: rendering two ROIs at 50 Hz does not
+    fit this machine, and the truth mode's knobs are the ones the fault catalog uses."""
+    if getattr(config.sim, "cameras", "truth") != "truth":
+        config = dataclasses.replace(config, sim=dataclasses.replace(config.sim, cameras="truth"))
+    return config
 
 
 def _finite(x: float) -> float | None:
