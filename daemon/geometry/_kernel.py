@@ -1021,10 +1021,11 @@ def _rim_to_shell(cr, dr, rr, cy, dy, ry):
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _rim_to_solid(cr, dr, rr, cy, dy, ry, rim_is_a):
+def _rim_to_solid(cr, dr, rr, cy, dy, ry, rim_is_a, bound):
     """A rim circle against the whole semi-infinite solid y (disk face, rim and shell), by
-    the general 1-D rim search: (distance, point on a, point on b, normal a -> b)."""
-    d2, p, q, feat = _rim_min(cr, dr, rr, cy, dy, INF, ry, NSAMP_FAST, INF)
+    the general 1-D rim search: (distance, point on a, point on b, normal a -> b); distance
+    ``inf`` when nothing on the rim beats ``bound``."""
+    d2, p, q, feat = _rim_min(cr, dr, rr, cy, dy, INF, ry, NSAMP_FAST, bound)
     if rim_is_a:
         pa, pb = p, q
         n = _scale(_outward(q, feat, cy, dy, INF), -1.0)
@@ -1155,7 +1156,7 @@ def _paper_compute(case, ca, da, ra, cb, db, rb):
             best, bpa, bpb = dist, p, q
             bn = _scale(_unit(_perp(_unit(_perp(_sub(q, cb), db)), db)), -1.0)
         if case == C_III2:
-            d, pa, pb, n = _rim_to_solid(cb, db, rb, ca, da, ra, False)
+            d, pa, pb, n = _rim_to_solid(cb, db, rb, ca, da, ra, False, best)
             if d < best:
                 best, bpa, bpb, bn = d, pa, pb, n
         else:
@@ -1169,32 +1170,34 @@ def _paper_compute(case, ca, da, ra, cb, db, rb):
     # III.1 (eqs. 36-43), IV.1 (eqs. 45-51): disk to disk by a 1-D search. The closest pair
     # of two disks has a rim point on one side: each rim against the other solid by the
     # 1-D rim search (Newton on the rim angle to ~1 ulp).
-    d1, pa1, pb1, n1 = _rim_to_solid(ca, da, ra, cb, db, rb, True)
-    d2, pa2, pb2, n2 = _rim_to_solid(cb, db, rb, ca, da, ra, False)
-    if d2 < d1:
-        return d2, pa2, pb2, n2
-    return d1, pa1, pb1, n1
+    return _disks_by_rims(ca, da, ra, cb, db, rb, INF)
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _paper_sub_case(case, ca, da, ra, cb, db, rb):
-    """IV.2 is computed "as below the plane": the II.x case its projections give."""
-    if case != C_IV2:
-        return case
-    dc = _sub(cb, ca)
-    c = _dot(da, db)
-    if c == 0.0:
-        return C_II3
-    hb = _dot(dc, da)
-    dpc0 = _perp(dc, da)
-    pdb_raw = _perp(db, da)
-    pdb = _unit(pdb_raw)
-    dpc1 = _axpy(-hb / c, pdb_raw, dpc0)
-    if _dot(dpc0, pdb) * _dot(dpc1, pdb) <= 0.0:
-        return C_II1
-    if _norm(dpc0) - _norm(dpc1) <= 0.0:
-        return C_II2
-    return C_II3
+def _disks_by_rims(ca, da, ra, cb, db, rb, bound):
+    """Disk to disk as two 1-D rim searches, the rim with the lower bound (distance of its
+    centre to the other solid, minus its radius) first so that its answer prunes the other;
+    only answers below ``bound`` count. (distance, point on a, point on b, normal a -> b)."""
+    d2a, _, _ = _closest_on_solid(ca, cb, db, INF, rb)
+    d2b, _, _ = _closest_on_solid(cb, ca, da, INF, ra)
+    low_a = math.sqrt(d2a) - ra
+    low_b = math.sqrt(d2b) - rb
+    first_a = low_a <= low_b
+    best = bound
+    bpa, bpb, bn = ca, cb, (0.0, 0.0, 0.0)
+    for k in range(2):
+        rim_a = (k == 0) == first_a
+        if (low_a if rim_a else low_b) >= best:
+            continue  # this rim cannot beat the best so far
+        if rim_a:
+            d, pa, pb, n = _rim_to_solid(ca, da, ra, cb, db, rb, True, best)
+        else:
+            d, pa, pb, n = _rim_to_solid(cb, db, rb, ca, da, ra, False, best)
+        if d < best:
+            best, bpa, bpb, bn = d, pa, pb, n
+    if not best < bound:
+        return INF, ca, cb, (0.0, 0.0, 0.0)
+    return best, bpa, bpb, bn
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -1202,18 +1205,27 @@ def _paper_solve(ca, da, ra, cb, db, rb, tol, out):
     """Paper path for two semi-infinite cylinders not shown overlapping: writes the answer
     and returns True when the separating-axis certificate closes, else returns False."""
     case = _paper_case(ca, da, ra, cb, db, rb)
-    d, pa, pb, n = _paper_compute(_paper_sub_case(case, ca, da, ra, cb, db, rb), ca, da, ra, cb, db, rb)
+    if _dot(da, db) > 0.0 and (case == C_II2 or case == C_II3 or case == C_IV1):
+        # Outside the paper's setting (b's axis points into a's side, so b runs on below
+        # the plane): these constructions do not hold there (measured: 0 % certify). II.1's
+        # closed form is cheap to try (it holds for parallel axes).
+        return False
     if case == C_IV2:
-        # b's disk crosses the plane: "as below" covers only its part below a's disk plane;
-        # the part above meets a's disk or rim, which is IV.1's disk-to-disk search, and a
-        # shell pair may be nearer than the sub-case's feature (measured: without these two
-        # the certificate fails on ~2/3 of random IV.2 poses).
-        d1, pa1, pb1, n1 = _paper_compute(C_IV1, ca, da, ra, cb, db, rb)
+        # b's disk crosses the plane. "As below" (its II.x sub-case alone) certifies on only
+        # ~1/3 of random IV.2 poses: the part of b above the plane meets a's disk or rim.
+        # So all three features of the below cases: II.1's shell pair (closed form), then
+        # b's rim against all of a (II.2's feature, with a's disk) and a's rim against all
+        # of b (II.3's), by the 1-D rim searches pruned by the best so far.
+        d = INF
+        pa, pb, n = ca, cb, (0.0, 0.0, 0.0)
+        ok, dist, ffa, ffb, nrm = _shell_shell(ca, da, INF, ra, cb, db, INF, rb)
+        if ok and dist - ra - rb > 0.0:
+            d, pa, pb, n = dist - ra - rb, _axpy(ra, nrm, ffa), _axpy(-rb, nrm, ffb), nrm
+        d1, pa1, pb1, n1 = _disks_by_rims(ca, da, ra, cb, db, rb, d)
         if d1 < d:
             d, pa, pb, n = d1, pa1, pb1, n1
-        ok, dist, ffa, ffb, nrm = _shell_shell(ca, da, INF, ra, cb, db, INF, rb)
-        if ok and 0.0 < dist - ra - rb < d:
-            d, pa, pb, n = dist - ra - rb, _axpy(ra, nrm, ffa), _axpy(-rb, nrm, ffb), nrm
+    else:
+        d, pa, pb, n = _paper_compute(case, ca, da, ra, cb, db, rb)
     if not (0.0 < d < INF) or (n[0] == 0.0 and n[1] == 0.0 and n[2] == 0.0):
         return False
     if -_sep_value(n, ca, da, INF, ra, cb, db, INF, rb) < d - tol:
