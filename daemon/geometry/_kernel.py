@@ -5,12 +5,57 @@ Every vector is a 3-tuple of floats in one Cartesian frame; lengths in any consi
 A cylinder is ``(c, d, L, r)``: centre ``c`` of its first end disk, unit axis ``d`` into the
 body, length ``L`` (``inf`` = semi-infinite, the paper's body), radius ``r``.
 
-Method (see :mod:`daemon.geometry` for the case table):
+Method (see :mod:`daemon.geometry.cases` for the case table):
 
-* separated pair: the distance is the minimum of the shell-shell candidate (``a``'s axis line
-  projected onto ``a``'s disk plane against ``b``'s projected axis: the projection method's
-  common-perpendicular, closed form, stable for nearly parallel axes) and, for every rim circle
-  of either body, the 1-D problem ``min_theta dist(rim(theta), other solid)`` (point to solid
+* two semi-infinite cylinders not shown overlapping (the paper's setting): the pose is
+  classified by the paper's conditions (:func:`_paper_case`) and computed by the paper's
+  construction for its case (:func:`_paper_compute`):
+
+  ===== =========================================================================== ========
+  case  construction                                                                  paper
+  ===== =========================================================================== ========
+  I.1   b's lowest shell generator over a's disk; the gap along d_a, closed form      eq. 11
+  I.2   common perpendicular of b's axis and a's axis line, a's foot clamped to its   12-13
+        disk (a's rim when b is above), both radii truncated (chi), closed form
+  I.3   point of b's upright disk (its diameter along d_a x d_b, clamped to the       14-15
+        corner P_e) nearest a's axis, a's shell, closed form
+  I.4   alternating projections between the two disk planes (P_b -> P_a -> P_b)      16-20
+        until P_b moves by <= 4 ulp (linear convergence; 400 rounds at most)
+  II.1  shells' common perpendicular on the projection plane, chi by both radii;     31
+        (anti)parallel axes: the facing generators' gap
+  II.2  b's rim, projected onto a's disk plane an ellipse, against a's circle: the   32-35
+        rim angle where the ellipse normal passes through a's centre
+  II.3  a's rim against b's shell (the point of a's rim nearest b's axis), and the   21-29
+        shells' common perpendicular ("disk to shell", s = s_s)
+  III.1 disk to disk: each rim against the other solid, 1-D rim search             36-43
+  III.2 a's rim against b's shell as II.3, and b's rim against a's disk/rim         44
+  IV.1  disk to disk as III.1                                                        45-51
+  IV.2  the below cases' three features: shell pair, b's rim against a, a's rim    (as II)
+        against b (the II.x sub-case alone certifies on only ~1/3 of these poses:
+        the part of b above the plane meets a's disk)
+  ===== =========================================================================== ========
+
+  Iterative ones are Newton on the rim angle (bracketed by 8 samples, safeguarded by
+  bisection, stopped once a step is below 1e-10 rad, i.e. the next error is below 1 ulp;
+  60-100 steps at most). The PDF's equations are garbled; what is implemented is derived
+  from the text and the figures: eq. 11's gap is ``-(dC . d_a) - D_b/2`` along -d_a at the
+  foot of b's half-axis nearest C0_a (taken on b's own axis, not the projected one, so
+  that points stay on b to rounding); eqs. 12-13 merge the "shell if C0_b is under the
+  plane, rim otherwise" alternatives into a foot depth clamped at 0; eqs. 14-15's
+  "projection of C0_a on x_b" is the clamp of -dC . (d_a x d_b) to +-D_b/2; eqs. 32-35
+  (regula falsi on the normal-angle error beta) are replaced by Newton on the equivalent
+  stationarity condition ``g = p . p' = 0`` of the squared distance from a's axis, which
+  is quadratically convergent; eqs. 21-29 and 36-51 (1-D searches along an ellipse arc
+  and a line) are done as the rim searches of the general method, restricted to the
+  rims the case names. Every answer is checked by the separating-axis bound below; an
+  uncertified one (or a pose outside the paper's setting: d_a . d_b > 0 in II.2, II.3,
+  IV.1, where b runs on below the plane and the constructions do not hold) falls back to
+  the general method (``solve_status`` returns ``PAPER_FALLBACK``).
+* separated pair, general method (every other pair, and the fallback): the distance is the
+  minimum of the shell-shell candidate (``a``'s axis line projected onto ``a``'s disk plane
+  against ``b``'s projected axis: the projection method's common-perpendicular, closed form,
+  stable for nearly parallel axes) and, for every rim circle of either body,
+  the 1-D problem ``min_theta dist(rim(theta), other solid)`` (point to solid
   cylinder is closed form). Each 1-D problem is bracketed by samples and its stationary point
   converged with an Illinois/bisection root finder on the analytic derivative to ~1 ulp of the
   angle. The answer is certified by the separating-axis lower bound ``-t(n)`` along the found
@@ -936,6 +981,7 @@ def _search(ca, da, la, ra, cb, db, lb, rb, nsamp, out):
 PAPER_NONE = -1  # not a paper pose (finite body, or overlapping)
 PAPER_FALLBACK = 0  # paper path uncertified: the general method answered
 PAPER_TAKEN = 1  # the paper path's answer, certified
+DISK_ROUNDS = 400  # alternating projections of case I.4, at most
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -1052,19 +1098,22 @@ def _disk_point(p, c, d, r):
 def _disk_disk(ca, da, ra, cb, db, rb):
     """Case I.4, the paper's alternating projections between the two disk planes: P_b from
     C0_b, P_a the point of a's disk nearest P_b, P_b the point of b's disk nearest P_a, until
-    P_b moves by no more than 4 ulp of the coordinates (at most 400 rounds; it converges
-    linearly, so slow poses end uncertified and fall back). (distance, P_a, P_b)."""
+    P_b moves by no more than 4 ulp of the coordinates (400 rounds at most). They converge
+    linearly (by ~1/2 a round where two rims meet: ~45 rounds to machine precision; a
+    finish by the rim searches after a few rounds was tried and was neither faster nor as
+    often certified). (distance, P_a, P_b, normal a -> b)."""
     pb = cb
     pa = ca
     scale = 4.0 * 2.220446049250313e-16 * (_norm(ca) + _norm(cb) + ra + rb)
-    for _ in range(400):
+    for _ in range(DISK_ROUNDS):
         pa = _disk_point(pb, ca, da, ra)
         pn = _disk_point(pa, cb, db, rb)
         moved = _norm(_sub(pn, pb))
         pb = pn
         if moved <= scale:
             break
-    return _norm(_sub(pb, pa)), pa, pb
+    pa = _disk_point(pb, ca, da, ra)
+    return _norm(_sub(pb, pa)), pa, pb, _unit(_sub(pb, pa))
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -1165,8 +1214,7 @@ def _paper_compute(case, ca, da, ra, cb, db, rb):
                 best, bpa, bpb, bn = dist - ra - rb, _axpy(ra, nrm, ffa), _axpy(-rb, nrm, ffb), nrm
         return best, bpa, bpb, bn
     if case == C_I4:
-        d, pa, pb = _disk_disk(ca, da, ra, cb, db, rb)
-        return d, pa, pb, _unit(_sub(pb, pa))
+        return _disk_disk(ca, da, ra, cb, db, rb)
     # III.1 (eqs. 36-43), IV.1 (eqs. 45-51): disk to disk by a 1-D search. The closest pair
     # of two disks has a rim point on one side: each rim against the other solid by the
     # 1-D rim search (Newton on the rim angle to ~1 ulp).

@@ -33,9 +33,11 @@ IV.1   ``|h| <= (D_b/2) sin theta`` (b's disk crosses the plane) and  b's disk -
 IV.2   other crossing poses                                         as below the plane
 ====== ============================================================ ==========================
 
-The label only names the configuration: the distance itself is computed by one exact
-algorithm for every pose (see :mod:`daemon.geometry._kernel`), so a mislabelled boundary pose
-still gets the right answer.
+For these eleven the kernel computes with the paper's construction for the case (closed
+forms for I.1, I.2, I.3, II.1; iterations to ~1 ulp for the others; see
+:mod:`daemon.geometry._kernel`), certifies it by the separating-axis bound and otherwise falls
+back to one general exact algorithm, so a mislabelled boundary pose still gets the right
+answer. Every other label comes from the general algorithm.
 
 Our labels, finite cylinders apart (first token a's feature, second b's; "disk" = the interior
 of an end face, "rim" = a circle border, "shell" = the lateral surface):
