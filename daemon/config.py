@@ -43,6 +43,8 @@ __all__ = ["ConfigError", "RigConfig", "load_config", "parse_config", "default_c
 
 _MISSING: Any = object()
 SIM_PORT = "sim"
+#: ``[sim] cameras``: frames without pixels + ground-truth vision, or rendered + daemon.vision.
+SIM_CAMERAS = ("truth", "rendered")
 
 
 def default_config_path() -> Path:
@@ -507,6 +509,7 @@ def _sim(top: _Table, source: str) -> SimSettings | None:
     noise = t.quantity("pose_noise", units.LENGTH, 0.0)
     if not noise >= 0:
         raise t.error("pose_noise", f"expected >= 0, got {noise}")
+    cameras = t.string("cameras", "truth", choices=SIM_CAMERAS)
     start_t = t.table("start", required=False)
     start = {}
     for axis_name in list(start_t.data):
@@ -516,7 +519,7 @@ def _sim(top: _Table, source: str) -> SimSettings | None:
         start[axis_name] = start_t.quantity(axis_name, kind)
     start_t.done()
     t.done()
-    return SimSettings(seed, start, noise)
+    return SimSettings(seed, start, noise, cameras)
 
 
 def _check_calibration(source: str, path: Path, cameras: dict[str, CameraSettings]) -> None:

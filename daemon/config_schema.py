@@ -146,12 +146,14 @@ class RecordingSettings:
 
 @dataclass(frozen=True)
 class SimSettings:
-    """The simulated rig: seed, start positions of the rig axes (SI) and the measurement noise
-    of its ground-truth vision (m, 1 sigma per coordinate)."""
+    """The simulated rig: seed, start positions of the rig axes (SI), the measurement noise
+    of its ground-truth vision (m, 1 sigma per coordinate) and its cameras: "truth" (frames
+    without pixels, ground-truth vision) or "rendered" (rendered frames, daemon.vision)."""
 
     seed: int
     start_axes: dict[str, float]
     pose_noise_m: float
+    cameras: str = "truth"
 
 
 @dataclass(frozen=True)

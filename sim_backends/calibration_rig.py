@@ -1,7 +1,8 @@
 """The simulated rig for ``microrig calibrate`` with no ``--config``: the stage emulators and
 real drivers of :class:`sim_backends.sim_rig.SimRig`, plus rendering :class:`SimCamera` s whose
-camera models are a randomly perturbed ground truth (scale, roll, yaw so the views are not
-orthogonal, a stage skew folded into J, offsets) that the wizard must recover.
+camera models are a randomly perturbed version of the rig's true cameras (scale, roll, yaw so
+the views are not orthogonal, a stage skew folded into J, offsets) that the wizard must
+recover; with ``seed=None`` they are the rig's true cameras themselves (``sim_truth.toml``).
 
 The world runs on a scaled clock (default 50x real time) so that the grid moves of a
 calibration take seconds, not minutes; the drivers and the wizard see ordinary behaviour.
@@ -92,16 +93,22 @@ class CalibrationSimRig:
         self,
         config: RigConfig | None = None,
         *,
-        seed: int = 0,
+        seed: int | None = 0,
         time_scale: float = 50.0,
         perturbation: Perturbation | None = None,
         render_params: RenderParams | None = None,
     ) -> None:
         self.config = config or load_config(None)
         self.clock = ScaledClock(time_scale)
-        self.rig = SimRig(self.config, clock=self.clock)
-        rng = np.random.default_rng(seed)
-        self.true_models = perturbed_models(self.rig.camera_models, rng, perturbation)
+        self.rig = SimRig(self.config, clock=self.clock, with_cameras=False)
+        if seed is None:
+            # The simulated rig's own true cameras (sim_backends/sim_truth.toml): what the
+            # daemon's simulated rig renders, so the result is its calibration.
+            self.true_models = dict(self.rig.camera_models)
+            seed = 0
+        else:
+            rng = np.random.default_rng(seed)
+            self.true_models = perturbed_models(self.rig.camera_models, rng, perturbation)
         zero = {name: 0.0 for name in RIG_AXES}
         self.point_at_zero = np.array(self.rig.kinematics.poses(zero)[1].cylinders[0].base)
         start_b = self.rig.true_poses()[1].cylinders[0].base

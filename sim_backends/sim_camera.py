@@ -11,14 +11,18 @@ interface, so the daemon cannot tell it from the Aravis driver.
   ``params``; any ``render(cylinders, camera_model, roi, rng) -> (H, W) uint8/uint16`` works.
 * Free-run: one frame every ``1 / frame_rate`` s of real time (the acquisition thread sleeps;
   if rendering falls behind by more than a period the schedule restarts from now: the camera
-  runs slower rather than bursting). Software trigger: one frame per :meth:`trigger`, rendered
-  at that moment: the lock-step path for simulations on a :class:`SimClock`. Trigger lines
-  do not exist here (LimitError).
+  runs slower rather than bursting). With ``frame_epoch`` the exposures lie on the grid
+  ``frame_epoch + k / frame_rate`` instead (late frames skip grid points), so cameras sharing
+  an epoch expose together, as if on one trigger line. Software trigger: one frame per
+  :meth:`trigger`, rendered at that moment: the lock-step path for simulations on a
+  :class:`SimClock`. Trigger lines do not exist here (LimitError).
 * ``device_timestamp_ns`` is ``clock()`` (the world's clock, s) in ns at exposure; frame ids
   count every exposure, so frames lost to a fault knob show up as id gaps (dropped frames).
 * Exposure and gain scale the rendered grey levels by ``exposure / reference_exposure`` and
   ``10^(gain_dB / 20)`` (clipped to the output depth; noise is scaled with the levels, a
-  simplification). Binning averages blocks of the rendered ROI (levels stay comparable).
+  simplification). Binning averages blocks of the rendered ROI (levels stay comparable), unless
+  the renderer bins natively (``renders_binned``, e.g. :class:`sim_backends.render_worker.
+  ProcessRenderer`): then it is called with ``binning=`` and returns the binned image.
 
 Fault knobs (change any time): ``stall`` (exposures go on, nothing is delivered: grab times
 out, recovery shows as dropped frames), :meth:`drop_next` (the next n frames are lost in
@@ -29,6 +33,7 @@ thread stops with that DeviceError, e.g. a DisconnectedError for an unplugged ca
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -76,8 +81,12 @@ class SimCamera(Camera):
         clock: Callable[[], float] = time.monotonic,
         serial: str | None = None,
         settings: CameraSettings | None = None,
+        frame_epoch: float | None = None,
     ) -> None:
         super().__init__(name, settings)
+        #: Free-run on the grid ``frame_epoch + k / frame_rate`` (time.monotonic() s): cameras
+        #: given the same epoch expose together, as on a shared trigger line. None: own phase.
+        self.frame_epoch = frame_epoch
         if not reference_exposure > 0:
             raise ValueError(f"reference_exposure: expected > 0 s, got {reference_exposure!r}")
         self.poses = poses
@@ -127,10 +136,17 @@ class SimCamera(Camera):
                 self.device_label, f"no trigger line on a simulated camera ({settings.trigger.value})"
             )
         if "frame_rate" in changed or "trigger" in changed:
-            self._next_due = time.monotonic()
+            self._next_due = self._first_due(settings)
+
+    def _first_due(self, settings: CameraSettings) -> float:
+        now = time.monotonic()
+        if self.frame_epoch is None:
+            return now
+        period = 1.0 / settings.frame_rate
+        return self.frame_epoch + math.ceil((now - self.frame_epoch) / period) * period
 
     def _start_stream(self) -> None:
-        self._next_due = time.monotonic()
+        self._next_due = self._first_due(self.settings)
         with self._knob_lock:
             self._triggers = 0
             self._trigger_event.clear()
@@ -164,7 +180,11 @@ class SimCamera(Camera):
             if wait > 0:
                 time.sleep(wait)
             now = time.monotonic()
-            self._next_due = self._next_due + period if now - self._next_due < period else now + period
+            if self.frame_epoch is not None:  # the next grid point (a late frame skips slots)
+                slots = math.floor((now - self.frame_epoch) / period) + 1
+                self._next_due = self.frame_epoch + slots * period
+            else:
+                self._next_due = self._next_due + period if now - self._next_due < period else now + period
         return self._expose(self.settings)  # as they are now, after the wait
 
     def _expose(self, settings: CameraSettings) -> Frame | None:
@@ -197,23 +217,32 @@ class SimCamera(Camera):
 
     def _render(self, roi: Roi, settings: CameraSettings) -> np.ndarray:
         box = (roi.x, roi.y, roi.width, roi.height)
+        bh, bv = settings.binning
+        # A renderer that bins natively (renders_binned) makes the binned image directly.
+        native = bool(getattr(self.render, "renders_binned", False)) and bh == bv
+        shape = (roi.height // bv, roi.width // bh) if native else (roi.height, roi.width)
         try:
             cylinders = list(self.poses())
-            image = np.asarray(self.render(cylinders, self.camera_model, box, self._rng))
+            if native:
+                image = np.asarray(
+                    self.render(cylinders, self.camera_model, box, self._rng, binning=(bh, bv))
+                )
+            else:
+                image = np.asarray(self.render(cylinders, self.camera_model, box, self._rng))
         except DeviceError:
             raise
         except Exception as err:  # noqa: BLE001 - a broken world must surface as a camera fault
             raise DeviceError(self.device_label, f"rendering failed: {err!r}") from err
-        if image.shape != (roi.height, roi.width) or image.dtype not in (np.uint8, np.uint16):
+        if image.shape != shape or image.dtype not in (np.uint8, np.uint16):
             raise DeviceError(
                 self.device_label,
-                f"renderer returned {image.dtype} {image.shape}, expected uint8/uint16 "
-                f"({roi.height}, {roi.width})",
+                f"renderer returned {image.dtype} {image.shape}, expected uint8/uint16 {shape}",
             )
         dtype = image.dtype
         top = float(np.iinfo(dtype).max)
         scale = (settings.exposure / self.reference_exposure) * 10.0 ** (settings.gain / 20.0)
-        bh, bv = settings.binning
+        if native:
+            bh, bv = 1, 1  # already binned
         if scale != 1.0 or (bh, bv) != (1, 1):
             work = image.astype(np.float32)
             if (bh, bv) != (1, 1):

@@ -9,15 +9,25 @@ What is simulated and what is real:
   reached through pyserial URLs (``microrig://<name>``) by the REAL drivers of
   :mod:`drivers.registry`, so the daemon's stage path is the one it uses on the rig;
 * geometry of the world: :func:`daemon.kinematics.default_rig` with the configured bodies;
-* cameras and vision: :class:`TruthCamera` (frames on the camera's 50 Hz clock, without pixels)
-  and :class:`TruthVision` (the world's poses when the loop asks, plus seeded Gaussian noise;
-  the frames' age is not modelled; a body counts as out of view when its end-disk centre
-  leaves a camera's ROI under the ground-truth camera models). This is the "ground-truth"
-  calibration of the default config.
+* the true cameras: the affine models of ``sim_truth.toml`` (next to this module: the nominal
+  orthogonal pair perturbed by scale, roll, non-orthogonal yaw, stage skew and offsets), in
+  config order; what ``rig.calibration = "ground-truth"`` means, and what ``microrig
+  calibrate`` (no ``--seed``) recovers;
+* cameras and vision, by ``[sim] cameras``:
 
-Fault knobs for tests: the emulators' :class:`EmulatorFaults`, ``SimAxis.stuck``, the
-cameras' ``stopped`` / ``frozen`` / ``drop_every``, the vision's ``hide`` / ``jump`` /
-``reject``.
+  - ``"rendered"``: one :class:`sim_backends.sim_camera.SimCamera` per camera (free-run at the
+    configured rate, ROI and binning), rendering the world at exposure time in its own worker
+    process (:class:`sim_backends.render_worker.ProcessRenderer`, natively binned), and the
+    daemon's :class:`daemon.vision.estimator.VisionPoseEstimator` through the configured
+    calibration: the hardware path on simulated pixels;
+  - ``"truth"``: :class:`TruthCamera` (frames on the camera's clock, without pixels) and
+    :class:`TruthVision` (the world's poses when the loop asks, plus seeded Gaussian noise;
+    the frames' age is not modelled; a body counts as out of view when its end-disk centre
+    leaves a camera's ROI under the true camera models).
+
+Fault knobs for tests: the emulators' :class:`EmulatorFaults`, ``SimAxis.stuck``; truth mode:
+the cameras' ``stopped`` / ``frozen`` / ``drop_every``, the vision's ``hide`` / ``jump`` /
+``reject``; rendered mode: the SimCameras' ``stall`` / ``frozen`` / ``drop_next`` / ``fail_with``.
 """
 
 from __future__ import annotations
@@ -27,6 +37,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -35,8 +46,9 @@ from daemon.geometry.types import Body, Cylinder
 from daemon.kinematics import RIG_AXES, RigKinematics
 from daemon.runtime.assemble import close_stages, open_stages, rig_kinematics
 from daemon.runtime.ports import Measurement
-from daemon.vision.camera_model import CameraModel, default_rig_cameras
-from drivers.camera import Frame
+from daemon.vision.calibration_file import load_calibration
+from daemon.vision.camera_model import CameraModel
+from drivers.camera import Camera, Frame
 from drivers.stage import StageController
 from sim_backends.emulators.base import EmulatorFaults, LineEmulator
 from sim_backends.emulators.catalog import EMULATORS
@@ -47,6 +59,9 @@ from sim_backends.motion import AxisDynamics, SimAxis
 #: small stepper stage does with its controller's default ramp.
 LINEAR_ACCELERATION = 20e-3
 ROTARY_ACCELERATION = math.radians(20.0)
+#: The simulated rig's true camera models (calibration-file format; see the module docstring).
+TRUTH_FILE = Path(__file__).with_name("sim_truth.toml")
+
 #: Hard limit switches sit this far beyond the soft limits (m, rad).
 LINEAR_OVERTRAVEL = 0.5e-3
 ROTARY_OVERTRAVEL = math.radians(2.0)
@@ -116,6 +131,69 @@ class TruthCamera:
         return self._last
 
 
+class FramePairing:
+    """Pairs the rendered cameras' frames by exposure slot, as a frame grabber pairs triggered
+    frames by trigger time: :meth:`latest` of camera ``name`` is its frame of the newest slot
+    (``floor((t - epoch) / period)``, t the exposure's world time) every camera has delivered,
+    so the loop never measures one view a period later than the other (a moving part would
+    disagree between the views by its motion over that period). The slot chosen by the first
+    camera asked is kept for the cameras asked within ``hold_s`` (the loop asks them one after
+    another), so a frame arriving in between cannot split the pair."""
+
+    def __init__(
+        self, cameras: Mapping[str, Camera], epoch: float, period: float, hold_s: float = 2e-3
+    ) -> None:
+        self.cameras = dict(cameras)
+        self.epoch, self.period, self.hold_s = epoch, period, hold_s
+        self._history: dict[str, dict[int, Frame]] = {name: {} for name in self.cameras}
+        self._chosen: tuple[float, int | None] = (-math.inf, None)
+        self._lock = threading.Lock()
+
+    def _slot(self, frame: Frame) -> int:
+        return math.floor((frame.device_timestamp_ns * 1e-9 - self.epoch) / self.period + 1e-6)
+
+    def latest(self, name: str) -> Frame | None:
+        with self._lock:
+            for cam_name, camera in self.cameras.items():
+                frame = camera.latest()
+                if frame is not None:
+                    history = self._history[cam_name]
+                    history[self._slot(frame)] = frame
+                    for old in sorted(history)[:-4]:  # a few periods are enough to pair
+                        del history[old]
+            now = time.monotonic()
+            asked_at, slot = self._chosen
+            if slot is None or now - asked_at > self.hold_s or slot not in self._history[name]:
+                common = set.intersection(*(set(h) for h in self._history.values()))
+                slot = max(common) if common else None
+                self._chosen = (now, slot)
+            history = self._history[name]
+            if slot is not None:
+                return history[slot]
+            return history[max(history)] if history else None  # nothing paired yet
+
+
+class _PairedCamera:
+    """A rendered camera as the loop sees it: ``latest()`` through the :class:`FramePairing`;
+    everything else (``fault``, fault knobs, ``grab``) is the camera's own."""
+
+    def __init__(self, camera: Camera, pairing: FramePairing) -> None:
+        self._camera = camera
+        self._pairing = pairing
+
+    def latest(self) -> Frame | None:
+        return self._pairing.latest(self._camera.name)
+
+    def __getattr__(self, attr: str) -> object:
+        return getattr(self._camera, attr)
+
+    def __setattr__(self, attr: str, value: object) -> None:
+        if attr.startswith("_"):
+            object.__setattr__(self, attr, value)
+        else:
+            setattr(self._camera, attr, value)
+
+
 @dataclass
 class _Knobs:
     hide: str | None = None
@@ -172,11 +250,29 @@ class TruthVision:
         return True
 
 
-class SimRig:
-    """The assembled simulated rig. ``start()`` brings the drivers up over the emulators;
-    ``close()`` takes everything down. Also a context manager."""
+def _rendered_vision(config: RigConfig, truth: Mapping[str, CameraModel]):  # noqa: ANN202
+    """daemon.vision through the configured calibration (or the true models for "ground-truth")."""
+    from daemon.vision.estimator import BodySpec, VisionPoseEstimator
 
-    def __init__(self, config: RigConfig, clock: Callable[[], float] = time.monotonic) -> None:
+    if isinstance(config.calibration, Path):
+        calibration = load_calibration(config.calibration)
+        models = [calibration.camera(name) for name in config.cameras]
+    else:
+        models = [truth[name] for name in config.cameras]
+    bodies = [
+        BodySpec(b.name, b.diameter_m, b.length_m, axis_up=b.arm == "upper") for b in config.bodies.values()
+    ]
+    return VisionPoseEstimator(models, bodies)
+
+
+class SimRig:
+    """The assembled simulated rig. ``start()`` brings the drivers up over the emulators (and,
+    rendered, the cameras and their render workers); ``close()`` takes everything down. Also a
+    context manager. ``with_cameras=False``: stages only (the calibration rig brings its own)."""
+
+    def __init__(
+        self, config: RigConfig, clock: Callable[[], float] = time.monotonic, *, with_cameras: bool = True
+    ) -> None:
         if config.sim is None:
             raise ValueError(f"{config.source}: not a simulated rig (no [sim] table)")
         self.config = config
@@ -204,26 +300,101 @@ class SimRig:
             url_name = _unique(f"{config.rig_name}-{name}")
             self.emulators[name] = emulator
             self.urls[name] = register_url(url_name, emulator)
-        models = dict(zip(config.cameras, default_rig_cameras(), strict=False))
-        self.camera_models = models
-        self.cameras = {
-            name: TruthCamera(name, cam.frame_rate_hz, cam.roi, clock) for name, cam in config.cameras.items()
+        truth = load_calibration(TRUTH_FILE).camera_models()
+        models = {
+            name: CameraModel(name, m.J, m.c, m.width, m.height)
+            for name, m in zip(config.cameras, truth, strict=False)
         }
-        self.vision = TruthVision(
-            self,
-            models,
-            {n: c.roi for n, c in config.cameras.items()},
-            config.sim.pose_noise_m,
-            config.sim.seed,
-        )
+        self.camera_models = models
+        self.rendered = with_cameras and config.sim.cameras == "rendered"
+        #: What the loop reads (rendered: paired views of ``sensors``, the SimCameras).
+        self.cameras: dict[str, Camera | TruthCamera | _PairedCamera] = {}
+        self.sensors: dict[str, Camera] = {}
+        self._renderers: list = []
+        if self.rendered:
+            self.vision = _rendered_vision(config, models)
+        else:
+            self.cameras = {
+                name: TruthCamera(name, cam.frame_rate_hz, cam.roi, clock)
+                for name, cam in config.cameras.items()
+            }
+            self.vision = TruthVision(
+                self,
+                models,
+                {n: c.roi for n, c in config.cameras.items()},
+                config.sim.pose_noise_m,
+                config.sim.seed,
+            )
         self.controllers: dict[str, StageController] = {}
 
-    #: The ground-truth cameras carry no pixels: nothing to publish or record as images.
-    has_images = False
+    @property
+    def has_images(self) -> bool:
+        """Only rendered cameras carry pixels to publish or record."""
+        return self.rendered
 
     @property
     def vision_source(self) -> str:
+        if self.rendered:
+            return "daemon.vision on rendered frames (sim cameras, worker processes)"
         return "simulated ground truth (no rendering): the world's poses plus noise"
+
+    def _cylinders(self) -> list[Cylinder]:
+        """The world at the current exposure slot of the shared camera grid: a camera thread
+        that wakes late (GIL, a loaded machine) still renders the instant both cameras share,
+        back-extrapolated from now with the axes' velocities (ms, so the ramps' curvature is
+        negligible: 20 mm/s^2 over 10 ms is 1 um)."""
+        now = self.clock()
+        epoch, period = self._frame_grid
+        slot = epoch + math.floor((now - epoch) / period) * period
+        back = max(0.0, now - slot)
+        positions = {
+            name: float(axis.position) - (axis.velocity * back if isinstance(axis, SimAxis) else 0.0)
+            for name, axis in self.axes.items()
+        }
+        a, b = self.kinematics.poses(positions)
+        return [*a.cylinders, *b.cylinders]
+
+    def _start_cameras(self) -> None:
+        from daemon.runtime.hardware import camera_settings
+        from sim_backends.render import RenderParams
+        from sim_backends.render_worker import ProcessRenderer
+        from sim_backends.sim_camera import SimCamera
+
+        a, _ = self.true_poses()
+        # One exposure grid for all cameras (a shared trigger): both views see the same instant,
+        # so a moving part is where both say it is.
+        epoch = time.monotonic()
+        rate = {c.frame_rate_hz for c in self.config.cameras.values()}
+        # The world's clock is time.monotonic() when rendering in real time: one epoch for both.
+        self._frame_grid = (epoch, 1.0 / max(rate))
+        seed = self.config.sim.seed if self.config.sim is not None else 0
+        for k, (name, cam) in enumerate(self.config.cameras.items()):
+            model = self.camera_models[name]
+            # Focused on the fixed part's end disk: b approaches it (b starts ~1.3 mm off).
+            params = RenderParams(focus_depth=float(model.depth(a.cylinders[0].base)))
+            renderer = ProcessRenderer(params, seed=seed * 10 + k)
+            self._renderers.append(renderer)
+            renderer.start()
+            camera = SimCamera(
+                name,
+                self._cylinders,
+                model,
+                render=renderer,
+                reference_exposure=cam.exposure_s,
+                seed=seed * 10 + k,
+                clock=self.clock,
+                settings=camera_settings(cam),
+                frame_epoch=epoch,
+            )
+            camera.configure()
+            self.cameras[name] = camera
+        for camera in self.cameras.values():
+            camera.activate()
+        for camera in self.cameras.values():
+            camera.grab(timeout=30.0)  # the worker's first render compiles the kernel
+        self.sensors = dict(self.cameras)
+        pairing = FramePairing(self.sensors, *self._frame_grid)
+        self.cameras = {name: _PairedCamera(cam, pairing) for name, cam in self.sensors.items()}
 
     def axis_positions(self) -> dict[str, float]:
         return {name: float(axis.position) for name, axis in self.axes.items()}
@@ -236,10 +407,26 @@ class SimRig:
 
     def start(self) -> None:
         self.controllers = open_stages(self.config, self.port_for)
+        if self.rendered:
+            try:
+                self._start_cameras()
+            except BaseException:
+                self.close()
+                raise
 
     def close(self) -> None:
         close_stages(self.controllers)
         self.controllers = {}
+        if self.rendered:
+            for camera in self.sensors.values():
+                try:
+                    camera.close()
+                except Exception:  # noqa: BLE001 - on the way out: close the rest
+                    pass
+            self.cameras, self.sensors = {}, {}
+        for renderer in self._renderers:
+            renderer.close()
+        self._renderers = []
         for url in self.urls.values():
             unregister_url(url.split("://", 1)[1])
 

@@ -1,8 +1,9 @@
 """``microrig calibrate [--config PATH] [--output PATH] [--yes] [--check CALIB]``.
 
 With no ``--config`` (or a config with ``[sim]``) it calibrates the simulated rig: stage
-emulators behind the real drivers and rendering cameras with a randomly perturbed true
-calibration (``--seed``). With a hardware config it opens the configured stages and cameras.
+emulators behind the real drivers and rendering cameras whose true calibration is the simulated
+rig's own (``sim_backends/sim_truth.toml``, what ``microrig run`` renders), or a random
+perturbation of it with ``--seed N``. With a hardware config it opens the configured stages and cameras.
 
 Interactive by default: it asks before moving and before saving (``--yes``: no questions).
 ``--check CALIB`` moves through a small grid and reports the drift of an existing calibration
@@ -105,8 +106,10 @@ def _open_rig(args: argparse.Namespace):  # noqa: ANN202 - returns (context, con
     except ConfigError as e:
         raise CliError(str(e), 2) from None
     if args.output is None:
-        # Where the daemon will read it: the config's rig.calibration (a path), else ./calibration.toml.
-        args.output = str(config.calibration) if isinstance(config.calibration, Path) else "calibration.toml"
+        # Where the daemon will read it: the config's rig.calibration (a path), else
+        # ./calibration.toml (always for the embedded default: never write into the package).
+        named = args.config and isinstance(config.calibration, Path)
+        args.output = str(config.calibration) if named else "calibration.toml"
     span = args.span
     upper = next(b for b in config.bodies.values() if b.arm == "upper")
     # b hangs from above: from its free end the body runs up the image (v is downward).
@@ -225,5 +228,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # noqa: SLF001
     p.add_argument("--check", metavar="CALIB", help="validate an existing calibration, report drift")
     p.add_argument("--grid", type=int, default=5, help="grid points per axis (default: %(default)s)")
     p.add_argument("--span", default="100 um", help="grid half-span per axis (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=1, help="simulated rig: seed of the true calibration")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="simulated rig: a random true calibration from this seed (default: the simulated "
+        "rig's own true cameras, sim_backends/sim_truth.toml, as `microrig run` renders them)",
+    )
     p.set_defaults(func=_run)

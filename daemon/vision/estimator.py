@@ -4,8 +4,9 @@ frame (:class:`daemon.runtime.ports.PoseEstimator`).
 One :class:`~daemon.vision.tracker.StereoTracker` per body tracks the end of its first
 (enveloping) cylinder in every calibrated view; a body's image direction (free end -> body) is
 derived from the calibration: the upper arm's part hangs with its axis along stage +z, the
-lower arm's part stands with its axis along -z. A rejected body is left out of the measurement
-and named, with the typed reason, in ``rejected``; the loop then holds.
+lower arm's part stands with its axis along -z. Binned frames are measured through the binned
+camera models (:mod:`daemon.vision.binning`): one set of trackers per binning. A rejected body
+is left out of the measurement and named, with the typed reason, in ``rejected``; the loop then holds.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 
 from daemon.geometry.types import Body, Cylinder
 from daemon.runtime.ports import Measurement
+from daemon.vision.binning import binned_camera, binned_offset
 from daemon.vision.camera_model import CameraModel
 from daemon.vision.tracker import StereoTracker
 from daemon.vision.types import VisionRejectedError
@@ -49,35 +51,44 @@ class VisionPoseEstimator:
             raise ValueError(f"pose estimation needs two or more calibrated cameras, got {len(cameras)}")
         self.cameras = tuple(cameras)
         self.bodies = tuple(bodies)
-        self.trackers = {
-            b.name: StereoTracker(
-                b.name,
-                self.cameras,
-                b.diameter,
-                expected_angles=[
-                    image_direction(c, (0.0, 0.0, 1.0 if b.axis_up else -1.0)) for c in self.cameras
-                ],
-            )
-            for b in self.bodies
-        }
+        self._trackers: dict[tuple[int, ...], dict[str, StereoTracker]] = {}
+        self.trackers = self._trackers_for(tuple((1, 1) for _ in self.cameras))
+
+    def _trackers_for(self, binnings: tuple[tuple[int, int], ...]) -> dict[str, StereoTracker]:
+        """The trackers of one combination of per-camera binnings (made on first use)."""
+        key = tuple(b for pair in binnings for b in pair)
+        if key not in self._trackers:
+            cams = [binned_camera(c, b) for c, b in zip(self.cameras, binnings, strict=True)]
+            self._trackers[key] = {
+                b.name: StereoTracker(
+                    b.name,
+                    cams,
+                    b.diameter,
+                    expected_angles=[
+                        image_direction(c, (0.0, 0.0, 1.0 if b.axis_up else -1.0)) for c in cams
+                    ],
+                )
+                for b in self.bodies
+            }
+        return self._trackers[key]
 
     def estimate(self, frames: Mapping[str, Any]) -> Measurement:
         missing = [c.name for c in self.cameras if c.name not in frames]
         stamp = min((f.host_timestamp for f in frames.values()), default=0.0)
         if missing:
             return Measurement({}, stamp, (f"no frame from camera {', '.join(missing)}",))
-        for c in self.cameras:
-            if tuple(frames[c.name].binning) != (1, 1):
-                return Measurement(
-                    {}, stamp, (f"camera {c.name}: binned frames are not supported by the vision",)
-                )
+        binnings = tuple(tuple(int(b) for b in frames[c.name].binning) for c in self.cameras)
+        trackers = self._trackers_for(binnings)  # type: ignore[arg-type]
         images = [frames[c.name].image for c in self.cameras]
-        offsets = [tuple(frames[c.name].offset) for c in self.cameras]
+        offsets = [
+            binned_offset(tuple(frames[c.name].offset), b)
+            for c, b in zip(self.cameras, binnings, strict=True)
+        ]
         bodies: dict[str, Body] = {}
         rejected: list[str] = []
         for spec in self.bodies:
             try:
-                pose = self.trackers[spec.name].update(images, offsets)
+                pose = trackers[spec.name].update(images, offsets)
             except VisionRejectedError as e:
                 rejected.append(f"body {spec.name}: {e}")
                 continue

@@ -166,7 +166,7 @@ def test_config_naming_a_calibration_not_yet_written_is_calibrated_into_it(tmp_p
     text = (
         default_config_path()
         .read_text()
-        .replace('calibration = "ground-truth"', 'calibration = "cal.toml"', 1)
+        .replace('calibration = "sim_calibration.toml"', 'calibration = "cal.toml"', 1)
     )
     cfg = tmp_path / "rig.toml"
     cfg.write_text(text)

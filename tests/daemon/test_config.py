@@ -21,6 +21,9 @@ from daemon.vision.calibration_file import Calibration, CameraCalibration, save_
 from daemon.vision.camera_model import default_rig_cameras
 
 DEFAULT = tomllib.loads(default_config_path().read_text())
+# The default names its calibration file relative to the package; copies written elsewhere use
+# the simulated rig's own models instead.
+DEFAULT["rig"]["calibration"] = "ground-truth"
 
 
 def write(tmp_path: Path, data: dict, name: str = "rig.toml") -> Path:
