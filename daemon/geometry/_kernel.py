@@ -72,7 +72,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
 
 INF = math.inf
 TWO_PI = 2.0 * math.pi
@@ -1398,6 +1398,34 @@ def solve_one(ax, ay, az, dax, day, daz, la, ra, bx, by, bz, dbx, dby, dbz, lb, 
     out = np.empty(OUT_SIZE)
     solve_into((ax, ay, az), (dax, day, daz), la, ra, (bx, by, bz), (dbx, dby, dbz), lb, rb, out)
     return out
+
+
+_PACKED = types.Array(types.float64, 1, "C", readonly=True)
+
+
+@njit(
+    types.void(_PACKED, _PACKED, types.Array(types.float64, 1, "C")),
+    cache=True,
+    fastmath=False,
+    error_model="numpy",
+)
+def solve_packed_into(pa, pb, out):
+    """Scalar entry point of :func:`daemon.geometry.separation`: two cylinders packed as
+    read-only float64 buffers ``(cx, cy, cz, dx, dy, dz, L, r)`` (axes already unit) into the
+    caller's row ``out`` (OUT_SIZE). Compiled for this one signature, so the wrapper can call
+    the compiled entry point (:data:`solve_packed_entry`) without numba's per-call typing."""
+    solve_into(
+        (pa[0], pa[1], pa[2]), (pa[3], pa[4], pa[5]), pa[6], pa[7],
+        (pb[0], pb[1], pb[2]), (pb[3], pb[4], pb[5]), pb[6], pb[7],
+        out,
+    )
+
+
+# The compiled wrapper of the one overload (numba's dispatcher resolves types on every call;
+# this skips that). Falls back to the dispatcher should numba's layout ever differ.
+solve_packed_entry = getattr(
+    solve_packed_into.overloads.get(solve_packed_into.signatures[0]), "entry_point", solve_packed_into
+)
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")

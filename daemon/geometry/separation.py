@@ -33,6 +33,9 @@ ROW_FIELDS = (
 
 _new = object.__new__
 _set = object.__setattr__
+_empty = np.empty
+_OUT_SIZE = k.OUT_SIZE
+_solve_packed = k.solve_packed_entry
 
 
 class _RowSeparation(Separation):
@@ -119,7 +122,13 @@ def separation(a: Cylinder, b: Cylinder) -> Separation:
         for name, value in (("a", a), ("b", b)):
             if not isinstance(value, Cylinder):
                 raise TypeError(f"{name}: expected a Cylinder, got {type(value).__name__}")
-    return _from_row(k.solve_one(*a._packed, *b._packed))  # noqa: SLF001
+    # Hot path (~50 Hz x every cylinder pair): the Cylinders' cached buffers, a fresh row
+    # filled in place, the compiled entry point; no per-call typing or re-validation.
+    row = _empty(_OUT_SIZE)
+    _solve_packed(a._buf, b._buf, row)  # noqa: SLF001
+    sep = _new(_RowSeparation)
+    _set(sep, "_row", row)
+    return sep
 
 
 PATH_NAMES = {k.PAPER_NONE: "general", k.PAPER_FALLBACK: "fallback", k.PAPER_TAKEN: "paper"}

@@ -73,6 +73,11 @@ class Cylinder:
             "_packed",
             (*base.tolist(), *unit.tolist(), length, 0.5 * diameter),
         )
+        # The same 8 floats as one read-only float64 buffer: the single-call path hands the
+        # kernel two arrays (cheaper to unbox than 16 floats).
+        buf = np.array(self._packed)
+        buf.flags.writeable = False
+        object.__setattr__(self, "_buf", buf)
 
     @property
     def radius(self) -> float:
