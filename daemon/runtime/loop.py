@@ -20,6 +20,7 @@ minimum puts a running rig in hold within the same cycle, with an event saying w
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import os
@@ -473,6 +474,11 @@ class ControlLoop:
     def start(self) -> None:
         if self._thread is not None:
             raise RuntimeError("loop already started")
+        # What start-up built (drivers, numba, zenoh, config) lives as long as the daemon: move it
+        # out of the collector's reach, so a generation-2 collection during a cycle walks only
+        # what was made since (the soak saw 42-118 ms pauses of the loop thread without this).
+        gc.collect()
+        gc.freeze()
         self._thread = threading.Thread(target=self._run, name="microrig-loop", daemon=True)
         self._thread.start()
 
