@@ -1455,3 +1455,59 @@ def solve_batch(base_a, axis_a, len_a, rad_a, base_b, axis_b, len_b, rad_b, out)
             rad_b[i],
             out[i],
         )
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def solve_batch_checked(
+    base_a, axis_a, len_a, dia_a, base_b, axis_b, len_b, dia_b, dist, pa, pb, nrm, pen, case
+):
+    """Batch entry point of :func:`daemon.geometry.separation_batch`: validates, normalises
+    and solves row i of raw (M,3)/(M,) arrays in one pass, straight into the result arrays
+    ``dist`` (M,), ``pa``, ``pb``, ``nrm`` (M,3), ``pen`` (M,), ``case`` (M,) int.
+
+    Axes are normalised exactly as :class:`daemon.geometry.types.Cylinder` does (same
+    operations in the same order, rows unit to 4 ulp kept), radii are ``0.5 * diameter``,
+    so a row gives the bits of the scalar call. Returns 0, or ``i + 1`` for the first row i
+    with a value the Python wrapper rejects (it then re-checks to name the argument)."""
+    m = base_a.shape[0]
+    row = np.empty(OUT_SIZE)
+    for i in range(m):
+        ax, ay, az = base_a[i, 0], base_a[i, 1], base_a[i, 2]
+        bx, by, bz = base_b[i, 0], base_b[i, 1], base_b[i, 2]
+        ux, uy, uz = axis_a[i, 0], axis_a[i, 1], axis_a[i, 2]
+        vx, vy, vz = axis_b[i, 0], axis_b[i, 1], axis_b[i, 2]
+        la = len_a[i]
+        lb = len_b[i]
+        ra = 0.5 * dia_a[i]
+        rb = 0.5 * dia_b[i]
+        na = math.sqrt((ux * ux + uy * uy) + uz * uz)
+        nb = math.sqrt((vx * vx + vy * vy) + vz * vz)
+        finite = (ax - ax) + (ay - ay) + (az - az) + (bx - bx) + (by - by) + (bz - bz) == 0.0
+        if not (
+            finite
+            and math.isfinite(ux + uy + uz)
+            and math.isfinite(vx + vy + vz)
+            and math.isfinite(na)
+            and na > 0.0
+            and math.isfinite(nb)
+            and nb > 0.0
+            and la > 0.0
+            and lb > 0.0
+            and math.isfinite(ra)
+            and ra > 0.0
+            and math.isfinite(rb)
+            and rb > 0.0
+        ):
+            return i + 1
+        if not abs(na - 1.0) <= 4.0 * 2.220446049250313e-16:
+            ux, uy, uz = ux / na, uy / na, uz / na
+        if not abs(nb - 1.0) <= 4.0 * 2.220446049250313e-16:
+            vx, vy, vz = vx / nb, vy / nb, vz / nb
+        solve_into((ax, ay, az), (ux, uy, uz), la, ra, (bx, by, bz), (vx, vy, vz), lb, rb, row)
+        dist[i] = row[OUT_DISTANCE]
+        pa[i, 0], pa[i, 1], pa[i, 2] = row[OUT_PA], row[OUT_PA + 1], row[OUT_PA + 2]
+        pb[i, 0], pb[i, 1], pb[i, 2] = row[OUT_PB], row[OUT_PB + 1], row[OUT_PB + 2]
+        nrm[i, 0], nrm[i, 1], nrm[i, 2] = row[OUT_NORMAL], row[OUT_NORMAL + 1], row[OUT_NORMAL + 2]
+        pen[i] = row[OUT_PENETRATION]
+        case[i] = int(row[OUT_CASE])
+    return 0

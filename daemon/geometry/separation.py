@@ -240,7 +240,7 @@ def _unit_rows(axis: np.ndarray, name: str) -> np.ndarray:
     return np.where((np.abs(norm - 1.0) <= 4.0 * 2.220446049250313e-16)[:, None], axis, axis / norm[:, None])
 
 
-def separation_batch(
+def _validated(
     base_a: object,
     axis_a: object,
     length_a: object,
@@ -249,13 +249,9 @@ def separation_batch(
     axis_b: object,
     length_b: object,
     diameter_b: object,
-) -> BatchSeparation:
-    """Separations of M pairs: bases and axes (M, 3), lengths (``inf`` allowed) and
-    diameters (M,) or scalars. Row i is bit-for-bit ``separation`` of the same pair.
-
-    Raises:
-        ValueError: naming the argument and row of the first bad value.
-    """
+) -> None:
+    """Full argument check of :func:`separation_batch` in its documented order; raises the
+    ValueError naming the argument and row. Only run once the fast path found a problem."""
     ba = _vectors(base_a, "base_a")
     bb = _vectors(base_b, "base_b")
     m = ba.shape[0]
@@ -280,23 +276,75 @@ def separation_batch(
         if np.any(bad):
             i = int(np.argmax(bad))
             raise ValueError(f"{name}[{i}]: must be finite and > 0, got {2.0 * arr[i]!r}")
-    out = np.empty((m, k.OUT_SIZE))
-    k.solve_batch(
-        np.ascontiguousarray(ba),
-        np.ascontiguousarray(da),
-        la,
-        ra,
-        np.ascontiguousarray(bb),
-        np.ascontiguousarray(db),
-        lb,
-        rb,
-        out,
+
+
+def _rows(value: object) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 1 and arr.shape[0] == 3:
+        arr = arr.reshape(1, 3)
+    return np.ascontiguousarray(arr)
+
+
+def _column(value: object, m: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(m, float(arr))
+    return np.ascontiguousarray(arr)
+
+
+def separation_batch(
+    base_a: object,
+    axis_a: object,
+    length_a: object,
+    diameter_a: object,
+    base_b: object,
+    axis_b: object,
+    length_b: object,
+    diameter_b: object,
+) -> BatchSeparation:
+    """Separations of M pairs: bases and axes (M, 3), lengths (``inf`` allowed) and
+    diameters (M,) or scalars. Row i is bit-for-bit ``separation`` of the same pair.
+
+    Raises:
+        ValueError: naming the argument and row of the first bad value.
+    """
+    # Fast path: shapes here (O(1)), values checked and axes normalised by the kernel in
+    # its one pass over the rows; any problem re-runs the full check for the message.
+    args = (base_a, axis_a, length_a, diameter_a, base_b, axis_b, length_b, diameter_b)
+    ba, da, bb, db = _rows(base_a), _rows(axis_a), _rows(base_b), _rows(axis_b)
+    m = ba.shape[0]
+    la, ra, lb, rb = (_column(v, m) for v in (length_a, diameter_a, length_b, diameter_b))
+    vec_shape = (m, 3)
+    if not (
+        ba.ndim == 2
+        and ba.shape[1] == 3
+        and da.shape == vec_shape
+        and bb.shape == vec_shape
+        and db.shape == vec_shape
+        and la.shape == (m,)
+        and ra.shape == (m,)
+        and lb.shape == (m,)
+        and rb.shape == (m,)
+    ):
+        _validated(*args)
+        raise ValueError("separation_batch: inconsistent argument shapes")  # pragma: no cover
+    distance = np.empty(m)
+    point_a = np.empty((m, 3))
+    point_b = np.empty((m, 3))
+    normal = np.empty((m, 3))
+    penetration = np.empty(m)
+    case_id = np.empty(m, dtype=np.int64)
+    bad = k.solve_batch_checked(
+        ba, da, la, ra, bb, db, lb, rb, distance, point_a, point_b, normal, penetration, case_id
     )
+    if bad:
+        _validated(*args)
+        raise ValueError(f"separation_batch: row {bad - 1}: invalid value")  # pragma: no cover
     return BatchSeparation(
-        distance=out[:, 0].copy(),
-        point_a=out[:, 1:4].copy(),
-        point_b=out[:, 4:7].copy(),
-        normal=out[:, 7:10].copy(),
-        penetration=out[:, 10].copy(),
-        case_id=out[:, 11].astype(np.int64),
+        distance=distance,
+        point_a=point_a,
+        point_b=point_b,
+        normal=normal,
+        penetration=penetration,
+        case_id=case_id,
     )
