@@ -244,6 +244,31 @@ def _batch_per_pair(pairs: list[tuple[Pose, Pose]]) -> float:
     return best / len(pairs) * 1e6
 
 
+def _batch_rate(pairs: list[tuple[Pose, Pose]], m: int) -> float:
+    """Pairs/s of one ``separation_batch`` call over ``m`` pairs cycled from ``pairs`` (best of
+    3; nan when ``pairs`` is empty)."""
+    if not pairs:
+        return math.nan
+    idx = np.arange(m) % len(pairs)
+    cols = [np.array([getattr(pairs[i][k], f) for i in idx]) for k in (0, 1) for f in FIELDS]
+    best = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        separation_batch(*cols)
+        best = min(best, time.perf_counter() - t0)
+    return m / best
+
+
+def _split_rates(pairs: list[tuple[Pose, Pose]], overlap: list[bool]) -> str:
+    """Batch pairs/s of the family's separated and overlapping pairs, each tiled to M pairs."""
+    m = 2_000 if QUICK else 20_000
+    sep = [p for p, o in zip(pairs, overlap, strict=True) if not o]
+    ovl = [p for p, o in zip(pairs, overlap, strict=True) if o]
+    rates = [_batch_rate(sep, m), _batch_rate(ovl, m)]
+    return "  ".join(f"{what} {'-' if math.isnan(r) else f'{r / 1e6:.2f}'} M/s"
+                     for what, r in zip(("apart", "overlapping"), rates, strict=True))
+
+
 def _batch_throughput(rng: np.random.Generator, seeds: list[tuple[Pose, Pose]] | None = None) -> float:
     """Pairs/s of one ``separation_batch`` call over M pairs drawn from ``seeds`` (default: 500
     random pairs, a third overlapping)."""
@@ -301,7 +326,9 @@ def main() -> None:
                   f"{s['dist']:10.2e} {s['witness']:10.2e} {s['pen']:10.2e} {s['false_pen']:>9} "
                   f"{s['missed']:>6} {s['bad']:>4}")
         try:
-            per_pair = f"{_batch_per_pair(pairs):8.2f}  (batch time / pairs)"
+            overlap = [r.signed_distance < 0.0 for r in refs[name]]
+            per_pair = (f"{_batch_per_pair(pairs):8.2f}  (batch time / pairs; pairs/s of the batch path: "
+                        f"{_split_rates(pairs, overlap)})")
         except Exception as err:  # noqa: BLE001 - reported, the table goes on
             per_pair = f"raised {type(err).__name__}: {err}"
         print(f"{name:<20} {'mrig batch':<13} {len(pairs):>4} {'':>8} {'':>8} {per_pair}")
@@ -311,7 +338,13 @@ def main() -> None:
         print(f"all pairs            {mname:<13} {len(t):>4} {np.median(t):8.2f} {np.percentile(t, 99):8.2f} "
               f"{np.mean(t):8.2f}")
     paper = [pair for name, pairs in fams.items() if name.startswith("paper") for pair in pairs]
-    for what, seeds in (("random pairs (1/3 overlapping)", None), ("paper-case poses (apart)", paper)):
+    mixed = [random_pair(rng, bool(rng.random() < 0.5), bool(rng.random() < 0.5)) for _ in range(500)]
+    mixed_refs = [reference(a, b) for a, b in mixed]
+    apart = [p for p, r in zip(mixed, mixed_refs, strict=True) if r.signed_distance >= 0.0]
+    inside = [p for p, r in zip(mixed, mixed_refs, strict=True) if r.signed_distance < 0.0]
+    for what, seeds in (("random pairs (1/3 overlapping)", None), ("paper-case poses (apart)", paper),
+                        (f"random pairs, apart only ({len(apart)} seeds)", apart),
+                        (f"random pairs, overlapping only ({len(inside)} seeds)", inside)):
         try:
             rate = f"{_batch_throughput(rng, seeds):,.0f} pairs/s"
         except Exception as err:  # noqa: BLE001
