@@ -178,6 +178,7 @@ def _telemetry(
 
 
 def _recorder(config: RigConfig, path: Path, sources: dict[str, Any]) -> Any:
+    from daemon.recording.provenance import METADATA_NAME, config_metadata
     from daemon.recording.reader import RecordingError
     from daemon.recording.recorder import McapRecorder, RecorderOptions
 
@@ -187,8 +188,10 @@ def _recorder(config: RigConfig, path: Path, sources: dict[str, Any]) -> Any:
         image_period_s=1.0 / r.image_rate_hz if r.image_rate_hz > 0 else None,
     )
     metadata = {"rig": config.rig_name, "config": config.source}
-    recorder = McapRecorder(path, frame_sources=sources, options=options, metadata=metadata)
     try:
+        stored = {METADATA_NAME: config_metadata(config)}  # replay rebuilds from this copy
+        recorder = McapRecorder(path, frame_sources=sources, options=options, metadata=metadata,
+                                metadata_records=stored)
         recorder.start()
     except (OSError, RecordingError) as err:
         raise CliError(f"--record {path}: {err}") from None

@@ -17,7 +17,7 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -73,7 +73,8 @@ _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none"
 
 class McapRecorder:
     """Records to ``path``. An existing file there is moved aside first (recovered if its
-    writer was killed); :attr:`recovery` says what was found."""
+    writer was killed); :attr:`recovery` says what was found. ``metadata`` is written as the
+    MCAP metadata record ``microrig``, each of ``metadata_records`` as a record of its name."""
 
     def __init__(
         self,
@@ -82,12 +83,14 @@ class McapRecorder:
         options: RecorderOptions | None = None,
         metadata: dict[str, str] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        metadata_records: Mapping[str, Mapping[str, str]] | None = None,
     ) -> None:
         self.path = Path(path)
         self.options = options or RecorderOptions()
         self.stats = RecorderStats()
         self._sources = dict(frame_sources or {})
         self._metadata = dict(metadata or {})
+        self._records = {name: dict(values) for name, values in (metadata_records or {}).items()}
         self._clock = clock
         self._throttle = (FrameThrottle(self.options.image_period_s)
                           if self.options.image_period_s is not None and self._sources else None)
@@ -126,6 +129,8 @@ class McapRecorder:
                 self._channels[f"camera:{name}"] = register_image_channel(self._writer, name)
         if self._metadata:
             self._writer.add_metadata("microrig", self._metadata)
+        for name, values in self._records.items():  # e.g. the config's text (.provenance)
+            self._writer.add_metadata(name, values)
         if self.recovery is not None:
             self._write(LOG_TOPIC, time.time_ns(), 0,
                         foxglove.log_message(time.time_ns(), foxglove.WARNING, self.recovery.summary()))

@@ -10,15 +10,21 @@ For every recorded state (``/microrig/state``), in order:
   ``u_a, u_r, u_s, u_d, u`` are compared with the recorded ones. The law is reset wherever the
   loop resets it (mode left running, new goal), so its memory (rate filter, stuck hysteresis)
   follows the recording;
-* vision: with an estimator, each recorded camera frame set is re-measured and the bodies are
-  compared with the state recorded next after the frames.
+* vision: with an estimator, a state whose ``frames`` (camera -> frame id vision measured that
+  cycle) were all recorded (frames are throttled, so only some states have them) is measured
+  again from exactly those frames, and each body's end-disk centre (m) and axis (rad) are
+  compared with the recorded ones. Frames and states are matched by frame id, in whichever
+  order the recorder wrote them. The recording holds only every n-th frame while the daemon's
+  trackers refined each frame from the previous one, so the trackers are reset before each
+  frame set (a fresh coarse search and two-pass refinement, as after a rejection).
 
-Tolerances are absolute (m for distances, m/s or rad/s for forces).
+Tolerances are absolute (m for distances and positions, rad for axes, m/s or rad/s for forces).
 """
 
 from __future__ import annotations
 
 import math
+from collections import OrderedDict, deque
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,13 +38,16 @@ from daemon.recording.recorder import STATE_TOPIC
 from daemon.runtime.snapshot import Goal
 
 FORCES = ("u_a", "u_r", "u_s", "u_d", "u")
+MAX_FRAMES = 64  # recorded frames kept for matching (the recorder writes a frame near its cycle)
+MAX_WAITING = 500  # states waiting for their frames (most never get any: frames are throttled)
 
 
 @dataclass(frozen=True)
 class Tolerances:
     distance_m: float = 1e-9
     force: float = 1e-12
-    pose_m: float = 5e-6
+    pose_m: float = 1e-6
+    axis_rad: float = math.radians(0.01)
 
 
 @dataclass(frozen=True)
@@ -63,10 +72,14 @@ class CheckStats:
     compared: int = 0
     differing: int = 0
     max_error: float = 0.0
+    rms_error: float = 0.0  # over the compared values (inf when one of them is)
+    _sum_sq: float = field(default=0.0, repr=False)
 
     def add(self, error: float, limit: float) -> bool:
         self.compared += 1
         self.max_error = max(self.max_error, error)
+        self._sum_sq += error * error
+        self.rms_error = math.sqrt(self._sum_sq / self.compared)
         if error > limit:
             self.differing += 1
             return True
@@ -80,6 +93,7 @@ class ReplayReport:
     checks: dict[str, CheckStats] = field(default_factory=dict)
     differences: list[Difference] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    vision_sets: int = 0  # recorded frame sets measured again
 
     @property
     def ok(self) -> bool:
@@ -93,7 +107,10 @@ class ReplayReport:
             "ok": self.ok,
             "states": self.states,
             "torn": self.scan.torn,
-            "checks": {k: vars(v) for k, v in self.checks.items()},
+            "checks": {
+                k: {n: x for n, x in vars(v).items() if not n.startswith("_")} for k, v in self.checks.items()
+            },
+            "vision_sets": self.vision_sets,
             "differences": [vars(d) for d in self.differences],
             "notes": self.notes,
         }
@@ -149,8 +166,12 @@ class Replayer:
         self.report = ReplayReport()
         self._prev_mode: str | None = None
         self._goal: Goal | None = None
-        self._pending_frames: dict[str, Any] = {}
-        self._cameras: set[str] = set()
+        # Recorded frames by (camera, frame id), newest last, and states waiting for theirs.
+        self._frames: OrderedDict[tuple[str, int], Any] = OrderedDict()
+        self._waiting: deque[tuple[Mapping[str, Any], dict[str, Body]]] = deque(maxlen=MAX_WAITING)
+        self._used: set[tuple[str, int]] = set()
+        self._recorded_frames = 0
+        self._states_with_frames = 0
 
     def run(self, messages: Iterable[Message]) -> ReplayReport:
         for message in messages:
@@ -158,7 +179,28 @@ class Replayer:
                 self._state(message.json())
             elif message.topic.startswith("/camera/") and self.estimator is not None:
                 self._frame(message)
+        if self.estimator is not None:
+            self._vision_notes()
         return self.report
+
+    def _vision_notes(self) -> None:
+        if self._recorded_frames == 0:
+            self.report.notes.append("vision: not replayed (the recording holds no camera frames)")
+        elif self._states_with_frames == 0:
+            self.report.notes.append(
+                "vision: not replayed (the states name no measured frame ids: recorded before "
+                "snapshots carried them, or vision never ran)"
+            )
+        elif self.report.vision_sets == 0:
+            self.report.notes.append(
+                f"vision: none of the {self._recorded_frames} recorded frames is one a state measured"
+            )
+        else:
+            self.report.notes.append(
+                f"vision: {self.report.vision_sets} states re-measured from their recorded frames "
+                f"({self._recorded_frames - len(self._used)} of {self._recorded_frames} recorded frames "
+                "matched no state)"
+            )
 
     def _differ(
         self,
@@ -182,8 +224,10 @@ class Replayer:
         self._check_geometry(state, pairs)
         if self.control is not None:
             self._check_control(state, bodies, pairs)
-        if self._pending_frames and self._cameras and set(self._pending_frames) >= self._cameras:
-            self._check_vision(state, bodies)
+        if self.estimator is not None and state.get("frames"):
+            self._states_with_frames += 1
+            self._waiting.append((state, bodies))
+            self._match()
 
     def _check_geometry(self, state: Mapping[str, Any], pairs: Sequence[Any]) -> None:
         recorded = {(s["a"], s["b"]): s for s in state["separations"]}
@@ -243,30 +287,51 @@ class Replayer:
         if self.decode_frame is None:
             return
         camera = message.topic.split("/")[2]
-        self._cameras.add(camera)
-        self._pending_frames[camera] = self.decode_frame(message.data)
+        frame = self.decode_frame(message.data)
+        self._recorded_frames += 1
+        self._frames[(camera, int(frame.frame_id))] = frame
+        while len(self._frames) > MAX_FRAMES:
+            self._frames.popitem(last=False)
+        self._match()
 
-    def _check_vision(self, state: Mapping[str, Any], bodies: Mapping[str, Body]) -> None:
-        frames, self._pending_frames = self._pending_frames, {}
+    def _match(self) -> None:
+        """Check every waiting state whose frames have all been read."""
+        still: list[tuple[Mapping[str, Any], dict[str, Body]]] = []
+        for state, bodies in self._waiting:
+            keys = [(camera, int(fid)) for camera, fid in state["frames"].items()]
+            if all(k in self._frames for k in keys):
+                self._used.update(keys)
+                self._check_vision(state, bodies, {k[0]: self._frames[k] for k in keys})
+            else:
+                still.append((state, bodies))
+        self._waiting.clear()
+        self._waiting.extend(still)
+
+    def _check_vision(
+        self, state: Mapping[str, Any], bodies: Mapping[str, Body], frames: Mapping[str, Any]
+    ) -> None:
+        self.report.vision_sets += 1
+        reset = getattr(self.estimator, "reset", None)
+        if reset is not None:
+            reset()
         try:
             measured = self.estimator.estimate(frames).bodies
         except Exception as err:
             self._differ("vision", state, "estimate", "bodies", f"{type(err).__name__}: {err}", math.inf, 0.0)
             return
+        for name in sorted(set(measured) - set(bodies)):
+            self._differ("vision", state, f"body {name}", "not measured", "measured", math.inf, 0.0)
         for name, body in bodies.items():
             if name not in measured:
                 self._differ("vision", state, f"body {name}", "measured", "not measured", math.inf, 0.0)
                 continue
-            err = float(np.linalg.norm(measured[name].cylinders[0].base - body.cylinders[0].base))
-            self._differ(
-                "vision",
-                state,
-                f"body {name} base",
-                _fmt(body.cylinders[0].base),
-                _fmt(measured[name].cylinders[0].base),
-                err,
-                self.tol.pose_m,
-            )
+            rec, rep = body.cylinders[0], measured[name].cylinders[0]
+            err = float(np.linalg.norm(rep.base - rec.base))
+            self._differ(f"vision {name} base", state, f"body {name} base (m)", _fmt(rec.base),
+                         _fmt(rep.base), err, self.tol.pose_m)
+            turn = math.acos(max(-1.0, min(1.0, float(rep.axis @ rec.axis))))
+            self._differ(f"vision {name} axis", state, f"body {name} axis (rad)", _fmt(rec.axis),
+                         _fmt(rep.axis), turn, self.tol.axis_rad)
 
 
 def replay_file(path: Path, replayer: Replayer) -> ReplayReport:

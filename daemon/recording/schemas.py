@@ -73,6 +73,7 @@ CYCLE_SNAPSHOT: dict[str, Any] = {
         "loop": _obj(None, period_s=NUMBER, compute_s=NUMBER, overruns=INTEGER),
         "faults": {"type": "array", "items": STRING},
         "axes": {"type": "object"},
+        "frames": {"type": "object", "description": "camera -> frame_id measured this cycle"},
     },
     "required": ["t", "wall_time_ns", "cycle", "mode", "goal", "bodies", "min_distance_m",
                  "separations", "forces", "loop"],

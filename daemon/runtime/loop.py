@@ -177,6 +177,7 @@ class ControlLoop:
         self._t0: float | None = None
         self._last_start: float | None = None
         self._last_frame_key: dict[str, tuple[int, int]] = {}
+        self._measured_frames: dict[str, int] = {}
         self._frame_first_seen: dict[str, float] = {}
         self._prev_bases: dict[str, np.ndarray] = {}
         self._bodies: Mapping[str, Body] = {}
@@ -198,6 +199,7 @@ class ControlLoop:
         self._last_start = start
 
         hazards: list[Hazard] = []
+        self._measured_frames: dict[str, int] = {}
         measurement = self._measure(start, hazards)
         bodies = measurement.bodies if measurement is not None else {}
         if measurement is not None:
@@ -256,6 +258,7 @@ class ControlLoop:
             loop=LoopTiming(period, compute, self.stats.overruns),
             faults=tuple(h.message for h in hazards),
             axes=samples,
+            frames=self._measured_frames,
         )
         self.last_snapshot = snapshot
         self.sink.offer(snapshot)
@@ -298,6 +301,7 @@ class ControlLoop:
             return None
         try:
             m = self.estimator.estimate(frames)
+            self._measured_frames = {name: int(f.frame_id) for name, f in frames.items()}
         except Exception as err:
             self._log_once("vision", "vision failed", err)
             hazards.append(Hazard("vision_error", f"vision failed: {type(err).__name__}: {err}"))

@@ -204,6 +204,9 @@ class CycleSnapshot:
     loop: LoopTiming
     faults: tuple[str, ...] = ()
     axes: Mapping[str, AxisSample] = field(default_factory=dict)
+    #: camera name -> ``frame_id`` of the frame vision measured this cycle (empty when vision
+    #: did not run), so a replay can pair recorded frames with their cycle.
+    frames: Mapping[str, int] = field(default_factory=dict)
 
     def to_json_dict(self) -> dict[str, Any]:
         """The JSON object published on ``microrig/<rig>/state`` (only JSON types)."""
@@ -226,6 +229,7 @@ class CycleSnapshot:
             "loop": self.loop.to_json_dict(),
             "faults": list(self.faults),
             "axes": {name: a.to_json_dict() for name, a in self.axes.items()},
+            "frames": dict(self.frames),
         }
 
 

@@ -72,6 +72,12 @@ class VisionPoseEstimator:
             }
         return self._trackers[key]
 
+    def reset(self) -> None:
+        """Drop every track: the next frames get a coarse search (as after a rejection)."""
+        for trackers in self._trackers.values():
+            for tracker in trackers.values():
+                tracker.reset()
+
     def estimate(self, frames: Mapping[str, Any]) -> Measurement:
         missing = [c.name for c in self.cameras if c.name not in frames]
         stamp = min((f.host_timestamp for f in frames.values()), default=0.0)

@@ -176,52 +176,83 @@ def test_cut_off_recording_replays_up_to_last_flush(tmp_path):
     assert json.loads(json.dumps(report.to_json_dict()))["ok"] is True
 
 
-def test_vision_is_re_measured_from_recorded_frames(tmp_path):
-    """With an estimator, each recorded frame set is measured again and compared with the next
-    recorded state's bodies; an estimator that is off by 10 um is reported."""
+def test_vision_is_re_measured_from_the_frames_each_state_names(tmp_path):
+    """A state's recorded frames (matched by the frame ids it names, whether the recorder wrote
+    them before or after the state) are measured again and compared with its bodies; an
+    estimator that is off by 10 um (or turns an axis) is reported, per body."""
     from daemon.runtime.ports import Measurement
     from drivers.image_channel import decode_frame
     from tests.telemetry.fakes import make_frame, make_snapshot
 
     path = tmp_path / "v.mcap"
-    n = {"frame": 0}
+    current = {"id": 0}
 
     def camera():
-        n["frame"] += 1
-        return make_frame(n["frame"], 30, 40)
+        return make_frame(current["id"], 30, 40)
 
     with McapRecorder(path, {"i": camera, "j": camera}, RecorderOptions(image_period_s=1e-6)) as rec:
-        for cycle in range(30):
-            rec.publish(make_snapshot(cycle))
-            time.sleep(0.003)
+        for cycle in range(1, 31):
+            if cycle % 2:  # frame first, then the state measuring it
+                current["id"] = cycle
+                time.sleep(0.004)
+            rec.publish(replace(make_snapshot(cycle), frames={"i": cycle, "j": cycle}))
+            if not cycle % 2:  # state first
+                current["id"] = cycle
+                time.sleep(0.004)
 
     class Estimator:
-        def __init__(self, offset: float) -> None:
-            self.offset = offset
-            self.calls = 0
+        def __init__(self, offset: float, turn: float = 0.0) -> None:
+            self.offset, self.turn = offset, turn
+            self.ids: list[int] = []
+            self.resets = 0
+
+        def reset(self) -> None:
+            self.resets += 1
 
         def estimate(self, frames):
             assert set(frames) == {"i", "j"} and all(f.image.shape == (30, 40) for f in frames.values())
-            self.calls += 1
-            bodies = {
-                name: body_from_json(name, pose.to_json_dict())
-                for name, pose in make_snapshot(0).bodies.items()
-            }
+            assert frames["i"].frame_id == frames["j"].frame_id
+            self.ids.append(frames["i"].frame_id)
             shifted = {}
-            for name, body in bodies.items():
-                c = body.cylinders[0]
-                shifted[name] = type(body)(
-                    name, (type(c)(c.base + [self.offset, 0, 0], c.axis, c.length, c.diameter),)
+            for name, pose in make_snapshot(0).bodies.items():
+                c = body_from_json(name, pose.to_json_dict()).cylinders[0]
+                axis = c.axis + [0.0, self.turn, 0.0]
+                shifted[name] = type(body_from_json(name, pose.to_json_dict()))(
+                    name, (type(c)(c.base + [self.offset, 0, 0], axis, c.length, c.diameter),)
                 )
             return Measurement(shifted, 0.0)
 
     good = Estimator(0.0)
     report = replay_file(path, Replayer(body_separations, None, good, decode_frame))
-    # (make_snapshot's separations are made up, so only the vision check is looked at here)
-    assert good.calls > 0 and report.checks["vision"].compared == 2 * good.calls
-    assert report.checks["vision"].differing == 0
-    off = Estimator(10e-6)
+    # Frames were recorded for most cycles, in both orders; each is measured for its own cycle.
+    assert len(good.ids) >= 10 and good.resets == len(good.ids) == report.vision_sets
+    assert any(i % 2 for i in good.ids) and any(not i % 2 for i in good.ids)
+    for check in ("vision a base", "vision a axis", "vision b base", "vision b axis"):
+        assert report.checks[check].compared == len(good.ids) and report.checks[check].differing == 0
+    off = Estimator(10e-6, turn=1e-3)
     report = replay_file(path, Replayer(body_separations, None, off, decode_frame, max_differences=1000))
-    assert report.checks["vision"].differing == 2 * off.calls
-    vision = [d for d in report.differences if d.check == "vision"]
-    assert vision and all(d.error == pytest.approx(10e-6) for d in vision)
+    assert report.checks["vision a base"].differing == len(off.ids)
+    assert report.checks["vision b base"].max_error == pytest.approx(10e-6)
+    assert report.checks["vision b base"].rms_error == pytest.approx(10e-6)
+    assert report.checks["vision b axis"].differing == len(off.ids)
+    base = [d for d in report.differences if d.check == "vision a base"]
+    assert sorted(d.cycle for d in base) == sorted(off.ids)
+
+
+def test_states_without_frame_ids_say_vision_was_not_replayed(tmp_path):
+    from drivers.image_channel import decode_frame
+    from tests.telemetry.fakes import make_frame, make_snapshot
+
+    path = tmp_path / "old.mcap"
+    with McapRecorder(path, {"i": lambda: make_frame(1, 8, 8)}, RecorderOptions(image_period_s=1e-6)) as rec:
+        rec.publish(make_snapshot(0))
+        time.sleep(0.01)
+
+    class Never:
+        def estimate(self, frames):
+            raise AssertionError("no state names its frames")
+
+    report = replay_file(path, Replayer(body_separations, None, Never(), decode_frame))
+    # (make_snapshot's separations are made up: only the vision side is looked at here)
+    assert not any(c.startswith("vision") for c in report.checks)
+    assert any("name no measured frame ids" in n for n in report.notes)
