@@ -289,7 +289,9 @@ class Replayer:
         camera = message.topic.split("/")[2]
         frame = self.decode_frame(message.data)
         self._recorded_frames += 1
-        self._frames[(camera, int(frame.frame_id))] = frame
+        key = (camera, int(frame.frame_id))
+        self._frames[key] = frame
+        self._frames.move_to_end(key)  # a looped camera may repeat ids: the newest wins
         while len(self._frames) > MAX_FRAMES:
             self._frames.popitem(last=False)
         self._match()
