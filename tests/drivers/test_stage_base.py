@@ -26,6 +26,7 @@ class Recorder(StageController):
         self.gate = threading.Event()
         self.gate.set()
         self.fail_poll: DeviceError | None = None
+        self.fail_polls_left = 1  # how many consecutive polls fail_poll fails
         self.fail_open: DeviceError | None = None
         self.opens = 0
 
@@ -43,7 +44,10 @@ class Recorder(StageController):
     def _do_poll(self, axis):
         self.gate.wait(5)
         if self.fail_poll:
-            err, self.fail_poll = self.fail_poll, None
+            err = self.fail_poll
+            self.fail_polls_left -= 1
+            if self.fail_polls_left <= 0:
+                self.fail_poll, self.fail_polls_left = None, 1
             raise err
         return AxisReading(self.pos[axis], False, None)
 
@@ -207,11 +211,9 @@ def test_repeated_timeouts_reopen_link(ctl):
     assert ctl.state().connected  # one timeout is a fault, not a lost link
     assert isinstance(ctl.state().fault, DeviceTimeoutError)
     opens = ctl.opens
-    for _ in range(2):
-        ctl.fail_poll = DeviceTimeoutError("recorder mem://0", "no reply")
-        deadline = time.monotonic() + 1
-        while ctl.fail_poll is not None and time.monotonic() < deadline:
-            time.sleep(0.002)
+    # Consecutive timeouts (no good poll in between, whatever the machine's load) lose the link.
+    ctl.fail_polls_left = ctl.timeouts_before_reconnect
+    ctl.fail_poll = DeviceTimeoutError("recorder mem://0", "no reply")
     deadline = time.monotonic() + 3
     while ctl.opens == opens and time.monotonic() < deadline:
         time.sleep(0.01)
