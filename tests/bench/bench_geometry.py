@@ -271,7 +271,7 @@ def _split_rates(pairs: list[tuple[Pose, Pose]], overlap: list[bool]) -> str:
 
 def _batch_throughput(rng: np.random.Generator, seeds: list[tuple[Pose, Pose]] | None = None) -> float:
     """Pairs/s of one ``separation_batch`` call over M pairs drawn from ``seeds`` (default: 500
-    random pairs, a third overlapping)."""
+    random pairs, about half of them finite)."""
     m = 20_000 if QUICK else 200_000
     if seeds is None:
         seeds = [random_pair(rng, bool(rng.random() < 0.5), bool(rng.random() < 0.5)) for _ in range(500)]
@@ -342,7 +342,8 @@ def main() -> None:
     mixed_refs = [reference(a, b) for a, b in mixed]
     apart = [p for p, r in zip(mixed, mixed_refs, strict=True) if r.signed_distance >= 0.0]
     inside = [p for p, r in zip(mixed, mixed_refs, strict=True) if r.signed_distance < 0.0]
-    for what, seeds in (("random pairs (1/3 overlapping)", None), ("paper-case poses (apart)", paper),
+    for what, seeds in ((f"random pairs ({len(inside)} of {len(mixed)} seeds overlapping)", mixed),
+                        ("paper-case poses (apart)", paper),
                         (f"random pairs, apart only ({len(apart)} seeds)", apart),
                         (f"random pairs, overlapping only ({len(inside)} seeds)", inside)):
         try:
