@@ -35,6 +35,7 @@ from daemon.vision.edges import (
     linear_crossings,
     sample_bilinear,
 )
+from daemon.vision.smallmath import median
 from daemon.vision.types import CylinderObservation, Quality, RejectReason, VisionRejectedError
 
 
@@ -109,7 +110,7 @@ def _huber_parallel_lines(
         c_neg = float((wn @ proj) / sn)
         res = proj - np.where(pos, c_pos, c_neg)
         a = np.abs(res)
-        scale = max(1.4826 * float(np.median(a)), 0.02)
+        scale = max(1.4826 * float(median(a)), 0.02)
         k = 1.5 * scale
         w = np.where(a <= k, 1.0, k / np.maximum(a, 1e-12))
         w[a > 6.0 * scale] = 0.0  # hard outliers (a jaw or dust on a caliper)
@@ -141,12 +142,12 @@ def _end_levels(
     than three such profiles the levels are planes fitted to the side profiles' levels.
     """
     n = profiles.shape[1]
-    rho = float(np.median(side_dark / np.maximum(side_bright, 1e-9)))
+    rho = float(median(side_dark / np.maximum(side_bright, 1e-9)))
     # Plateaus: 5 samples at each end (the profiles reach 4 sigma + 3 px beyond the edge).
     i_in = profiles[:, :5].mean(axis=1)
     i_out = profiles[:, -5:].mean(axis=1)
     x_in, x_out = 2.0 - centre, (n - 3.0) - centre
-    mid = 0.5 * float(np.median(side_dark) + np.median(side_bright))
+    mid = 0.5 * (median(side_dark) + median(side_bright))
     # The outer plateau is usable where the profile stays bright after its first rise.
     rise = np.argmax(profiles >= mid, axis=1)
     idx = np.arange(n)[None, :]
@@ -154,10 +155,10 @@ def _end_levels(
     valid = stays & (i_out > mid) & (i_in < mid)
     if np.count_nonzero(valid) >= 3:
         R = i_in[valid] / (rho * i_out[valid])
-        g = float(np.median((1.0 - R) / (R * x_out - x_in)))
+        g = float(median((1.0 - R) / (R * x_out - x_in)))
         corr = 1.0 + g * (np.arange(n) - centre)
         out = profiles / corr[None, :]
-        bright = np.full(len(profiles), float(np.median(i_out[valid] / (1.0 + g * x_out))))
+        bright = np.full(len(profiles), float(median(i_out[valid] / (1.0 + g * x_out))))
         return out, rho * bright, bright
     A = np.column_stack([np.ones(len(side_at)), side_at - side_at.mean(axis=0)])
     cd, *_ = np.linalg.lstsq(A, side_dark, rcond=None)
@@ -232,8 +233,8 @@ def _one_pass(
     contrast_all = fit[:, 3] - fit[:, 2]
     ok &= contrast_all > 0.5 * p.min_contrast * scale
     if np.count_nonzero(ok) < p.min_side_profiles:
-        step = float(np.median(bright0 - dark0))
-        fitted_blur = float(np.median(fit[good_lin, 1])) if good_lin.any() else 0.0
+        step = float(median(bright0 - dark0))
+        fitted_blur = float(median(fit[good_lin, 1])) if good_lin.any() else 0.0
         if fitted_blur > p.max_blur_px:
             raise VisionRejectedError(
                 RejectReason.OUT_OF_FOCUS, f"edge blur sigma ~{fitted_blur:.1f} px > {p.max_blur_px}"
@@ -259,9 +260,9 @@ def _one_pass(
     width = abs(c_pos - c_neg)
     hw_new = 0.5 * width
     c_mid = 0.5 * (c_pos + c_neg)
-    dark = float(np.median(fit[ok, 2]))
-    bright = float(np.median(fit[ok, 3]))
-    blur = float(np.median(fit[ok, 1]))
+    dark = float(median(fit[ok, 2]))
+    bright = float(median(fit[ok, 3]))
+    blur = float(median(fit[ok, 1]))
     # --- end outline (levels from the sides) ---
     # Vignetting makes the levels vary across the field (else the end shifts by ~0.1 px at 4 px
     # blur): see _end_levels.
@@ -315,7 +316,7 @@ def _one_pass(
             b = float(known_cap_px)
             t_c = float(np.sum(w_e * (t_e + b * root)) / np.sum(w_e))
         r_e = t_e - (t_c - b * root)
-        sc = max(1.4826 * float(np.median(np.abs(r_e))), 0.03)
+        sc = max(1.4826 * float(median(np.abs(r_e))), 0.03)
         w_e = np.where(np.abs(r_e) <= 1.5 * sc, 1.0, 1.5 * sc / np.maximum(np.abs(r_e), 1e-12))
         w_e[np.abs(r_e) > 6 * sc] = 0.0
     end_rms = float(np.sqrt(np.mean(r_e[w_e > 0] ** 2)))

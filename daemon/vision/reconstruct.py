@@ -24,6 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from daemon.vision.camera_model import CameraModel
+from daemon.vision.smallmath import cross3
 from daemon.vision.types import (
     CylinderObservation,
     CylinderPose3D,
@@ -65,10 +66,10 @@ def axis_from_views(cameras: Sequence[CameraModel], angles: Sequence[float]) -> 
     """Unit axis (from the disk into the body) and its conditioning (0..1)."""
     N = plane_normals(cameras, angles)
     cond = max(
-        float(np.linalg.norm(np.cross(N[i], N[j]))) for i, j in itertools.combinations(range(len(N)), 2)
+        float(np.linalg.norm(cross3(N[i], N[j]))) for i, j in itertools.combinations(range(len(N)), 2)
     )
     if len(N) == 2:
-        a = np.cross(N[0], N[1])
+        a = cross3(N[0], N[1])
         a = a / max(np.linalg.norm(a), 1e-300)
     else:
         _, _, vt = np.linalg.svd(N)
@@ -86,11 +87,11 @@ def axis_from_views(cameras: Sequence[CameraModel], angles: Sequence[float]) -> 
 def cap_px(camera: CameraModel, axis: np.ndarray, radius: float) -> float:
     """Semi-minor axis (px) of the end disk's image ellipse for this axis (unit, stage frame)."""
     a = np.asarray(axis, dtype=float)
-    e1 = np.cross(a, [1.0, 0.0, 0.0])
+    e1 = cross3(a, [1.0, 0.0, 0.0])
     if np.linalg.norm(e1) < 0.5:
-        e1 = np.cross(a, [0.0, 1.0, 0.0])
+        e1 = cross3(a, [0.0, 1.0, 0.0])
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(a, e1)
+    e2 = cross3(a, e1)
     M = radius * np.column_stack([camera.J @ e1, camera.J @ e2])
     return float(np.linalg.svd(M, compute_uv=False)[-1])
 
@@ -103,11 +104,11 @@ def expected_width_px(camera: CameraModel, axis: np.ndarray, radius: float) -> f
     if un < 1e-12:
         return 2.0 * radius * camera.pixels_per_metre()
     n = np.array([-u[1], u[0]]) / un
-    e1 = np.cross(a, [1.0, 0.0, 0.0])
+    e1 = cross3(a, [1.0, 0.0, 0.0])
     if np.linalg.norm(e1) < 0.5:
-        e1 = np.cross(a, [0.0, 1.0, 0.0])
+        e1 = cross3(a, [0.0, 1.0, 0.0])
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(a, e1)
+    e2 = cross3(a, e1)
     M = radius * np.column_stack([camera.J @ e1, camera.J @ e2])
     return 2.0 * float(np.linalg.norm(M.T @ n))
 
