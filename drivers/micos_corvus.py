@@ -26,7 +26,8 @@ from collections.abc import Iterable, Mapping
 
 from drivers.errors import DeviceError, LimitError, ProtocolError, WrongDeviceError
 from drivers.serial_link import SerialLink
-from drivers.stage import AxisConfig, AxisReading, ServoIncrements, StageController
+from drivers.serial_stage import SerialStageController
+from drivers.stage import AxisConfig, AxisReading, ServoIncrements
 
 DEVICE = "micos-corvus"
 NM_PER_UM = 1000.0
@@ -105,7 +106,7 @@ def error_for_code(code: int, device: str = DEVICE) -> DeviceError | None:
 # ----------------------------------------------------------------- driver
 
 
-class MicosCorvus(StageController):
+class MicosCorvus(SerialStageController):
     """Corvus / Corvus eco. Options: ``baudrate`` (57600), ``timeout`` (s, 0.5),
     ``servo_lead`` (s, 0.5: the most displacement ``v * servo_lead`` an increment may carry)."""
 
@@ -144,12 +145,6 @@ class MicosCorvus(StageController):
         return " ".join(f"{values_nm.get(ch, 0.0) / NM_PER_UM:.4f}" for ch in range(1, self.dim + 1))
 
     # hooks ----------------------------------------------------------------
-    def _do_open(self) -> None:
-        self.link.open()
-
-    def _do_close(self) -> None:
-        self.link.close()
-
     def _do_identify(self) -> str:
         self.link.send("0 mode")  # host mode: space-terminated commands, no prompt
         try:

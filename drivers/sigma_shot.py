@@ -27,7 +27,8 @@ from dataclasses import dataclass
 
 from drivers.errors import ProtocolError, WrongDeviceError
 from drivers.serial_link import SerialLink
-from drivers.stage import AxisConfig, AxisReading, StageController
+from drivers.serial_stage import SerialStageController
+from drivers.stage import AxisConfig, AxisReading
 
 DEVICE = "sigma-shot"
 _POS_FIELD = re.compile(r"[-+ ] *\d+")
@@ -131,7 +132,7 @@ def signed_pulses(value: int) -> str:
 # ----------------------------------------------------------------- driver
 
 
-class SigmaShot(StageController):
+class SigmaShot(SerialStageController):
     """SHOT-302GS/304GS/702. Options: ``baudrate`` (9600), ``timeout`` (s, 0.5),
     ``axis_count`` (2 or 4), ``accel_ms`` (ramp of jog/speed commands, 100),
     ``min_speed`` (start speed S of ``D:``, pps, 100)."""
@@ -179,12 +180,6 @@ class SigmaShot(StageController):
         return parse_status(self.link.query("Q:"), self.axis_count, self.device)
 
     # hooks ----------------------------------------------------------------
-    def _do_open(self) -> None:
-        self.link.open()
-
-    def _do_close(self) -> None:
-        self.link.close()
-
     def _do_identify(self) -> str:
         # A reply that is not SHOT's (garbled, wrongly framed, unparsable) means another device
         # (or a wrong baud rate); a timeout stays a timeout.

@@ -25,7 +25,8 @@ from collections.abc import Iterable, Mapping
 
 from drivers.errors import DeviceError, NotConfiguredError, ProtocolError, WrongDeviceError
 from drivers.serial_link import SerialLink
-from drivers.stage import AxisConfig, AxisReading, ServoIncrements, StageController
+from drivers.serial_stage import SerialStageController
+from drivers.stage import AxisConfig, AxisReading, ServoIncrements
 
 DEVICE = "suruga-ds102"
 _INT_REPLY = re.compile(rb"[+-]?\d{1,12}(\.0*)?")
@@ -91,7 +92,7 @@ def decode_limit(sb2: int, command: str = "SB2?", device: str = DEVICE) -> str |
 # ----------------------------------------------------------------- driver
 
 
-class SurugaDs102(StageController):
+class SurugaDs102(SerialStageController):
     """DS102 / DS112. Options: ``baudrate`` (38400), ``timeout`` (s, 0.5), ``origin_type``
     (``MEMSW0`` value written before ``GO ORG``; None keeps the controller's stored one),
     ``servo`` (``"jog"`` / ``"increment"``), ``servo_lead`` (s of travel an increment may
@@ -135,12 +136,6 @@ class SurugaDs102(StageController):
         return parse_int(command, self.link.query(command), self.device)
 
     # hooks ----------------------------------------------------------------
-    def _do_open(self) -> None:
-        self.link.open()
-
-    def _do_close(self) -> None:
-        self.link.close()
-
     def _do_identify(self) -> str:
         try:
             identity = parse_identity(self.link.query("*IDN?"), self.device)
