@@ -92,6 +92,7 @@ class SimCamera(Camera):
         self.poses = poses
         self.camera_model = camera_model
         self.render = render if render is not None else default_render(params)
+        self._compiled_renderer = render is None  # ours has numba kernels worth warming up
         self.reference_exposure = float(reference_exposure)
         self.clock = clock
         self.serial = serial or f"SIM-{name}"
@@ -125,7 +126,19 @@ class SimCamera(Camera):
     # ------------------------------------------------------------------ Camera hooks
     def _open(self) -> tuple[CameraInfo, tuple[int, int]]:
         info = CameraInfo("microrig", "SimCamera", self.serial, "sim", self.name, f"sim-{self.name}")
+        if self._compiled_renderer:
+            self._warm_up()
         return info, (int(self.camera_model.width), int(self.camera_model.height))
+
+    def _warm_up(self) -> None:
+        """Render one tiny frame so the renderer's compiled kernels are built while the camera is
+        being configured, not during the first grab (a cold numba cache takes seconds, longer
+        than a grab timeout). A throwaway generator keeps the seeded noise sequence unchanged;
+        a failure here is left to surface as the fault of the first real frame."""
+        try:
+            self.render(list(self.poses()), self.camera_model, (0, 0, 16, 16), np.random.default_rng(0))
+        except Exception:  # noqa: BLE001, S110 - see the docstring: the first frame reports it
+            pass
 
     def _close(self) -> None:
         pass
