@@ -15,7 +15,14 @@ blocks its interpreter until then (so polling would stall); the driver therefore
 displacement ``v * dt`` accumulated since the last increment, as one ``rmove``, only when the
 last poll showed the controller idle. The mean speed equals the commanded velocity as long as
 the stage's own speed exceeds it. Per-axis stop does not exist: ``abort`` stops all axes;
-the emergency stop is the Ctrl-C byte 0x03.
+the emergency stop is the Ctrl-C byte 0x03. Safety bound: an increment carries at most
+``v * servo_lead`` and goes out only when the controller is idle, so a Corvus that loses its
+link finishes that one move and stops: at most ``max_velocity * servo_lead`` of travel (0.5 s
+of full speed by default: 0.5 mm at the rig's 1 mm/s), within ``servo_lead`` plus the ramps.
+
+Idle check: ``ge`` reports refused commands only when commands are sent, so every
+``command_probe_interval`` (0.25 s) while nothing moves the driver re-sends ``1 <ch> setunit``
+(the unit it already set: no change) and the next poll's ``ge`` latches its error code.
 """
 
 from __future__ import annotations
@@ -113,6 +120,7 @@ class MicosCorvus(SerialStageController):
     driver_name = DEVICE
     DEFAULT_CHANNELS = (1, 2, 3)
     arrival_tolerance_steps = 10  # nm: the controller's float positions are rounded
+    command_probe_interval = 0.25
 
     def __init__(
         self,
@@ -129,6 +137,8 @@ class MicosCorvus(SerialStageController):
             if not 1 <= cfg.channel <= 3:
                 raise ValueError(f"{self.device}: axis {cfg.name} channel {cfg.channel} not in 1..3")
         self.servo_lead = servo_lead
+        self.servo_increments = True
+        self.servo_lag = servo_lead + 0.05  # an increment waits for the one before to end
         self.dim = 3
         self._range_nm: dict[int, tuple[float, float]] = {}
         self._controller_busy = False
@@ -235,6 +245,9 @@ class MicosCorvus(SerialStageController):
     def _do_emergency_stop(self) -> None:
         self.link.send_raw(b"\x03")
         self._increments.reset()
+
+    def _do_probe(self) -> None:
+        self.link.send(f"1 {next(iter(self.axes.values())).channel} setunit")
 
     def _do_home(self, axes: list[str]) -> None:
         for axis in axes:

@@ -15,12 +15,26 @@ checked on hardware.)
 Limit switches: ACK2 names the axis but not the side; the side is taken from the axis's
 last commanded direction (else the sign of its position).
 
-Servo form: **jog with speed**: on each new velocity ``D:nS<lo>F<pps>R<ms>``, ``J:n±``,
-``G:``; zero velocity ``L:n``. Whether a real unit accepts ``D:`` while jogging is not known.
+Servo form (option ``servo``): ``"increment"`` (default) — **small incremental moves**: the
+displacement ``v * dt`` accumulated since the last one (at most ``v * servo_lead``), as
+``M:n±P<k>`` + ``G:`` (``M:W`` for several axes), whenever the controller is not busy (its
+busy flag is controller-wide). An unplugged SHOT therefore finishes at most the increment in
+flight and stops: at most ``max_velocity * servo_lead`` of travel (0.3 s of full speed by
+default: 1.5 deg at the rig's 5 deg/s), within ``servo_lead`` plus the ramps. ``activate``
+sets each axis's drive speed (``D:``) to its ``max_velocity`` so an increment runs at least as
+fast as commanded. ``"jog"`` — **jog with speed**: on each new velocity
+``D:nS<lo>F<pps>R<ms>``, ``J:n±``, ``G:``; zero velocity ``L:n``. A jog runs on after the link
+is lost (nothing the host sends can stop it), so it is not the default. Whether a real unit
+accepts ``D:`` while jogging is not known.
+
+Idle check: a SHOT answers ``Q:`` even while it refuses commands, so every
+``command_probe_interval`` (0.25 s) while nothing moves the driver sends ``L:n`` (a stop of an
+axis at rest: no motion) and an ``NG`` latches a fault.
 """
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -28,7 +42,7 @@ from dataclasses import dataclass
 from drivers.errors import ProtocolError, WrongDeviceError
 from drivers.serial_link import SerialLink
 from drivers.serial_stage import SerialStageController
-from drivers.stage import AxisConfig, AxisReading
+from drivers.stage import AxisConfig, AxisReading, ServoIncrements
 
 DEVICE = "sigma-shot"
 _POS_FIELD = re.compile(r"[-+ ] *\d+")
@@ -135,10 +149,14 @@ def signed_pulses(value: int) -> str:
 class SigmaShot(SerialStageController):
     """SHOT-302GS/304GS/702. Options: ``baudrate`` (9600), ``timeout`` (s, 0.5),
     ``axis_count`` (2 or 4), ``accel_ms`` (ramp of jog/speed commands, 100),
-    ``min_speed`` (start speed S of ``D:``, pps, 100)."""
+    ``min_speed`` (start speed S of ``D:``, pps, 100), ``servo`` (``"increment"`` /
+    ``"jog"``), ``servo_lead`` (s of travel an increment may carry, 0.3)."""
 
     driver_name = DEVICE
     DEFAULT_CHANNELS = (1, 2)
+    command_probe_interval = 0.25
+    #: the SHOT's largest speed setting (pps), for ``D:``.
+    MAX_SPEED_PPS = 500_000
 
     def __init__(
         self,
@@ -150,9 +168,18 @@ class SigmaShot(SerialStageController):
         axis_count: int = 2,
         accel_ms: int = 100,
         min_speed: int = 100,
+        servo: str = "increment",
+        servo_lead: float = 0.3,
         **options: float,
     ) -> None:
         super().__init__(port, axes, **options)
+        if servo not in ("jog", "increment"):
+            raise ValueError(f"{self.device}: servo must be 'increment' or 'jog', got {servo!r}")
+        self.servo = servo
+        self._increments = ServoIncrements(self.axes, servo_lead)
+        self.servo_increments = servo == "increment"
+        if servo == "increment":
+            self.servo_lag = servo_lead + 0.05  # an increment waits for the one before to end
         if axis_count not in (2, 4):
             raise ValueError(f"{self.device}: axis_count must be 2 or 4, got {axis_count!r}")
         for cfg in self.axes.values():
@@ -252,7 +279,27 @@ class SigmaShot(SerialStageController):
             self._cmd("M:W" + "".join(parts))
         self._cmd("G:")
 
+    def _do_activate(self) -> None:
+        if self.servo != "increment":
+            return
+        for cfg in self.axes.values():
+            pps = cfg.steps_per_unit * cfg.max_velocity
+            if math.isfinite(pps):  # increments run at the drive speed: at least max_velocity
+                top = max(1, min(self.MAX_SPEED_PPS, math.ceil(pps)))
+                self._cmd(f"D:{cfg.channel}S{min(self.min_speed, top)}F{top}R{self.accel_ms}")
+
+    def _do_probe(self) -> None:
+        self._cmd(f"L:{next(iter(self.axes.values())).channel}")
+
     def _do_velocity(self, velocities: Mapping[str, float], changed: bool, elapsed: float) -> None:
+        if self.servo == "increment":
+            self._increments.add(velocities, elapsed)
+            if any(s.moving for s in self.state().axes.values()):
+                return  # busy is controller-wide: the next increment waits for this one
+            send = self._increments.take(velocities)
+            self._do_move_by(send)
+            self._mark_commanded(send)
+            return
         if not changed:
             return
         for axis, v in velocities.items():
@@ -267,10 +314,12 @@ class SigmaShot(SerialStageController):
             self._cmd("G:")
 
     def _do_stop(self, axes: list[str]) -> None:
+        self._increments.reset()
         for axis in axes:
             self._cmd(f"L:{self.axes[axis].channel}")
 
     def _do_emergency_stop(self) -> None:
+        self._increments.reset()
         self._cmd("L:E")
 
     def _do_home(self, axes: list[str]) -> None:

@@ -188,6 +188,16 @@ class StageController(abc.ABC):
     arrival_tolerance_steps: int = 1
     #: consecutive timeouts after which the link is considered lost and reopened.
     timeouts_before_reconnect: int = 2
+    #: while nothing moves, send a harmless acknowledged command (``_do_probe``) this often (s),
+    #: so a controller that refuses commands is noticed while idle; None: the polls' own
+    #: queries already fail when it refuses (DS102 answers ``?``).
+    command_probe_interval: float | None = None
+    #: lag (s) of the servo form itself: how long after a velocity command the axis may still
+    #: move as before (command round trip and acceleration ramp of a jog).
+    servo_lag: float = 0.1
+    #: the servo form sends small moves (``ServoIncrements``) and marks them itself; False: a
+    #: jog, sent (and marked as commanded) on every velocity change.
+    servo_increments: bool = False
 
     def __init__(
         self,
@@ -233,6 +243,8 @@ class StageController(abc.ABC):
         self._next_reconnect = 0.0
         self._backoff = reconnect_interval
         self._rr = 0
+        self._last_probe = 0.0
+        self._refresh = 0.0  # recent longest time between two readings of one axis (s)
         # Shared (under _state_lock).
         self._readings: dict[str, AxisState] = {}
         self._fault: DeviceError | None = None
@@ -252,6 +264,13 @@ class StageController(abc.ABC):
     def identity(self) -> str:
         """Identity string the controller reported in ``configure()``."""
         return self._identity
+
+    @property
+    def following_lag_s(self) -> float:
+        """Upper bound (s) of how late the published position reflects a velocity command: the
+        servo form's own lag (``servo_lag``, an increment driver's lead) plus the recent time
+        between two readings of one axis (at most 1 s). A following check allows this much."""
+        return self.servo_lag + min(self._refresh, 1.0)
 
     def configure(self) -> None:
         """Open, identify (``WrongDeviceError`` if not the expected device), read every axis
@@ -488,6 +507,11 @@ class StageController(abc.ABC):
     def _do_emergency_stop(self) -> None:
         """Immediate stop of every axis of the controller."""
 
+    def _do_probe(self) -> None:  # noqa: B027 - optional hook
+        """A command that changes nothing on an idle controller but is acknowledged (or
+        refused), sent every ``command_probe_interval`` while nothing moves; raise the
+        ``DeviceError`` of a refusal."""
+
     @abc.abstractmethod
     def _do_home(self, axes: list[str]) -> None:
         """Start the origin search of the named axes."""
@@ -602,6 +626,9 @@ class StageController(abc.ABC):
         with self._state_lock:
             moving = reading.moving or now <= self._command_time[name] + self.busy_grace
             prev = self._readings.get(name)
+            if prev is not None and now > prev.timestamp:
+                # A decaying maximum: one slow round trip counts for a while, an outage not forever.
+                self._refresh = max(now - prev.timestamp, 0.95 * self._refresh)
             self._readings[name] = AxisState(
                 position=cfg.from_steps(reading.position_steps),
                 position_steps=reading.position_steps,
@@ -679,6 +706,7 @@ class StageController(abc.ABC):
                 elif self._velocity:
                     self._servo(changed=False)
                 self._poll_next()
+                self._maybe_probe()
                 self._consecutive_timeouts = 0
             except DisconnectedError as err:
                 self._link_lost(err)
@@ -775,12 +803,31 @@ class StageController(abc.ABC):
                 with self._state_lock:
                     msg = f"axis {name}: servo stopped before soft limit at {pos:.6g}"
                     self._latch(LimitError(self.device, msg))
-        if changed:
+        if changed and not self.servo_increments:
+            # A jog goes out on every change; increment forms mark the moves they send
+            # themselves (marking every 50 Hz command would keep their busy grace running).
             self._mark_commanded(self._velocity)
         self._do_velocity(dict(self._velocity), changed, elapsed)
         if not self._velocity_pending():
             self._velocity.clear()
             self._last_servo = 0.0
+
+    def _maybe_probe(self) -> None:
+        """Idle controllers are asked for an acknowledged no-op now and then: with nothing
+        commanded, polls alone would not show that the controller refuses commands."""
+        interval = self.command_probe_interval
+        if interval is None or self._velocity_pending():
+            return
+        now = time.monotonic()
+        if now - self._last_probe < interval:
+            return
+        with self._state_lock:
+            if self._queue or any(t is not None for t in self._target_steps.values()):
+                return
+            if any(r.moving for r in self._readings.values()):
+                return
+        self._last_probe = now
+        self._do_probe()
 
     def _poll_next(self) -> None:
         sampled = time.monotonic()
@@ -847,7 +894,14 @@ class ServoIncrements:
     """The "small incremental moves" servo form: integrates commanded velocities (steps/s)
     into pending displacements that a driver sends as relative moves whenever the axis is
     free. At most ``lead`` seconds of travel are kept pending, so a slow or busy link makes
-    the axis lag by a bounded amount instead of running away."""
+    the axis lag by a bounded amount instead of running away.
+
+    Safety bound: a driver sends one increment only when the axis is idle, and an increment
+    is at most ``|v| * lead`` (v = the velocity commanded when it was sent). A controller
+    that loses its link therefore finishes at most that one move and stops by itself: at
+    most ``max_velocity * lead`` of travel, over at most ``lead`` plus the stage's own ramps
+    (when the stage's speed is at least ``|v|``). A jog, in contrast, runs until a command
+    stops it."""
 
     def __init__(self, axes: Iterable[str], lead: float) -> None:
         if not lead > 0:

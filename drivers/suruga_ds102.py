@@ -10,12 +10,20 @@ Status: ``SB1?`` 0x40 busy, 0x02/0x04 limit; then ``SB2?`` 0x01 CW / 0x02 CCW ha
 The busy bit rises ~0.1 s after GO, so polls within ``busy_grace`` of a motion command count
 as moving.
 
-Servo form (option ``servo``): ``"jog"`` (default) — **jog with speed**:
+Servo form (option ``servo``): ``"increment"`` (default) — **small incremental moves**: the
+displacement ``v * dt`` accumulated since the last one (at most ``v * servo_lead``), as
+``PULS n:GO CW|CCW``, whenever the axis is not busy (busy includes the 0.15 s busy-bit grace
+after each GO, so increments cannot be much shorter than ~0.2 s of travel). A DS102 that
+loses its link finishes the increment in flight and stops: at most ``max_velocity *
+servo_lead`` of travel (0.3 s of full speed by default: 0.3 mm at the rig's 1 mm/s), within
+``servo_lead`` plus the stage's ramps. ``"jog"`` — **jog with speed**:
 ``AXIn:F0 <pps>:GO CWJ|CCWJ`` on each new velocity, ``AXIn:STOP 1`` for zero (re-issuing
 GO CWJ while jogging to change speed is inferred from the manual's command list, not checked
-on hardware); ``"increment"`` — **small incremental moves**: the displacement ``v * dt``
-accumulated since the last one, as ``PULS n:GO CW|CCW``, whenever the axis is not busy (the
-fallback if a unit ignores speed changes while jogging).
+on hardware). A jog runs on at the last speed when the link is lost (the DS102 has no
+command timeout), so it is not the default.
+
+Idle check: a refusing DS102 answers ``?`` to the poll's own queries, so no extra probe is
+sent (a unit that ignored only set commands would not be noticed while idle).
 """
 
 from __future__ import annotations
@@ -95,7 +103,7 @@ def decode_limit(sb2: int, command: str = "SB2?", device: str = DEVICE) -> str |
 class SurugaDs102(SerialStageController):
     """DS102 / DS112. Options: ``baudrate`` (38400), ``timeout`` (s, 0.5), ``origin_type``
     (``MEMSW0`` value written before ``GO ORG``; None keeps the controller's stored one),
-    ``servo`` (``"jog"`` / ``"increment"``), ``servo_lead`` (s of travel an increment may
+    ``servo`` (``"increment"`` / ``"jog"``), ``servo_lead`` (s of travel an increment may
     carry, 0.3)."""
 
     driver_name = DEVICE
@@ -110,15 +118,19 @@ class SurugaDs102(SerialStageController):
         baudrate: int = 38400,
         timeout: float = 0.5,
         origin_type: int | None = None,
-        servo: str = "jog",
+        servo: str = "increment",
         servo_lead: float = 0.3,
         **options: float,
     ) -> None:
         super().__init__(port, axes, **options)
         if servo not in ("jog", "increment"):
-            raise ValueError(f"{self.device}: servo must be 'jog' or 'increment', got {servo!r}")
+            raise ValueError(f"{self.device}: servo must be 'increment' or 'jog', got {servo!r}")
         self.servo = servo
         self._increments = ServoIncrements(self.axes, servo_lead)
+        self.servo_increments = servo == "increment"
+        if servo == "increment":
+            # The next increment waits for this one to end and for its late busy bit.
+            self.servo_lag = servo_lead + self.busy_grace + 0.05
         for cfg in self.axes.values():
             if not 1 <= cfg.channel <= 6:
                 raise ValueError(f"{self.device}: axis {cfg.name} channel {cfg.channel} not in 1..6")

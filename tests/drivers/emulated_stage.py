@@ -54,12 +54,15 @@ def make_stage(
     *,
     soft: float = 4e-3,
     emulator_driver: str | None = None,
+    clock: Callable[[], float] = time.monotonic,
     **options: object,
 ) -> EmulatedStage:
-    """Driver ``driver`` on a fresh emulator (of ``emulator_driver``, default the same)."""
+    """Driver ``driver`` on a fresh emulator (of ``emulator_driver``, default the same); the
+    simulated axes (and the DS102's busy-bit delay) run on ``clock``."""
     emu_name = emulator_driver or driver
-    sim = {ch: SimAxis(f"{emu_name}-{ch}", DYNAMICS[emu_name]) for ch in (1, 2)}
-    emulator = build_emulator(emu_name, sim)
+    sim = {ch: SimAxis(f"{emu_name}-{ch}", DYNAMICS[emu_name], clock=clock) for ch in (1, 2)}
+    emu_options = {"clock": clock} if emu_name == "suruga-ds102" else {}
+    emulator = build_emulator(emu_name, sim, **emu_options)
     closers: list[Callable[[], None]] = []
     if transport == "url":
         name = f"{emu_name}-{next(_names)}"

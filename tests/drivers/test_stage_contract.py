@@ -281,6 +281,21 @@ class StageContract(TransportContract):
         ctl.wait_until_idle(5.0)
         assert self.world(active, "b") == pytest.approx(0.1 * MM, abs=1e-8)
 
+    def test_refusal_is_noticed_while_idle(self, active: EmulatedStage):
+        """Nothing commanded: the polls (or the idle probe) still show that it refuses."""
+        ctl = active.controller
+        ctl.wait_until_idle(3.0)
+        time.sleep(0.3)
+        assert ctl.state().fault is None  # the probe itself raises nothing on a healthy unit
+        active.emulator.faults.reject = True
+        assert wait_for(lambda: isinstance(ctl.state().fault, ProtocolError), 3.0)
+        assert self.driver in str(ctl.state().fault)
+        assert not any(a.moving for a in active.sim.values())
+        active.emulator.faults.reject = False
+        ctl.clear_fault()
+        time.sleep(0.6)
+        assert ctl.state().fault is None
+
     def test_rejected_command_is_a_protocol_fault(self, active: EmulatedStage):
         ctl = active.controller
         active.emulator.faults.reject = True
@@ -297,18 +312,25 @@ class TestSurugaDs102(StageContract):
     other_emulator = "sigma-shot"
 
 
-class TestSurugaDs102IncrementalServo(StageContract):
+class TestSurugaDs102JogServo(StageContract):
     driver = "suruga-ds102"
     identity_prefix = "SURUGA,DS1"
     reject_blocks_motion = False
     other_emulator = "sigma-shot"
-    options = {"servo": "increment"}
+    options = {"servo": "jog"}
 
 
 class TestSigmaShot(StageContract):
     driver = "sigma-shot"
     identity_prefix = "SIGMA SHOT V"
     other_emulator = "suruga-ds102"
+
+
+class TestSigmaShotJogServo(StageContract):
+    driver = "sigma-shot"
+    identity_prefix = "SIGMA SHOT V"
+    other_emulator = "suruga-ds102"
+    options = {"servo": "jog"}
 
 
 class TestMicosCorvus(StageContract):
