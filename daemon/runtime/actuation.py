@@ -9,6 +9,7 @@ axes, rad, rad/s for rotary ones; times from ``time.monotonic()``.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -46,10 +47,57 @@ class AxisBinding:
 
 @dataclass
 class _Follow:
+    """One following window of an axis: its first reading (sample time, s; position, SI)."""
+
     start: float
     position: float
-    last: float
-    expected: float
+    last: float  # sample time of the latest reading taken into account
+
+
+class _CommandTrace:
+    """Commanded travel ``C(t)`` of one axis (m or rad): the integral of its velocity commands
+    over loop time, piecewise linear, with a breakpoint at every change of the command. Kept
+    for the last few seconds (``prune``)."""
+
+    def __init__(self) -> None:
+        self._t: list[float] = []
+        self._c: list[float] = []
+        self._v: list[float] = []
+
+    def set(self, t: float, velocity: float) -> None:
+        """From time ``t`` on the axis is commanded ``velocity``."""
+        if self._t:
+            if self._v[-1] == velocity:
+                return
+            t = max(t, self._t[-1])
+            c = self.at(t)
+            if t == self._t[-1]:
+                self._c[-1], self._v[-1] = c, velocity  # several changes in one instant
+                return
+        else:
+            c = 0.0
+        self._t.append(t)
+        self._c.append(c)
+        self._v.append(velocity)
+
+    def at(self, t: float) -> float:
+        i = bisect.bisect_right(self._t, t) - 1
+        if i < 0:
+            return self._c[0] if self._c else 0.0  # at rest before the first command
+        return self._c[i] + self._v[i] * (t - self._t[i])
+
+    def span(self, a: float, b: float) -> tuple[float, float]:
+        """Least and greatest ``C`` over the times [a, b]."""
+        values = [self.at(a), self.at(b)]
+        lo, hi = bisect.bisect_right(self._t, a), bisect.bisect_left(self._t, b)
+        values.extend(self._c[lo:hi])
+        return min(values), max(values)
+
+    def prune(self, before: float) -> None:
+        """Forget what only matters for times before ``before``."""
+        i = bisect.bisect_right(self._t, before) - 1
+        if i > 0:
+            del self._t[:i], self._c[:i], self._v[:i]
 
 
 @dataclass(frozen=True)
@@ -68,6 +116,9 @@ class RigAxes:
         approach_time_s: near a soft limit the speed toward it is capped at
             ``remaining distance / approach_time_s``, so the axis creeps up to the limit and
             never crosses it between two cycles.
+        follow_window_s: shortest window of the following check (s; see ``_check_following``).
+        default_lag_s: servo lag (s) of a controller that does not state its own
+            ``following_lag_s``.
     """
 
     def __init__(
@@ -77,6 +128,7 @@ class RigAxes:
         stale_after_s: float = 0.5,
         approach_time_s: float = 0.1,
         follow_window_s: float = 0.5,
+        default_lag_s: float = 0.1,
     ) -> None:
         for b in bindings.values():
             if b.controller not in controllers:
@@ -91,16 +143,21 @@ class RigAxes:
         self._positions: dict[str, float] = {}
         self.limited_commands = 0
         self.follow_window_s = follow_window_s
+        self.default_lag_s = default_lag_s
         self._follow: dict[str, _Follow] = {}
         self._commanded: dict[str, float] = {}
+        self._traces: dict[str, _CommandTrace] = {b: _CommandTrace() for b in self.bindings}
+        self._now = -math.inf  # loop time of the latest read(): when this cycle's commands go out
 
     def read(self, now: float) -> AxesReadout:
         """Positions of every axis (from the latest state) and this cycle's hazards: a device
         fault or a limit switch (latched), a stale state (transient)."""
         hazards: list[Hazard] = []
         positions = self._positions
+        self._now = now
         for name, bound in self._by_controller.items():
-            state = self.controllers[name].state()
+            controller = self.controllers[name]
+            state = controller.state()
             fault = getattr(state, "fault", None)
             if fault is not None:
                 hazards.append(Hazard("device_fault", f"device fault on {name}: {fault}", latched=True))
@@ -116,7 +173,8 @@ class RigAxes:
                     )
                     continue
                 positions[b.name] = float(axis.position)
-                stuck = self._check_following(b, positions[b.name], now)
+                lag = float(getattr(controller, "following_lag_s", self.default_lag_s))
+                stuck = self._check_following(b, positions[b.name], float(axis.timestamp), lag)
                 if stuck is not None:
                     hazards.append(Hazard("stuck_axis", stuck, latched=True))
                 age = now - float(axis.timestamp)
@@ -164,30 +222,49 @@ class RigAxes:
                 if v != 0.0 and self._commanded.get(b.name, 0.0) == 0.0:
                     self._follow.pop(b.name, None)  # starting from rest: a fresh following window
                 self._commanded[b.name] = v
+                self._traces[b.name].set(self._now, v)
                 samples[b.name] = AxisSample(self._positions.get(b.name), v, limited)
             self.controllers[name].command_velocity(out)
         return samples
 
-    def _check_following(self, b: AxisBinding, position: float, now: float) -> str | None:
-        """Following check: over each ``follow_window_s`` the axis must cover at least a quarter
-        of the distance its velocity commands asked for (once that is more than 5 % of full
-        speed on average). A stuck axis, a slipping motor or a controller that ignores its
-        commands fails it."""
+    def _check_following(self, b: AxisBinding, position: float, sampled: float, lag: float) -> str | None:
+        """Following check, on the controller's readings (``sampled``: the time the reading was
+        taken, s). Over each window of ``follow_window_s`` plus ``lag`` the axis must cover, in
+        the commanded direction, at least a quarter of the least travel its commands asked for
+        under any lag between 0 and ``lag`` at either end of the window (the servo's own delay:
+        a jog's round trip and ramp, or an increment waiting for the one before), once that
+        travel is more than 5 % of full speed over the window. A healthy axis whose position
+        is its commanded travel delayed by at most ``lag`` always passes; a stuck axis, a
+        slipping motor or a controller that ignores its commands fails. Commands that reverse
+        within the window ask for no net travel and give no verdict."""
         f = self._follow.get(b.name)
-        if f is None:
-            self._follow[b.name] = _Follow(now, position, now, 0.0)
+        if f is None or sampled < f.start:
+            self._follow[b.name] = _Follow(sampled, position, sampled)
             return None
-        f.expected += abs(self._commanded.get(b.name, 0.0)) * (now - f.last)
-        f.last = now
-        if now - f.start < self.follow_window_s:
+        if sampled <= f.last:
+            return None  # no new reading since the last cycle
+        f.last = sampled
+        window = sampled - f.start
+        if window < self.follow_window_s + lag:
             return None
-        moved = abs(position - f.position)
-        expected, window = f.expected, now - f.start
-        self._follow[b.name] = _Follow(now, position, now, 0.0)
-        if expected > 0.05 * b.max_velocity * window and moved < 0.25 * expected:
+        trace = self._traces[b.name]
+        end_lo, end_hi = trace.span(sampled - lag, sampled)
+        start_lo, start_hi = trace.span(f.start - lag, f.start)
+        least, most = end_lo - start_hi, end_hi - start_lo
+        moved = position - f.position
+        self._follow[b.name] = _Follow(sampled, position, sampled)
+        trace.prune(sampled - lag - 1.0)
+        if least > 0.0:
+            expected, along = least, moved
+        elif most < 0.0:
+            expected, along = -most, -moved
+        else:
+            return None
+        span = window - lag
+        if expected > 0.05 * b.max_velocity * span and along < 0.25 * expected:
             return (
                 f"axis {b.name} does not follow its commands (asked for {expected:.3g}, moved "
-                f"{moved:.3g} in {window:.2f} s): stuck?"
+                f"{along:.3g} in {window:.2f} s): stuck?"
             )
         return None
 
@@ -205,11 +282,16 @@ class RigAxes:
 
     def stop(self) -> None:
         """Decelerate every axis (each controller's stop is non-blocking)."""
-        self._commanded.clear()
+        self._stopped()
         for c in self.controllers.values():
             c.stop()
 
     def emergency_stop(self) -> None:
-        self._commanded.clear()
+        self._stopped()
         for c in self.controllers.values():
             c.emergency_stop()
+
+    def _stopped(self) -> None:
+        self._commanded.clear()
+        for trace in self._traces.values():
+            trace.set(self._now, 0.0)
