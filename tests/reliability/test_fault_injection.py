@@ -171,14 +171,33 @@ def test_fault_stage_link_holds_then_resumes(rig: Rig, knob: str) -> None:
     moves_on(rig)
 
 
+@pytest.mark.parametrize(
+    ("stage", "knob"),
+    [("lift", "reject"), ("yaw", "reject"), ("tilt", "reject"), ("lift", "no_reply")],
+)
+def test_fault_idle_controller_refusing_or_silent_holds(rig: Rig, stage: str, knob: str) -> None:
+    """Controllers the servo keeps still (lift, goniometers, rotation stage) are sent no
+    motion; a refusal or silence must still hold the rig, naming the controller."""
+    rig.start_moving()
+    setattr(rig.sim.emulators[stage].faults, knob, True)
+    assert_safe_hold(rig, f"device fault on {stage}")
+    setattr(rig.sim.emulators[stage].faults, knob, False)
+    resume_when_clear(rig, timeout=15.0)
+    moves_on(rig)
+
+
 def test_fault_controller_disconnect_and_reconnect(rig: Rig) -> None:
     rig.start_moving()
+    b_axes = [rig.sim.axes[n] for n in ("bx", "by", "bz")]
+    at_cut = [a.position for a in b_axes]
     rig.sim.emulators["upper"].faults.disconnected = True
     first = assert_safe_hold(rig, "device fault on upper", at_rest=False)
-    # Unplugged, the controller goes on with the last jog it heard: nothing the host sends can
-    # stop it (on the rig a hardware e-stop must cover this). Plugged back in, the driver
-    # reconnects and stops the jog, and the operator resumes.
-    time.sleep(0.2)
+    # Unplugged, the DS102 finishes the increment it was given and stops by itself, still
+    # unplugged: at most servo_lead (0.3 s) of travel at the speed last commanded.
+    rig.wait("b's axes at rest while unplugged", lambda s: not any(a.moving for a in b_axes), timeout=2.0)
+    max_speed = max(rig.config.axes[n].max_velocity for n in ("bx", "by", "bz"))
+    for axis, p0 in zip(b_axes, at_cut, strict=True):
+        assert abs(axis.position - p0) <= max_speed * 0.3, (axis.name, axis.position - p0)
     rig.sim.emulators["upper"].faults.disconnected = False
     wait_at_rest(rig, first)
     resume_when_clear(rig, timeout=15.0)
