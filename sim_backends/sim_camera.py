@@ -5,7 +5,8 @@ interface, so the daemon cannot tell it from the Aravis driver.
 
 * ``poses()`` returns the world's cylinders (stage frame, m) at the moment of exposure; it is
   called from the camera's acquisition thread, so it must be thread-safe (the simulated world's
-  lazily evaluated axes are).
+  lazily evaluated axes are). ``poses_at(t)``, if given, is used instead for software-triggered
+  exposures: the world at ``t`` (``clock()`` s), the instant of the trigger.
 * ``camera_model`` (:class:`daemon.vision.camera_model.CameraModel`) gives the sensor size and
   the stage-to-pixel map; ``render`` defaults to :func:`sim_backends.render.render` with
   ``params``; any ``render(cylinders, camera_model, roi, rng) -> (H, W) uint8/uint16`` works.
@@ -13,9 +14,12 @@ interface, so the daemon cannot tell it from the Aravis driver.
   if rendering falls behind by more than a period the schedule restarts from now: the camera
   runs slower rather than bursting). With ``frame_epoch`` the exposures lie on the grid
   ``frame_epoch + k / frame_rate`` instead (late frames skip grid points), so cameras sharing
-  an epoch expose together, as if on one trigger line. Software trigger: one frame per
-  :meth:`trigger`, rendered at that moment: the lock-step path for simulations on a
-  :class:`SimClock`. Trigger lines do not exist here (LimitError).
+  an epoch expose together, as if on one trigger line. Software trigger: one exposure per
+  :meth:`trigger`, at the instant of the trigger (``clock()`` when :meth:`trigger` was called;
+  with ``poses_at`` the world is taken at that instant even if the acquisition thread wakes
+  later). Triggers that arrive while a frame is still rendering are not queued: the next frame
+  exposes at the newest one and the skipped exposures consume frame ids (dropped frames), as a
+  real sensor ignores triggers during readout. Trigger lines do not exist here (LimitError).
 * ``device_timestamp_ns`` is ``clock()`` (the world's clock, s) in ns at exposure; frame ids
   count every exposure, so frames lost to a fault knob show up as id gaps (dropped frames).
 * Exposure and gain scale the rendered grey levels by ``exposure / reference_exposure`` and
@@ -36,6 +40,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Protocol
 
@@ -82,6 +87,7 @@ class SimCamera(Camera):
         serial: str | None = None,
         settings: CameraSettings | None = None,
         frame_epoch: float | None = None,
+        poses_at: Callable[[float], Sequence[Cylinder]] | None = None,
     ) -> None:
         super().__init__(name, settings)
         #: Free-run on the grid ``frame_epoch + k / frame_rate`` (time.monotonic() s): cameras
@@ -90,6 +96,7 @@ class SimCamera(Camera):
         if not reference_exposure > 0:
             raise ValueError(f"reference_exposure: expected > 0 s, got {reference_exposure!r}")
         self.poses = poses
+        self.poses_at = poses_at
         self.camera_model = camera_model
         self.render = render if render is not None else default_render(params)
         self._compiled_renderer = render is None  # ours has numba kernels worth warming up
@@ -100,7 +107,7 @@ class SimCamera(Camera):
         self._knob_rng = np.random.default_rng(seed + 1)
         self._exposures = 0  # frame counter of the "sensor"
         self._next_due = 0.0
-        self._triggers = 0
+        self._trigger_stamps: deque[float] = deque()  # clock() s of triggers not yet exposed
         self._trigger_event = threading.Event()
         self._last_image: np.ndarray | None = None
         self._last_image_key: object = None
@@ -161,7 +168,7 @@ class SimCamera(Camera):
     def _start_stream(self) -> None:
         self._next_due = self._first_due(self.settings)
         with self._knob_lock:
-            self._triggers = 0
+            self._trigger_stamps.clear()
             self._trigger_event.clear()
 
     def _stop_stream(self) -> None:
@@ -169,7 +176,7 @@ class SimCamera(Camera):
 
     def _software_trigger(self) -> None:
         with self._knob_lock:
-            self._triggers += 1
+            self._trigger_stamps.append(self.clock())
             self._trigger_event.set()
 
     def _acquire(self, timeout: float) -> Frame | None:
@@ -180,10 +187,13 @@ class SimCamera(Camera):
             if not self._trigger_event.wait(timeout):
                 return None
             with self._knob_lock:
-                self._triggers -= 1
-                if self._triggers <= 0:
-                    self._triggers = 0
-                    self._trigger_event.clear()
+                stamps = list(self._trigger_stamps)
+                self._trigger_stamps.clear()
+                self._trigger_event.clear()
+            if not stamps:
+                return None
+            self._exposures += len(stamps) - 1  # triggers during the last readout: ids skipped
+            return self._expose(self.settings, stamps[-1])
         else:
             period = 1.0 / settings.frame_rate
             wait = self._next_due - time.monotonic()
@@ -200,10 +210,11 @@ class SimCamera(Camera):
                 self._next_due = self._next_due + period if now - self._next_due < period else now + period
         return self._expose(self.settings)  # as they are now, after the wait
 
-    def _expose(self, settings: CameraSettings) -> Frame | None:
+    def _expose(self, settings: CameraSettings, at: float | None = None) -> Frame | None:
+        """One exposure now, or at ``at`` (``clock()`` s, a software trigger's instant)."""
         self._exposures += 1
         frame_id = self._exposures
-        stamp_ns = int(round(self.clock() * 1e9))
+        stamp_ns = int(round((self.clock() if at is None else at) * 1e9))
         with self._knob_lock:
             lost = self.stall or self._drop_pending > 0
             if self._drop_pending > 0 and not self.stall:
@@ -216,7 +227,7 @@ class SimCamera(Camera):
         if self.frozen and self._last_image is not None and self._last_image_key == (roi, settings.binning):
             image = self._last_image.copy()  # each frame owns its pixels
         else:
-            image = self._render(roi, settings)
+            image = self._render(roi, settings, at)
             self._last_image = image
             self._last_image_key = (roi, settings.binning)
         return Frame(
@@ -228,14 +239,15 @@ class SimCamera(Camera):
             binning=settings.binning,
         )
 
-    def _render(self, roi: Roi, settings: CameraSettings) -> np.ndarray:
+    def _render(self, roi: Roi, settings: CameraSettings, at: float | None) -> np.ndarray:
         box = (roi.x, roi.y, roi.width, roi.height)
         bh, bv = settings.binning
         # A renderer that bins natively (renders_binned) makes the binned image directly.
         native = bool(getattr(self.render, "renders_binned", False)) and bh == bv
         shape = (roi.height // bv, roi.width // bh) if native else (roi.height, roi.width)
         try:
-            cylinders = list(self.poses())
+            use_at = at is not None and self.poses_at is not None
+            cylinders = list(self.poses_at(at) if use_at else self.poses())  # type: ignore[misc, arg-type]
             if native:
                 image = np.asarray(
                     self.render(cylinders, self.camera_model, box, self._rng, binning=(bh, bv))

@@ -141,15 +141,26 @@ class FramePairing:
     another), so a frame arriving in between cannot split the pair."""
 
     def __init__(
-        self, cameras: Mapping[str, Camera], epoch: float, period: float, hold_s: float = 2e-3
+        self,
+        cameras: Mapping[str, Camera],
+        epoch: float,
+        period: float,
+        hold_s: float = 2e-3,
+        *,
+        by_frame_id: bool = False,
     ) -> None:
         self.cameras = dict(cameras)
         self.epoch, self.period, self.hold_s = epoch, period, hold_s
+        #: Software-triggered cameras: every trigger is one exposure (or a skipped id) in every
+        #: camera, so the frame id is the trigger's number and pairs exactly.
+        self.by_frame_id = by_frame_id
         self._history: dict[str, dict[int, Frame]] = {name: {} for name in self.cameras}
         self._chosen: tuple[float, int | None] = (-math.inf, None)
         self._lock = threading.Lock()
 
     def _slot(self, frame: Frame) -> int:
+        if self.by_frame_id:
+            return int(frame.frame_id)
         return math.floor((frame.device_timestamp_ns * 1e-9 - self.epoch) / self.period + 1e-6)
 
     def latest(self, name: str) -> Frame | None:
@@ -326,6 +337,9 @@ class SimRig:
                 config.sim.seed,
             )
         self.controllers: dict[str, StageController] = {}
+        #: Called by the loop once per cycle when the cameras are software-triggered (rendered
+        #: cameras with ``trigger = "software"``): the exposures then follow the loop's clock.
+        self.frame_trigger: Callable[[], None] | None = None
 
     @property
     def has_images(self) -> bool:
@@ -353,6 +367,23 @@ class SimRig:
         }
         a, b = self.kinematics.poses(positions)
         return [*a.cylinders, *b.cylinders]
+
+    def _cylinders_at(self, t: float) -> list[Cylinder]:
+        """The world at ``t`` (``clock()`` s, a trigger's instant, shortly before now),
+        back-extrapolated from now with the axes' velocities as in :meth:`_cylinders`."""
+        back = max(0.0, self.clock() - t)
+        positions = {
+            name: float(axis.position) - (axis.velocity * back if isinstance(axis, SimAxis) else 0.0)
+            for name, axis in self.axes.items()
+        }
+        a, b = self.kinematics.poses(positions)
+        return [*a.cylinders, *b.cylinders]
+
+    def trigger_cameras(self) -> None:
+        """Fire the shared trigger of the software-triggered cameras (never blocks: each
+        camera notes the instant and its acquisition thread renders the exposure)."""
+        for camera in self.sensors.values():
+            camera.trigger()
 
     def _start_cameras(self) -> None:
         from daemon.runtime.hardware import camera_settings
@@ -385,15 +416,20 @@ class SimRig:
                 clock=self.clock,
                 settings=camera_settings(cam),
                 frame_epoch=epoch,
+                poses_at=self._cylinders_at,
             )
             camera.configure()
             self.cameras[name] = camera
         for camera in self.cameras.values():
             camera.activate()
-        for camera in self.cameras.values():
-            camera.grab(timeout=30.0)  # the worker's first render compiles the kernel
         self.sensors = dict(self.cameras)
-        pairing = FramePairing(self.sensors, *self._frame_grid)
+        triggered = {c.trigger for c in self.config.cameras.values()} == {"software"}
+        if triggered:
+            self.frame_trigger = self.trigger_cameras
+            self.trigger_cameras()
+        for camera in self.sensors.values():
+            camera.grab(timeout=30.0)  # the worker's first render compiles the kernel
+        pairing = FramePairing(self.sensors, *self._frame_grid, by_frame_id=triggered)
         self.cameras = {name: _PairedCamera(cam, pairing) for name, cam in self.sensors.items()}
 
     def axis_positions(self) -> dict[str, float]:

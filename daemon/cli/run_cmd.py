@@ -102,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
             inbox,
             dispatcher,
             on_healthy_cycle=_Healthy(notifier, config.rig_name).cycle,
+            frame_trigger=getattr(rig, "frame_trigger", None),
         )
         dispatcher.start()
         stack.callback(dispatcher.stop)
@@ -190,8 +191,9 @@ def _recorder(config: RigConfig, path: Path, sources: dict[str, Any]) -> Any:
     metadata = {"rig": config.rig_name, "config": config.source}
     try:
         stored = {METADATA_NAME: config_metadata(config)}  # replay rebuilds from this copy
-        recorder = McapRecorder(path, frame_sources=sources, options=options, metadata=metadata,
-                                metadata_records=stored)
+        recorder = McapRecorder(
+            path, frame_sources=sources, options=options, metadata=metadata, metadata_records=stored
+        )
         recorder.start()
     except (OSError, RecordingError) as err:
         raise CliError(f"--record {path}: {err}") from None
@@ -265,10 +267,11 @@ def _summary(
     stats = loop.stats
     compute = np.array(stats.compute_s) if stats.compute_s else np.zeros(1)
     periods = np.array(stats.period_s[1:]) if len(stats.period_s) > 1 else np.zeros(1)
-    snap = loop.last_snapshot
     goal_error = None
-    if snap is not None and loop.goal is not None and loop.settings.controlled_body in snap.bodies:
-        b = np.array(snap.bodies[loop.settings.controlled_body].base_m)
+    # The last measured pose of b (the final cycle may have been a hold without a measurement).
+    measured = loop.last_measured_bodies.get(loop.settings.controlled_body)
+    if measured is not None and loop.goal is not None:
+        b = np.asarray(measured.cylinders[0].base, dtype=float)
         goal_error = float(np.linalg.norm(b - np.array(loop.goal.position_m)))
     return {
         "rig": config.rig_name,

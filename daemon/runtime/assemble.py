@@ -156,6 +156,7 @@ def build_loop(
     sink: Any,
     on_healthy_cycle: Callable[[], None] | None = None,
     realtime: bool = True,
+    frame_trigger: Callable[[], None] | None = None,
 ) -> ControlLoop:
     """The loop of a started rig: the paper's controller over ``kinematics``, the geometry's
     ``body_separations``, the rig axes with their limits, the config's thresholds."""
@@ -178,4 +179,5 @@ def build_loop(
         inbox,
         sink,
         on_healthy_cycle=on_healthy_cycle,
+        frame_trigger=frame_trigger,
     )

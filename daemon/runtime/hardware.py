@@ -17,6 +17,7 @@ from pathlib import Path
 from daemon.config_schema import CameraSettings as CameraConfig
 from daemon.config_schema import RigConfig
 from daemon.runtime.assemble import RigStartError, close_stages, open_stages, rig_kinematics
+from daemon.runtime.trigger import SoftwareTrigger
 from drivers.camera import Camera, CameraSettings, Roi, TriggerMode
 from drivers.errors import DeviceError
 from drivers.stage import StageController
@@ -110,6 +111,8 @@ class HardwareRig:
         self.vision = make_vision(config)
         self.cameras: dict[str, Camera] = {}
         self.controllers: dict[str, StageController] = {}
+        #: The loop's trigger for cameras with ``trigger = "software"`` (None: free-running).
+        self.frame_trigger: SoftwareTrigger | None = None
 
     def start(self) -> None:
         self.cameras = open_cameras(self.config)
@@ -119,8 +122,14 @@ class HardwareRig:
             close_cameras(self.cameras)
             self.cameras = {}
             raise
+        triggered = [c for n, c in self.cameras.items() if self.config.cameras[n].trigger == "software"]
+        if triggered:
+            self.frame_trigger = SoftwareTrigger(triggered)
 
     def close(self) -> None:
+        if self.frame_trigger is not None:
+            self.frame_trigger.close()
+            self.frame_trigger = None
         close_stages(self.controllers)
         close_cameras(self.cameras)
         self.controllers, self.cameras = {}, {}

@@ -139,6 +139,11 @@ class ControlLoop:
         sink: snapshots and events out (never blocks).
         clock: ``time.monotonic`` or a fake.
         on_healthy_cycle: called after each cycle that had no hazard (the sd_notify watchdog).
+        frame_trigger: for software-triggered cameras: called once per cycle right after the
+            frames are read (must return at once, e.g. :class:`~daemon.runtime.trigger.
+            SoftwareTrigger`), so each cycle measures the exposures its predecessor triggered:
+            frames one period old, on the loop's own clock, with no phase drift between the
+            cameras and the loop.
         stats_window: how many compute/period samples to keep for percentiles (ring).
     """
 
@@ -156,6 +161,7 @@ class ControlLoop:
         wall_clock_ns: Callable[[], int] = time.time_ns,
         on_healthy_cycle: Callable[[], None] | None = None,
         stats_window: int = 60_000,
+        frame_trigger: Callable[[], None] | None = None,
     ) -> None:
         self.cameras = dict(cameras)
         self.estimator = estimator
@@ -168,6 +174,7 @@ class ControlLoop:
         self.clock = clock
         self.wall_clock_ns = wall_clock_ns
         self.on_healthy_cycle = on_healthy_cycle
+        self.frame_trigger = frame_trigger
         self.modes = ModeMachine(max(1, round(settings.auto_resume_s / settings.period_s)))
         self.goal: Goal | None = None
         self.stats = LoopStats()
@@ -187,6 +194,11 @@ class ControlLoop:
         self._thread: threading.Thread | None = None
         self._exit_error: BaseException | None = None
         self._logged: set[str] = set()
+
+    @property
+    def last_measured_bodies(self) -> Mapping[str, Body]:
+        """The bodies of the newest cycle that had a measurement (stage frame, m)."""
+        return self._bodies
 
     # --- one cycle -------------------------------------------------------------------------
 
@@ -297,6 +309,12 @@ class ControlLoop:
                 )
                 continue
             frames[name] = frame
+        if self.frame_trigger is not None:
+            try:
+                self.frame_trigger()  # the next cycle's exposures
+            except Exception as err:
+                self._log_once("trigger", "camera trigger failed", err)
+                hazards.append(Hazard("camera_fault", f"camera trigger failed: {type(err).__name__}: {err}"))
         if len(frames) < len(self.cameras):
             return None
         try:

@@ -34,6 +34,8 @@ def main() -> None:
             time.sleep(max(0.0, next_cycle - time.monotonic()))
             now = time.monotonic()
             frames = {n: c.latest() for n, c in rig.cameras.items()}
+            if rig.frame_trigger is not None:  # as the loop does: the next cycle's exposures
+                rig.frame_trigger()
             ages.append(max(now - f.host_timestamp for f in frames.values()))
             t0 = time.perf_counter()
             m = rig.vision.estimate(frames)

@@ -117,6 +117,8 @@ def test_rendered_rig_feeds_daemon_vision_with_real_frames(rendered_config: Path
     assert config.sim is not None and config.sim.cameras == "rendered"
     with SimRig(config) as rig:
         assert rig.has_images and "rendered" in rig.vision_source
+        assert rig.frame_trigger is not None  # the default cameras are software-triggered
+        rig.frame_trigger()
         frames = {name: cam.grab(timeout=5.0) for name, cam in rig.cameras.items()}
         measurement = rig.vision.estimate(frames)
         a, b = rig.true_poses()  # the axes are at rest: the poses of the exposures

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import threading
+import time
+
 import numpy as np
 import pytest
 
@@ -97,8 +100,11 @@ def test_drop_next_shows_as_dropped_frames():
         cam.trigger()
         cam.grab(5.0)
         cam.drop_next(2)
-        for _ in range(3):
+        for k in range(3):  # one trigger per exposure (merged triggers would skip ids instead)
             cam.trigger()
+            deadline = time.monotonic() + 5.0
+            while cam._exposures < 2 + k and time.monotonic() < deadline:
+                time.sleep(0.001)
         frame = cam.grab(5.0)
         assert frame.frame_id == 4 and cam.dropped_frames == 2
 
@@ -205,3 +211,59 @@ def test_real_renderer_shows_the_cylinder_dark_on_bright():
     centre = image[100, 200]
     corner = image[5, 5]
     assert corner > 150 and centre < 60  # RenderParams defaults: background 200, foreground 30
+
+
+def test_triggered_exposure_is_of_the_trigger_instant_and_late_triggers_skip_ids():
+    """The world is taken at the trigger's instant (``poses_at``), not when the acquisition
+    thread gets round to it; triggers that pile up during a readout become one exposure at the
+    newest of them, and the skipped ones consume frame ids (dropped frames)."""
+    render = RecordingRender()
+    clock = SimClock(3.0)
+    asked: list[float] = []
+
+    def poses_at(t: float):
+        asked.append(t)
+        return [Cylinder((t, 0.0, 0.0), (1.0, 0.0, 0.0), 1e-3, 5e-4)]
+
+    cam = SimCamera("cam0", world(), CAMERA, render=render, clock=clock, poses_at=poses_at)
+    cam.set_trigger("software")
+    with cam:
+        cam.trigger()
+        clock.advance(0.5)  # the thread may render later: the exposure stays at t = 3.0
+        first = cam.grab(5.0)
+    assert asked[0] == pytest.approx(3.0)
+    assert first.device_timestamp_ns == 3_000_000_000 and first.frame_id == 1
+
+
+def test_triggers_during_a_readout_are_merged_into_one_exposure():
+    gate = threading.Event()
+    calls: list[float] = []
+
+    class SlowRender(RecordingRender):
+        def __call__(self, cylinders, camera_model, roi, rng):
+            gate.wait(5.0)
+            return super().__call__(cylinders, camera_model, roi, rng)
+
+    clock = SimClock(1.0)
+
+    def poses_at(t: float):
+        calls.append(t)
+        return [Cylinder((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 1e-3, 5e-4)]
+
+    cam = SimCamera("cam0", world(), CAMERA, render=SlowRender(), clock=clock, poses_at=poses_at)
+    cam.set_trigger("software")
+    with cam:
+        cam.trigger()  # exposure 1 at t = 1.00, its render blocks on the gate
+        deadline = time.monotonic() + 5.0
+        while not calls and time.monotonic() < deadline:
+            time.sleep(0.001)
+        for _ in range(3):  # three triggers while exposure 1 is read out
+            clock.advance(0.02)
+            cam.trigger()
+        gate.set()
+        first = cam.grab(5.0)
+        second = cam.grab(5.0)
+    assert first.frame_id == 1 and first.device_timestamp_ns == 1_000_000_000
+    # One exposure at the newest trigger (t = 1.06); ids 2 and 3 were skipped.
+    assert second.frame_id == 4 and second.device_timestamp_ns == 1_060_000_000
+    assert calls == pytest.approx([1.0, 1.06])
