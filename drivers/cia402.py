@@ -30,7 +30,14 @@ Sequence (per node):
   (set-point acknowledge), controlword ``0x000F`` (bit 4 back to 0). Statusword bit 10 = target
   reached (= idle), bit 13 = following error (a fault).
 * command_velocity (the 50 Hz servo form): profile velocity mode ``0x6060 = 3`` and target
-  velocity ``0x60FF``; moving while ``0x606C`` velocity actual is non-zero.
+  velocity ``0x60FF``; moving while ``0x606C`` velocity actual is non-zero. A velocity runs
+  until the next command, so a lost bus is bounded by the drive itself: at activate each
+  drive gets ``0x6007 = 3`` (abort connection: quick stop) and ``0x1016:1`` consumer
+  heartbeat time = ``heartbeat_timeout`` (0.1 s) for the host's node ``host_node_id``, whose
+  heartbeat (``0x700 + id``, state 0x05) the driver sends every quarter of it. A drive that
+  hears no heartbeat for 0.1 s quick-stops: at most ``v * heartbeat_timeout`` of travel plus
+  its quick-stop ramp (CiA 301 heartbeat consumer, CiA 402 0x6007; from the standards, not
+  checked on a vendor's drive).
 * stop (enabled drives only): profile position → controlword halt (bit 8, ``0x010F``,
   decelerates with the profile deceleration); profile velocity → ``0x60FF = 0``.
 * deactivate: ``0x0006`` shutdown (power stage off), or ``0x0000`` disable voltage from QUICK
@@ -78,6 +85,8 @@ OBJECTS: dict[tuple[int, int], tuple[str, str]] = {
     (0x1018, 2): ("product code", "<I"),
     (0x1018, 3): ("revision number", "<I"),
     (0x1018, 4): ("serial number", "<I"),
+    (0x1016, 1): ("consumer heartbeat time", "<I"),
+    (0x6007, 0): ("abort connection option code", "<h"),
     (0x603F, 0): ("error code", "<H"),
     (0x6040, 0): ("controlword", "<H"),
     (0x6041, 0): ("statusword", "<H"),
@@ -100,6 +109,9 @@ OBJECTS: dict[tuple[int, int], tuple[str, str]] = {
 DEVICE_PROFILE_402 = 402
 #: CiA 402 error code of a following error (0x603F / EMCY).
 FOLLOWING_ERROR_CODE = 0x8611
+
+#: 0x6007 abort connection option code: quick stop when the host's heartbeat is lost.
+ABORT_CONNECTION_QUICK_STOP = 3
 
 # Controlword commands (bits 0..3 and 7).
 CW_SHUTDOWN = 0x0006
@@ -241,6 +253,9 @@ class Cia402(StageController):
         homing_method: 0x6098 value used by ``home()`` (e.g. 17/18 limit switch, 35/37 current
             position); ``home()`` refuses without it.
         sdo_timeout: SDO response timeout (s); handshake_timeout: per state/ack step (s).
+        heartbeat_timeout: the drives' consumer heartbeat time (s, 0.1; None: no heartbeat):
+            the host sends a heartbeat as node ``host_node_id`` (127) every quarter of it, and
+            a drive that misses it that long quick-stops by itself (0x6007 = 3).
     """
 
     driver_name = "cia402"
@@ -259,9 +274,18 @@ class Cia402(StageController):
         homing_method: int | None = None,
         sdo_timeout: float = 0.1,
         handshake_timeout: float = 0.5,
+        heartbeat_timeout: float | None = 0.1,
+        host_node_id: int = 127,
         **options: Any,
     ) -> None:
         super().__init__(port, axes, **options)
+        if heartbeat_timeout is not None and not 0.001 <= heartbeat_timeout <= 65.535:
+            raise ValueError(f"heartbeat_timeout must be 0.001..65.535 s or None, got {heartbeat_timeout!r}")
+        if not 1 <= host_node_id <= 127 or host_node_id in {c.channel for c in self.axes.values()}:
+            raise ValueError(f"host_node_id must be 1..127 and not a drive's node id, got {host_node_id!r}")
+        self.heartbeat_timeout = heartbeat_timeout
+        self.host_node_id = host_node_id
+        self._heartbeat: Any = None
         for cfg in self.axes.values():
             if not 1 <= cfg.channel <= 127:
                 raise ValueError(
@@ -339,8 +363,9 @@ class Cia402(StageController):
             if time.monotonic() > deadline:
                 state = sw.state.value if sw.state else f"unknown (0x{sw.raw:04X})"
                 raise DeviceTimeoutError(
-                    self.device, f"{self._label(axis)}: waited {self.handshake_timeout:g} s for {what}; "
-                    f"statusword 0x{sw.raw:04X} = {state}"
+                    self.device,
+                    f"{self._label(axis)}: waited {self.handshake_timeout:g} s for {what}; "
+                    f"statusword 0x{sw.raw:04X} = {state}",
                 )
             time.sleep(0.001)
 
@@ -375,8 +400,9 @@ class Cia402(StageController):
         sw = self.statusword(axis)
         if sw.fault:
             if not reset_fault:
-                raise DeviceError(self.device, self._fault_text(axis, sw) + "; deactivate() and "
-                                  "activate() to reset it")
+                raise DeviceError(
+                    self.device, self._fault_text(axis, sw) + "; deactivate() and activate() to reset it"
+                )
             log.warning("%s: resetting %s", self.device, self._fault_text(axis, sw))
             self.write(axis, 0x6040, 0, CW_DISABLE_VOLTAGE)
             self.write(axis, 0x6040, 0, CW_FAULT_RESET)
@@ -422,6 +448,11 @@ class Cia402(StageController):
         except (can.CanError, OSError, ValueError) as err:
             raise DisconnectedError(self.device, f"cannot open CAN bus: {err}") from err
         self._network = network
+        if self.heartbeat_timeout is not None:
+            # NMT heartbeat of the host, state 0x05 (operational); the drives watch it.
+            self._heartbeat = network.send_periodic(
+                0x700 + self.host_node_id, bytes([0x05]), self.heartbeat_timeout / 4
+            )
         self._nodes = {}
         for name, cfg in self.axes.items():
             node = canopen.RemoteNode(cfg.channel, canopen.ObjectDictionary())
@@ -439,9 +470,7 @@ class Cia402(StageController):
             if not entry.code:
                 return
             extra = " (following error)" if entry.code == FOLLOWING_ERROR_CODE else ""
-            err = DeviceError(
-                self.device, f"{self._label(axis)}: EMCY error code 0x{entry.code:04X}{extra}"
-            )
+            err = DeviceError(self.device, f"{self._label(axis)}: EMCY error code 0x{entry.code:04X}{extra}")
             with self._state_lock:
                 self._latch(err)
                 self._publish_locked()
@@ -450,6 +479,9 @@ class Cia402(StageController):
 
     def _do_close(self) -> None:
         network, self._network = self._network, None
+        heartbeat, self._heartbeat = self._heartbeat, None
+        if heartbeat is not None:
+            heartbeat.stop()
         self._nodes = {}
         if network is not None:
             network.disconnect()
@@ -485,6 +517,10 @@ class Cia402(StageController):
 
     def _do_activate(self) -> None:
         for name in self.axes:
+            if self.heartbeat_timeout is not None:
+                self.write(name, 0x6007, 0, ABORT_CONNECTION_QUICK_STOP)
+                ms = round(self.heartbeat_timeout * 1000)
+                self.write(name, 0x1016, 1, (self.host_node_id << 16) | ms)
             self._mode[name] = None
             self._set_mode(name, MODE_PROFILE_POSITION)
             self.enable(name, reset_fault=True)

@@ -19,16 +19,23 @@ Behaviour (CiA 402 as the driver expects it, see :mod:`drivers.cia402`):
 * profile velocity (mode 3): 0x60FF jogs the axis; statusword bit 12 = speed zero;
 * homing (mode 6, 0x6098): 35/37 take the current position as zero at once; 17/18 run to the
   negative / positive end switch and take that as zero;
-* 0x60FD digital inputs: bit 0 / bit 1 while the axis sits on its min / max end switch.
+* 0x60FD digital inputs: bit 0 / bit 1 while the axis sits on its min / max end switch;
+* heartbeat consumer (CiA 301): ``0x1016:1`` = producer node id << 16 | time (ms). From the
+  producer's first heartbeat on, a gap longer than that time applies ``0x6007`` abort
+  connection option code: 1 FAULT (code 0x8130), 2 disable voltage, 3 quick stop (the axis
+  stops at once), 0 nothing; the next heartbeat re-arms it. Checked every 5 ms on ``clock``.
 
 Fault knobs: :meth:`inject_fault` (drive FAULT with an error code, e.g. 0x2310 over-current),
 :meth:`inject_following_error` (FAULT with statusword bit 13 and code 0x8611),
-``responding = False`` (the node stops answering SDO: the host times out).
+``responding = False`` (the node stops answering SDO: the host times out), ``bus_cut = True``
+(the cable is pulled: no SDO answers and no heartbeat reaches the drive).
 """
 
 from __future__ import annotations
 
 import threading
+import time
+from collections.abc import Callable
 from typing import Any
 
 import canopen
@@ -58,8 +65,13 @@ from drivers.cia402 import (
 )
 from sim_backends.motion import SimAxis
 
-_TYPES = {"<I": datatypes.UNSIGNED32, "<H": datatypes.UNSIGNED16, "<h": datatypes.INTEGER16,
-          "<i": datatypes.INTEGER32, "<b": datatypes.INTEGER8}
+_TYPES = {
+    "<I": datatypes.UNSIGNED32,
+    "<H": datatypes.UNSIGNED16,
+    "<h": datatypes.INTEGER16,
+    "<i": datatypes.INTEGER32,
+    "<b": datatypes.INTEGER8,
+}
 _READ_ONLY = {0x1000, 0x1018, 0x603F, 0x6041, 0x6061, 0x6064, 0x606C, 0x60FD, 0x6502}
 
 
@@ -71,13 +83,13 @@ def build_object_dictionary() -> od.ObjectDictionary:
         var = od.ODVariable(name, index, subindex)
         var.data_type = _TYPES[fmt]
         var.access_type = "ro" if index in _READ_ONLY else "rw"
-        if index == 0x1018:
+        if subindex > 0:  # a record (0x1018 identity, 0x1016 consumer heartbeat times)
             if index not in records:
-                records[index] = od.ODRecord("identity object", index)
+                records[index] = od.ODRecord(f"record 0x{index:04X}", index)
                 count = od.ODVariable("number of entries", index, 0)
                 count.data_type = datatypes.UNSIGNED8
                 count.access_type = "ro"
-                count.default = 4
+                count.default = sum(1 for i, sub in OBJECTS if i == index)
                 records[index].add_member(count)
                 dictionary.add_object(records[index])
             records[index].add_member(var)
@@ -98,6 +110,7 @@ class Cia402Drive:
         *,
         identity: DriveIdentity | None = None,
         interface: str = "virtual",
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if counts_per_unit <= 0:
             raise ValueError(f"counts_per_unit must be > 0, got {counts_per_unit!r}")
@@ -132,8 +145,19 @@ class Cia402Drive:
         self.network.connect(interface=interface, channel=channel, receive_own_messages=False)
         self.network.add_node(self.node)
         self._responding = True
+        self._bus_cut = False
+        self._clock = clock
+        self._hb_producer: int | None = None  # node id whose heartbeat is watched
+        self._hb_last: float | None = None  # clock time of its last heartbeat (None: not armed)
+        #: clock times at which a missed heartbeat applied 0x6007 (for tests)
+        self.heartbeat_losses: list[float] = []
+        self._closed = threading.Event()
+        self._watch = threading.Thread(target=self._watch_heartbeat, name=f"hb-{node_id}", daemon=True)
+        self._watch.start()
 
     def close(self) -> None:
+        self._closed.set()
+        self._watch.join(timeout=1.0)
         self.network.disconnect()
 
     def __enter__(self) -> Cia402Drive:
@@ -157,6 +181,49 @@ class Cia402Drive:
         else:
             self.network.unsubscribe(self.node.sdo.rx_cobid, self.node.sdo.on_request)
         self._responding = value
+
+    @property
+    def bus_cut(self) -> bool:
+        return self._bus_cut
+
+    @bus_cut.setter
+    def bus_cut(self, value: bool) -> None:
+        self.responding = not value
+        self._bus_cut = bool(value)
+
+    def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if self._bus_cut:
+            return
+        with self._lock:
+            self._hb_last = self._clock()
+
+    def _watch_heartbeat(self) -> None:
+        while not self._closed.wait(0.005):
+            with self._lock:
+                ms = self._values[(0x1016, 1)] & 0xFFFF
+                last = self._hb_last
+                if not ms or last is None or self._clock() - last <= ms / 1000:
+                    continue
+                self._hb_last = None  # the next heartbeat re-arms the watch
+                self.heartbeat_losses.append(self._clock())
+                self._abort_connection(self._values[(0x6007, 0)])
+
+    def _abort_connection(self, option: int) -> None:
+        if option == 1:
+            self._trip(0x8130)  # life guard / heartbeat error
+        elif option == 2:
+            self._power_off(DriveState.SWITCH_ON_DISABLED)
+        elif option == 3 and self.state is DriveState.OPERATION_ENABLED:
+            self.axis.emergency_stop()
+            self.state = DriveState.QUICK_STOP_ACTIVE
+
+    def _watch_producer(self, value: int) -> None:
+        producer = (value >> 16) & 0x7F
+        if self._hb_producer is not None:
+            self.network.unsubscribe(0x700 + self._hb_producer, self._on_heartbeat)
+        self._hb_producer, self._hb_last = (producer or None), None
+        if producer and value & 0xFFFF:
+            self.network.subscribe(0x700 + producer, self._on_heartbeat)
 
     def inject_fault(self, code: int = 0x2310) -> None:
         """The drive trips: FAULT with ``code`` in 0x603F, motor off."""
@@ -218,8 +285,12 @@ class Cia402Drive:
             if index == 0x1018:
                 if subindex == 0:
                     return 4
-                return (self.identity.vendor_id, self.identity.product_code, self.identity.revision,
-                        self.identity.serial)[subindex - 1]
+                return (
+                    self.identity.vendor_id,
+                    self.identity.product_code,
+                    self.identity.revision,
+                    self.identity.serial,
+                )[subindex - 1]
             if index == 0x6041:
                 return self._statusword()
             if index == 0x6061:
@@ -240,7 +311,9 @@ class Cia402Drive:
         with self._lock:
             self.writes.append((index, subindex, value))
             self._values[(index, subindex)] = value
-            if index == 0x6040:
+            if index == 0x1016:
+                self._watch_producer(value)
+            elif index == 0x6040:
                 self._on_controlword(value)
             elif index == 0x6060:
                 self._on_mode(value)

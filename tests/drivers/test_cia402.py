@@ -349,3 +349,52 @@ def test_registry_builds_the_driver():
 def test_node_ids_are_checked():
     with pytest.raises(ValueError, match="1..127"):
         Cia402("can0", [AxisConfig("az", 200, COUNTS)])
+
+
+# ---------------------------------------------------------------------- a lost bus
+def test_a_cut_bus_quick_stops_a_velocity_servo_after_the_heartbeat_time():
+    """The drive watches the host's heartbeat (0x1016) and quick-stops (0x6007 = 3) when it
+    stops: the velocity it was given does not run on."""
+    r = Rig(heartbeat_timeout=0.1)
+    try:
+        r.ctl.configure()
+        r.ctl.activate()
+        drive, axis = r.drives[5], r.axes[5]
+        assert (0x6007, 0, 3) in drive.writes and (0x1016, 1, (127 << 16) | 100) in drive.writes
+        time.sleep(0.3)
+        assert drive.heartbeat_losses == []  # a healthy bus: the heartbeat keeps coming
+        v = 0.001
+        r.ctl.command_velocity({"ax5": v})
+        wait_for(lambda: axis.position > 0.0002)
+        p_cut, t_cut = axis.position, time.monotonic()
+        drive.bus_cut = True
+        wait_for(lambda: not axis.moving, timeout=1.0)
+        assert drive.state is DriveState.QUICK_STOP_ACTIVE
+        # The last heartbeat came up to a period (25 ms) before the cut; 5 ms watch, loaded CI.
+        assert 0.1 - 0.025 <= drive.heartbeat_losses[0] - t_cut < 0.1 + 0.15
+        assert axis.position - p_cut <= v * (0.1 + 0.15)
+        # Plugged back in: the driver reconnects and the next command re-enables the drive.
+        wait_for(lambda: r.ctl.state().fault is not None)  # the host noticed too
+        drive.bus_cut = False
+        ts = time.monotonic()
+        wait_for(lambda: r.ctl.state().connected and r.ctl.state().axes["ax5"].timestamp > ts)
+        r.ctl.clear_fault()
+        r.ctl.command_velocity({"ax5": -v})
+        wait_for(lambda: axis.position < p_cut - 0.0001)
+        assert drive.state is DriveState.OPERATION_ENABLED
+    finally:
+        r.close()
+
+
+def test_without_the_heartbeat_a_cut_bus_lets_the_velocity_run_on():
+    r = Rig(heartbeat_timeout=None)
+    try:
+        r.ctl.configure()
+        r.ctl.activate()
+        assert not any(w[0] in (0x1016, 0x6007) for w in r.drives[5].writes)
+        r.ctl.command_velocity({"ax5": 0.004})
+        wait_for(lambda: r.axes[5].position > 0.0002)
+        r.drives[5].bus_cut = True
+        wait_for(lambda: r.axes[5].at_limit == "max", timeout=2.0)  # ran on to the end switch
+    finally:
+        r.close()
