@@ -10,7 +10,7 @@ import logging
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import replace
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -62,22 +62,47 @@ def open_stages(
     rig passes its emulators' URLs). Every controller is tried, so one error lists every device
     that failed; on any failure the ones that started are closed again.
     """
-    started: dict[str, StageController] = {}
+
+    def port(name: str) -> str:
+        stage = config.stages[name]
+        return stage.port if port_for is None else port_for(stage)
+
+    def label(name: str) -> str:
+        return f"stage {name} ({config.stages[name].driver} on {port(name)})"
+
+    def create(name: str) -> StageController:
+        stage = config.stages[name]
+        return create_stage_controller(stage.driver, port(name), axis_configs(config, name), **stage.options)
+
+    return open_all(list(config.stages), create, label, close_stages, (KeyError,))
+
+
+T = TypeVar("T", bound=Any)
+
+
+def open_all(
+    names: list[str],
+    create: Callable[[str], T],
+    label: Callable[[str], str],
+    close_all: Callable[[Mapping[str, T]], None],
+    also_catch: tuple[type[BaseException], ...] = (),
+) -> dict[str, T]:
+    """Create, configure and activate one device per name, all or none: every device is tried,
+    so one :class:`RigStartError` names each that failed (``label(name)``, then the cause); on
+    any failure the ones that started are closed again."""
+    started: dict[str, T] = {}
     failures: list[str] = []
-    for name, stage in config.stages.items():
-        port = stage.port if port_for is None else port_for(stage)
+    for name in names:
         try:
-            controller = create_stage_controller(
-                stage.driver, port, axis_configs(config, name), **stage.options
-            )
-            controller.configure()
-            controller.activate()
-        except (DeviceError, OSError, ValueError, KeyError, TypeError) as err:
-            failures.append(f"stage {name} ({stage.driver} on {port}): {err}")
+            device = create(name)
+            device.configure()
+            device.activate()
+        except (DeviceError, OSError, ValueError, TypeError, ImportError, *also_catch) as err:
+            failures.append(f"{label(name)}: {err}")
             continue
-        started[name] = controller
+        started[name] = device
     if failures:
-        close_stages(started)
+        close_all(started)
         raise RigStartError("; ".join(failures))
     return started
 

@@ -16,10 +16,9 @@ from pathlib import Path
 
 from daemon.config_schema import CameraSettings as CameraConfig
 from daemon.config_schema import RigConfig
-from daemon.runtime.assemble import RigStartError, close_stages, open_stages, rig_kinematics
+from daemon.runtime.assemble import RigStartError, close_stages, open_all, open_stages, rig_kinematics
 from daemon.runtime.trigger import SoftwareTrigger
 from drivers.camera import Camera, CameraSettings, Roi, TriggerMode
-from drivers.errors import DeviceError
 from drivers.stage import StageController
 
 
@@ -56,21 +55,14 @@ def make_camera(cam: CameraConfig, base_dir: Path) -> Camera:
 def open_cameras(config: RigConfig) -> dict[str, Camera]:
     """Create, configure and activate every camera (all or none; one error lists them all)."""
     base = Path(config.source).parent
-    started: dict[str, Camera] = {}
-    failures: list[str] = []
-    for name, cam in config.cameras.items():
-        try:
-            camera = make_camera(cam, base)
-            camera.configure()
-            camera.activate()
-        except (DeviceError, OSError, ValueError, TypeError, ImportError) as err:
-            failures.append(f"camera {name} ({cam.driver} {cam.device}): {err}")
-            continue
-        started[name] = camera
-    if failures:
-        close_cameras(started)
-        raise RigStartError("; ".join(failures))
-    return started
+
+    def label(name: str) -> str:
+        cam = config.cameras[name]
+        return f"camera {name} ({cam.driver} {cam.device})"
+
+    return open_all(
+        list(config.cameras), lambda n: make_camera(config.cameras[n], base), label, close_cameras
+    )
 
 
 def close_cameras(cameras: Mapping[str, Camera]) -> None:
