@@ -186,6 +186,8 @@ class ControlLoop:
         self._last_frame_key: dict[str, tuple[int, int]] = {}
         self._measured_frames: dict[str, int] = {}
         self._frame_first_seen: dict[str, float] = {}
+        self._pixel_print: dict[str, int] = {}
+        self._pixel_first_seen: dict[str, float] = {}
         self._prev_bases: dict[str, np.ndarray] = {}
         self._bodies: Mapping[str, Body] = {}
         self._positions: Mapping[str, float] = {}
@@ -308,6 +310,8 @@ class ControlLoop:
                     )
                 )
                 continue
+            if self._pixels_frozen(name, frame, now, stale, hazards):
+                continue
             frames[name] = frame
         if self.frame_trigger is not None:
             try:
@@ -343,6 +347,27 @@ class ControlLoop:
                     )
             self._prev_bases[name] = base
         return m
+
+    def _pixels_frozen(self, name: str, frame: Any, now: float, stale: float, hazards: list[Hazard]) -> bool:
+        """A sensor that re-sends the same pixels under new frame ids (a stuck readout) is a
+        frozen frame too: no two exposures of a real, noisy sensor are bit-identical."""
+        fingerprint = _pixel_fingerprint(getattr(frame, "image", None))
+        if fingerprint is None:
+            return False
+        if self._pixel_print.get(name) != fingerprint:
+            self._pixel_print[name] = fingerprint
+            self._pixel_first_seen[name] = now
+            return False
+        repeated = now - self._pixel_first_seen[name]
+        if repeated <= stale:
+            return False
+        hazards.append(
+            Hazard(
+                "frozen_frame",
+                f"frozen frame from camera {name} (identical pixels for {repeated * 1e3:.0f} ms)",
+            )
+        )
+        return True
 
     def _separations(
         self, bodies: Mapping[str, Body], hazards: list[Hazard]
@@ -578,6 +603,20 @@ def _try_realtime(priority: int | None) -> str:
 def _resolve(future: Future[dict[str, Any]], reply: dict[str, Any]) -> None:
     if not future.done():
         future.set_result(reply)
+
+
+#: Frames with fewer pixels than this (placeholders of the ground-truth sim cameras) carry no
+#: image to compare.
+_MIN_FINGERPRINT_PIXELS = 256
+
+
+def _pixel_fingerprint(image: Any) -> int | None:
+    """A cheap hash of ~2000 pixels spread over the image (~10 us), or None without pixels."""
+    if not isinstance(image, np.ndarray) or image.size < _MIN_FINGERPRINT_PIXELS or image.ndim != 2:
+        return None
+    h, w = image.shape
+    step = max(1, int(math.sqrt(h * w / 2000.0)))
+    return hash(image[::step, ::step].tobytes())
 
 
 def _join(hazards: Sequence[Hazard]) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -99,6 +100,36 @@ def test_frozen_frame_holds() -> None:
     h.cameras["cam0"].frozen = True
     h.tick(2)
     assert_held_at_once(h, "frozen frame from camera cam0")
+
+
+class PixelFrame:
+    """A frame with pixels: a new id every cycle, noisy images unless the sensor is stuck."""
+
+    def __init__(self, frame_id: int, t: float, image: np.ndarray) -> None:
+        self.frame_id, self.device_timestamp_ns, self.host_timestamp = frame_id, frame_id * 20_000_000, t
+        self.image = image
+
+
+def test_identical_pixels_under_new_frame_ids_are_a_frozen_frame() -> None:
+    """A stuck readout re-sends the last image with fresh ids and timestamps: the ids alone
+    cannot show it, the pixels do (two exposures of a noisy sensor are never bit-identical)."""
+    h = running_harness()
+    rng = np.random.default_rng(0)
+    cam = h.cameras["cam0"]
+    state = {"id": 1000, "stuck": None}
+
+    def latest() -> PixelFrame:
+        state["id"] += 1
+        image = state["stuck"] if state["stuck"] is not None else rng.integers(0, 255, (60, 80), np.uint8)
+        return PixelFrame(state["id"], h.clock.t, image)
+
+    cam.latest = latest  # type: ignore[method-assign]
+    h.tick(5)
+    assert h.loop.modes.mode == "running"  # fresh noisy frames: healthy
+    state["stuck"] = rng.integers(0, 255, (60, 80), np.uint8)
+    h.tick(3)  # the same pixels for up to two periods (the stale limit): not yet frozen
+    assert h.loop.modes.mode == "running"
+    assert_held_at_once(h, "frozen frame from camera cam0 (identical pixels")
 
 
 def test_missing_frame_holds() -> None:
