@@ -66,6 +66,8 @@ class _CommandTrace:
 
     def set(self, t: float, velocity: float) -> None:
         """From time ``t`` on the axis is commanded ``velocity``."""
+        if not math.isfinite(t):
+            return  # commanded before the first read(): no time yet, the next command counts
         if self._t:
             if self._v[-1] == velocity:
                 return

@@ -148,3 +148,13 @@ def test_a_slow_axis_below_a_quarter_of_its_commands_is_caught() -> None:
     stage = FollowingStage(lambda t: 0.0, following_lag_s=0.1)
     stage.true_position = lambda t: 0.2 * stage.travel(t)  # type: ignore[method-assign]
     assert run(stage, lambda t: 300e-6, 3.0)
+
+
+def test_commands_before_the_first_read_do_not_poison_the_trace() -> None:
+    stage = FollowingStage(lambda t: 0.0, following_lag_s=0.1)
+    axes = RigAxes({"c": stage}, {"x": AxisBinding("x", "c", "x", -1.0, 1.0, VMAX)})
+    axes.stop()
+    axes.command({"x": 300e-6})
+    assert run(stage, lambda t: 300e-6, 3.0, axes) == []
+    stage.stuck_at = stage.true_position(stage.t)
+    assert run(stage, lambda t: 300e-6, 2.0, axes)
