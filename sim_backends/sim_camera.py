@@ -30,7 +30,8 @@ interface, so the daemon cannot tell it from the Aravis driver.
 
 Fault knobs (change any time): ``stall`` (exposures go on, nothing is delivered: grab times
 out, recovery shows as dropped frames), :meth:`drop_next` (the next n frames are lost in
-transport), ``drop_probability`` (seeded random losses), ``frozen`` (the sensor delivers the
+transport), ``drop_probability`` (seeded random losses), ``drop_every`` (n: every frame whose
+id is a multiple of n is lost), ``frozen`` (the sensor delivers the
 last image again and again, with new ids and timestamps), ``fail_with`` (the acquisition
 thread stops with that DeviceError, e.g. a DisconnectedError for an unplugged camera).
 """
@@ -115,6 +116,7 @@ class SimCamera(Camera):
         self.stall = False
         self.frozen = False
         self.drop_probability = 0.0
+        self.drop_every = 0
         self.fail_with: DeviceError | None = None
         self._drop_pending = 0
         self._knob_lock = threading.Lock()
@@ -219,6 +221,8 @@ class SimCamera(Camera):
             lost = self.stall or self._drop_pending > 0
             if self._drop_pending > 0 and not self.stall:
                 self._drop_pending -= 1
+        if not lost and self.drop_every > 0:
+            lost = frame_id % self.drop_every == 0
         if not lost and self.drop_probability > 0.0:
             lost = bool(self._knob_rng.random() < self.drop_probability)
         if lost:

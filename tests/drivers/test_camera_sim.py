@@ -109,6 +109,19 @@ def test_drop_next_shows_as_dropped_frames():
         assert frame.frame_id == 4 and cam.dropped_frames == 2
 
 
+def test_drop_every_loses_the_frames_whose_id_is_a_multiple():
+    cam = SimCamera("cam0", world(), CAMERA, render=RecordingRender(), clock=SimClock())
+    cam.set_roi(0, 0, 8, 8)
+    cam.configure()
+    cam.drop_every = 3
+    frames = [cam._expose(cam.settings) for _ in range(9)]
+    cam.drop_every = 0
+    after = cam._expose(cam.settings)
+    cam.close()
+    assert [f is None for f in frames] == [False, False, True] * 3
+    assert after is not None and after.frame_id == 10
+
+
 def test_random_drops_are_seeded():
     """Drive the exposure hook directly (no thread): which exposures are lost depends only on
     the seed, and a lost exposure still consumes its frame id."""

@@ -20,6 +20,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fault-every", type=float, default=6.0, help="mean seconds between faults (6)")
     p.add_argument("--no-telemetry", action="store_true", help="no zenoh telemetry server")
     p.add_argument(
+        "--cameras",
+        choices=("rendered", "truth"),
+        default="rendered",
+        help="the sim rig's cameras: rendered frames + daemon.vision (default), or ground truth",
+    )
+    p.add_argument(
         "--keep-emulator-logs",
         action="store_true",
         help="do not trim the emulators' log of received commands (shows its growth in RSS)",
@@ -35,9 +41,14 @@ def main(argv: list[str] | None = None) -> int:
         fault_every_s=args.fault_every,
         telemetry=not args.no_telemetry,
         keep_emulator_logs=args.keep_emulator_logs,
+        cameras=args.cameras,
         rss_interval_s=1.0 if args.duration < 120 else 2.0,
     )
-    print(f"soak: {args.duration:g} s, seed {args.seed}, a fault every ~{args.fault_every:g} s", flush=True)
+    print(
+        f"soak: {args.duration:g} s, seed {args.seed}, a fault every ~{args.fault_every:g} s, "
+        f"{args.cameras} cameras",
+        flush=True,
+    )
     try:
         report = run_soak(options)
     except RuntimeError as err:

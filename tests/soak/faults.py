@@ -1,6 +1,8 @@
 """The faults the soak injects, built on the simulated rig's fault knobs only
-(:class:`sim_backends.emulators.base.EmulatorFaults`, ``SimAxis.stuck``, the truth cameras'
-``stopped`` / ``frozen`` / ``drop_every``, the truth vision's ``jump`` / ``reject`` / ``hide``).
+(:class:`sim_backends.emulators.base.EmulatorFaults`, ``SimAxis.stuck``, the cameras'
+``stopped`` (truth) or ``stall`` (rendered) / ``frozen`` / ``drop_every``, and the vision's
+``jump`` / ``reject`` / ``hide``: the truth vision's own, or :class:`tests.soak.knobbed_vision.
+KnobbedVision` over daemon.vision on rendered frames).
 
 Each :class:`FaultSpec` says how to set and clear its knob, which text the loop's hazard
 message must contain (``needle``), and what the operator expects:
@@ -126,14 +128,16 @@ def _camera_knob(knob: str, message: str) -> Callable[[Any, random.Random, Any],
     def arm(sim: Any, rng: random.Random, snap: Any) -> Injection:
         name = rng.choice(sorted(sim.cameras))
         cam = sim.cameras[name]
-        setattr(cam, knob, True)
+        # A rendered SimCamera stalls (exposures go on, nothing arrives); a truth camera stops.
+        real_knob = "stall" if knob == "stopped" and hasattr(cam, "stall") else knob
+        setattr(cam, real_knob, True)
         return Injection(
             f"camera {knob}",
-            f"camera {name} {knob}",
+            f"camera {name} {real_knob}",
             f"{message} from camera {name}",
             HOLD_AUTO,
             rng.uniform(0.2, 1.5),
-            lambda: setattr(cam, knob, False),
+            lambda: setattr(cam, real_knob, False),
         )
 
     return arm

@@ -34,6 +34,7 @@ from daemon.runtime.sinks import SinkDispatcher
 from daemon.runtime.snapshot import CommandInbox, Resume, SetGoal
 from sim_backends.sim_rig import SimRig
 from tests.soak.faults import CATALOG, HOLD_AUTO, HOLD_LATCHED, TOLERATED, Injection
+from tests.soak.knobbed_vision import KnobbedVision
 from tests.soak.recorder import (
     MemoryFigures,
     RssSampler,
@@ -72,6 +73,9 @@ class SoakOptions:
     max_rss_slope_mb_per_h: float = 8.0  # ~45 B per cycle
     max_rss_spread_mb: float = 16.0
     truth_every_s: float = 0.1
+    #: ``[sim] cameras``: "rendered" (the default rig: frames rendered in worker processes,
+    #: daemon.vision on them) or "truth" (ground-truth poses plus noise, no pixels).
+    cameras: str = "rendered"
 
     @property
     def warmup(self) -> float:
@@ -138,8 +142,10 @@ class Soak:
     def __init__(self, options: SoakOptions) -> None:
         self.o = options
         self.rng = random.Random(options.seed)
-        self.config = _truth_cameras(load_config())
+        self.config = _with_cameras(load_config(), options.cameras)
         self.sim = SimRig(self.config)
+        if self.sim.rendered:  # the measurement faults act on what daemon.vision measured
+            self.sim.vision = KnobbedVision(self.sim.vision, self.sim.controlled_body)
         self.inbox = CommandInbox()
         self.server: Any = None
         self.dispatcher: SinkDispatcher | None = None
@@ -203,6 +209,7 @@ class Soak:
             self.sim.controllers,
             self.inbox,
             self.sink,
+            frame_trigger=self.sim.frame_trigger,
         )
         self.dispatcher.start()
         self.loop.warm_up()
@@ -544,12 +551,11 @@ def run_soak(options: SoakOptions) -> SoakReport:
     return soak.report()
 
 
-def _truth_cameras(config: Any) -> Any:
-    """The soak runs the ground-truth cameras and vision: rendering two ROIs at 50 Hz does not
-    fit this machine, and the truth mode's knobs are the ones the fault catalog uses."""
-    if getattr(config.sim, "cameras", "truth") != "truth":
-        config = dataclasses.replace(config, sim=dataclasses.replace(config.sim, cameras="truth"))
-    return config
+def _with_cameras(config: Any, cameras: str) -> Any:
+    """The default rig with ``[sim] cameras`` set to ``cameras`` ("rendered" or "truth")."""
+    if cameras not in ("rendered", "truth"):
+        raise ValueError(f"cameras: expected 'rendered' or 'truth', got {cameras!r}")
+    return dataclasses.replace(config, sim=dataclasses.replace(config.sim, cameras=cameras))
 
 
 def _finite(x: float) -> float | None:
