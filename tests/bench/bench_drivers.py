@@ -80,12 +80,16 @@ def bench_driver(driver: str, latency: float, **options: object) -> dict[str, fl
             to_world = _wait(lambda: sim[1].moving)
             to_state = _wait(lambda: ctl.state().axes["a"].moving) + to_world
             ctl.wait_until_idle(5.0)
-            # Servo tracking: 1 mm/s for 2 s, mean world velocity over the second second.
-            ctl.command_velocity({"a": -1 * MM})
-            time.sleep(1.0)
-            start = sim[1].position
-            time.sleep(1.0)
-            moved = sim[1].position - start
+            # Servo tracking: 1 mm/s for 2 s, re-sent every 20 ms as the 50 Hz loop does; mean
+            # world velocity over the second second.
+            t_servo = time.monotonic()
+            start = None
+            while time.monotonic() < t_servo + 2.0:
+                ctl.command_velocity({"a": -1 * MM})
+                if start is None and time.monotonic() >= t_servo + 1.0:
+                    start, t_start = sim[1].position, time.monotonic()
+                time.sleep(0.02)
+            moved = (sim[1].position - start) / (time.monotonic() - t_start)
             ctl.command_velocity({"a": 0.0})
             ctl.wait_until_idle(5.0)
             # Emergency stop: call -> the world axis stands still.
@@ -137,14 +141,15 @@ def main() -> None:
         "estop_ms",
     )
     print("per-axis refresh (median), call costs, latencies;")
-    print("servo: 1.000 mm/s commanded, mean world speed over 1-2 s after the command")
+    print("servo: 1.000 mm/s commanded every 20 ms, mean world speed over 1-2 s after the first")
     for latency in (0.0, 0.056):
         print(f"\nemulated reply latency {latency * 1e3:.0f} ms")
         print(f"{'driver':14s} " + " ".join(f"{c:>15s}" for c in cols))
         for label, driver, options in (
             ("suruga-ds102", "suruga-ds102", {}),
-            ("ds102 increm.", "suruga-ds102", {"servo": "increment"}),
+            ("ds102 jog", "suruga-ds102", {"servo": "jog"}),
             ("sigma-shot", "sigma-shot", {}),
+            ("shot jog", "sigma-shot", {"servo": "jog"}),
             ("micos-corvus", "micos-corvus", {}),
         ):
             row = bench_driver(driver, latency, **options)
