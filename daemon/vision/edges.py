@@ -46,6 +46,33 @@ def _solve(A: np.ndarray, b: np.ndarray, n: int) -> bool:
 
 
 @numba.njit(cache=True)
+def _fill(
+    A: np.ndarray,
+    g: np.ndarray,
+    a00: float,
+    a01: float,
+    a02: float,
+    a03: float,
+    a11: float,
+    a12: float,
+    a13: float,
+    a22: float,
+    a23: float,
+    a33: float,
+    g0: float,
+    g1: float,
+    g2: float,
+    g3: float,
+) -> None:
+    """The symmetric 4 x 4 normal matrix and right-hand side from their accumulated sums."""
+    A[0, 0], A[0, 1], A[0, 2], A[0, 3] = a00, a01, a02, a03
+    A[1, 0], A[1, 1], A[1, 2], A[1, 3] = a01, a11, a12, a13
+    A[2, 0], A[2, 1], A[2, 2], A[2, 3] = a02, a12, a22, a23
+    A[3, 0], A[3, 1], A[3, 2], A[3, 3] = a03, a13, a23, a33
+    g[0], g[1], g[2], g[3] = g0, g1, g2, g3
+
+
+@numba.njit(cache=True)
 def fit_erf_edges(
     profiles: np.ndarray,
     x0_init: np.ndarray,
@@ -86,10 +113,10 @@ def fit_erf_edges(
             hi = min(n - 1, int(math.ceil(x0 + half)))
             if hi - lo + 1 < npar + 3:
                 break
-            for i in range(4):
-                g[i] = 0.0
-                for k in range(4):
-                    A[i, k] = 0.0
+            # Normal equations with scalar accumulators (the matrix is symmetric: the same sums,
+            # in the same order, as accumulating every A[a, b], at ~60 % of the cost).
+            g0 = g1 = g2 = g3 = 0.0
+            a00 = a01 = a02 = a03 = a11 = a12 = a13 = a22 = a23 = a33 = 0.0
             sse = 0.0
             amp = B - D
             for i in range(lo, hi + 1):
@@ -100,11 +127,23 @@ def fit_erf_edges(
                 sse += r * r
                 j0 = -amp * phi / s
                 j1 = -amp * phi * z / s
-                jac = (j0, j1, 1.0 - Phi, Phi)
-                for a in range(npar):
-                    g[a] += jac[a] * r
-                    for b in range(npar):
-                        A[a, b] += jac[a] * jac[b]
+                g0 += j0 * r
+                g1 += j1 * r
+                a00 += j0 * j0
+                a01 += j0 * j1
+                a11 += j1 * j1
+                if fit_levels:
+                    j2 = 1.0 - Phi
+                    g2 += j2 * r
+                    g3 += Phi * r
+                    a02 += j0 * j2
+                    a03 += j0 * Phi
+                    a12 += j1 * j2
+                    a13 += j1 * Phi
+                    a22 += j2 * j2
+                    a23 += j2 * Phi
+                    a33 += Phi * Phi
+            _fill(A, g, a00, a01, a02, a03, a11, a12, a13, a22, a23, a33, g0, g1, g2, g3)
             for a in range(npar):
                 A[a, a] *= 1.0 + lam
             if not _solve(A, g, npar):
@@ -130,23 +169,6 @@ def fit_erf_edges(
         out[p, 4] = rms
         out[p, 5] = 1.0 if ok else 0.0
     return out
-
-
-def linear_crossings(profiles: np.ndarray, dark: np.ndarray, bright: np.ndarray) -> np.ndarray:
-    """First 50 % crossing per profile by linear interpolation (samples; NaN if none): the
-    starting point of the erf fit."""
-    level = 0.5 * (dark + bright)[:, None]
-    above = profiles >= level
-    first = np.argmax(above, axis=1)
-    valid = above.any(axis=1) & (first > 0)
-    idx = np.clip(first, 1, profiles.shape[1] - 1)
-    rows = np.arange(profiles.shape[0])
-    y0 = profiles[rows, idx - 1]
-    y1 = profiles[rows, idx]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = (level[:, 0] - y0) / (y1 - y0)
-    x = idx - 1 + np.clip(frac, 0.0, 1.0)
-    return np.where(valid, x, np.nan)
 
 
 @numba.njit(cache=True)
@@ -181,10 +203,8 @@ def fit_gap_edges(
             hi = min(n - 1, int(math.ceil(x1 + 3.5 * s1 + 2.0)))
             if hi - lo + 1 < 8:
                 break
-            for i in range(4):
-                g[i] = 0.0
-                for k in range(4):
-                    A[i, k] = 0.0
+            g0 = g1 = g2 = g3 = 0.0
+            a00 = a01 = a02 = a03 = a11 = a12 = a13 = a22 = a23 = a33 = 0.0
             sse = 0.0
             for i in range(lo, hi + 1):
                 z0 = (i - x0) / s0
@@ -195,11 +215,25 @@ def fit_gap_edges(
                 f1 = INV_SQRT_2PI * math.exp(-0.5 * z1 * z1)
                 r = profiles[p, i] - (D + amp * (P0 - P1))
                 sse += r * r
-                jac = (-amp * f0 / s0, -amp * f0 * z0 / s0, amp * f1 / s1, amp * f1 * z1 / s1)
-                for a in range(4):
-                    g[a] += jac[a] * r
-                    for b in range(4):
-                        A[a, b] += jac[a] * jac[b]
+                j0 = -amp * f0 / s0
+                j1 = -amp * f0 * z0 / s0
+                j2 = amp * f1 / s1
+                j3 = amp * f1 * z1 / s1
+                g0 += j0 * r
+                g1 += j1 * r
+                g2 += j2 * r
+                g3 += j3 * r
+                a00 += j0 * j0
+                a01 += j0 * j1
+                a02 += j0 * j2
+                a03 += j0 * j3
+                a11 += j1 * j1
+                a12 += j1 * j2
+                a13 += j1 * j3
+                a22 += j2 * j2
+                a23 += j2 * j3
+                a33 += j3 * j3
+            _fill(A, g, a00, a01, a02, a03, a11, a12, a13, a22, a23, a33, g0, g1, g2, g3)
             for a in range(4):
                 A[a, a] *= 1.0 + lam
             if not _solve(A, g, 4):
@@ -225,40 +259,89 @@ def fit_gap_edges(
     return out
 
 
+@numba.njit(cache=True)
+def _clip01(v: float) -> float:
+    """np.clip(v, 0, 1) (NaN stays NaN)."""
+    if v < 0.0:
+        return 0.0
+    if v > 1.0:
+        return 1.0
+    return v
+
+
+@numba.njit(cache=True)
+def linear_crossing(profile: np.ndarray, dark: float, bright: float) -> float:
+    """First 50 % crossing of one profile by linear interpolation (samples; NaN if none or if
+    the profile starts above the level): the starting point of the erf fit."""
+    level = 0.5 * (dark + bright)
+    for j in range(profile.shape[0]):
+        if profile[j] >= level:
+            if j == 0:
+                return math.nan
+            y0 = profile[j - 1]
+            y1 = profile[j]
+            return (j - 1) + _clip01((level - y0) / (y1 - y0))
+    return math.nan
+
+
+@numba.njit(cache=True)
+def falling_crossing(profile: np.ndarray, start: float, dark: float, bright: float) -> float:
+    """First 50 % crossing of one profile back to dark after sample ``start`` (NaN if none; a
+    NaN start finds none)."""
+    level = 0.5 * (dark + bright)
+    after = 1e9 if math.isnan(start) else start
+    n = profile.shape[0]
+    for j in range(n):
+        if profile[j] < level and j > after + 1:
+            i1 = min(max(j, 1), n - 1)
+            y0 = profile[i1 - 1]
+            y1 = profile[i1]
+            return (i1 - 1) + _clip01((y0 - level) / (y0 - y1))
+    return math.nan
+
+
+@numba.njit(cache=True)
+def linear_crossings(profiles: np.ndarray, dark: np.ndarray, bright: np.ndarray) -> np.ndarray:
+    """:func:`linear_crossing` of every row of ``profiles`` (P, n) with its levels (P,)."""
+    out = np.empty(profiles.shape[0])
+    for p in range(profiles.shape[0]):
+        out[p] = linear_crossing(profiles[p], dark[p], bright[p])
+    return out
+
+
+@numba.njit(cache=True)
 def falling_crossings(
     profiles: np.ndarray, start: np.ndarray, dark: np.ndarray, bright: np.ndarray
 ) -> np.ndarray:
-    """First 50 % crossing back to dark after sample ``start`` per profile (NaN if none)."""
-    level = 0.5 * (dark + bright)[:, None]
-    idx = np.arange(profiles.shape[1])[None, :]
-    below = (profiles < level) & (idx > np.nan_to_num(start, nan=1e9)[:, None] + 1)
-    first = np.argmax(below, axis=1)
-    valid = below.any(axis=1)
-    rows = np.arange(profiles.shape[0])
-    i1 = np.clip(first, 1, profiles.shape[1] - 1)
-    y0 = profiles[rows, i1 - 1]
-    y1 = profiles[rows, i1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = (y0 - level[:, 0]) / (y0 - y1)
-    x = i1 - 1 + np.clip(frac, 0.0, 1.0)
-    return np.where(valid, x, np.nan)
+    """:func:`falling_crossing` of every row of ``profiles`` (P, n) after ``start`` (P,)."""
+    out = np.empty(profiles.shape[0])
+    for p in range(profiles.shape[0]):
+        out[p] = falling_crossing(profiles[p], start[p], dark[p], bright[p])
+    return out
+
+
+@numba.njit(cache=True)
+def bilinear(image: np.ndarray, x: float, y: float) -> float:
+    """Bilinear sample of ``image`` (any integer or float dtype, 2-D) at column x, row y,
+    clamped to the image."""
+    h, w = image.shape
+    x = min(max(x, 0.0), w - 1.000001)
+    y = min(max(y, 0.0), h - 1.000001)
+    x0 = int(x)
+    y0 = int(y)
+    fx = x - x0
+    fy = y - y0
+    top = image[y0, x0] * (1.0 - fx) + image[y0, x0 + 1] * fx
+    bot = image[y0 + 1, x0] * (1.0 - fx) + image[y0 + 1, x0 + 1] * fx
+    return top * (1.0 - fy) + bot * fy
 
 
 @numba.njit(cache=True)
 def sample_bilinear(image: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     """Bilinear samples of ``image`` (any integer or float dtype, 2-D) at (xs, ys) (same shape,
     2-D), coordinates clamped to the image: no float copy of the image is made."""
-    h, w = image.shape
     out = np.empty(xs.shape)
     for i in range(xs.shape[0]):
         for j in range(xs.shape[1]):
-            x = min(max(xs[i, j], 0.0), w - 1.000001)
-            y = min(max(ys[i, j], 0.0), h - 1.000001)
-            x0 = int(x)
-            y0 = int(y)
-            fx = x - x0
-            fy = y - y0
-            top = image[y0, x0] * (1.0 - fx) + image[y0, x0 + 1] * fx
-            bot = image[y0 + 1, x0] * (1.0 - fx) + image[y0 + 1, x0 + 1] * fx
-            out[i, j] = top * (1.0 - fy) + bot * fy
+            out[i, j] = bilinear(image, xs[i, j], ys[i, j])
     return out

@@ -22,6 +22,7 @@ from daemon.geometry.types import Body, Cylinder
 from daemon.runtime.ports import Measurement
 from daemon.vision.binning import binned_camera, binned_offset
 from daemon.vision.camera_model import CameraModel
+from daemon.vision.extract import warm_up
 from daemon.vision.tracker import StereoTracker
 from daemon.vision.types import VisionRejectedError
 
@@ -51,6 +52,8 @@ class VisionPoseEstimator:
             raise ValueError(f"pose estimation needs two or more calibrated cameras, got {len(cameras)}")
         self.cameras = tuple(cameras)
         self.bodies = tuple(bodies)
+        # Compile the caliper pass now (while configuring), not in the loop's first cycles.
+        warm_up()
         self._trackers: dict[tuple[int, ...], dict[str, StereoTracker]] = {}
         self.trackers = self._trackers_for(tuple((1, 1) for _ in self.cameras))
 

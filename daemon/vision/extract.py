@@ -28,14 +28,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from daemon.vision.edges import (
-    falling_crossings,
-    fit_erf_edges,
-    fit_gap_edges,
-    linear_crossings,
-    sample_bilinear,
-)
-from daemon.vision.smallmath import median
+from daemon.vision import _extract_kernel as k
 from daemon.vision.types import CylinderObservation, Quality, RejectReason, VisionRejectedError
 
 
@@ -79,256 +72,105 @@ def _full_scale(image: np.ndarray) -> float:
     return float(max(image.max(), 1.0))
 
 
-def _huber_parallel_lines(
-    pts: np.ndarray, side: np.ndarray, ref_dir: np.ndarray, iters: int = 4
-) -> tuple[np.ndarray, float, float, np.ndarray, np.ndarray]:
-    """Two parallel lines through the points of side +1 and side -1 (robust, Huber IRLS).
-
-    Returns (unit direction along ref_dir, offsets c+ and c- along the normal
-    n = (-dir_y, dir_x), weights (0 = rejected), residuals)."""
-    pos = side == 1
-    w = np.ones(len(pts))
-    direction = ref_dir / np.linalg.norm(ref_dir)
-    res = np.zeros(len(pts))
-    c_pos = c_neg = 0.0
-    x, y = pts[:, 0], pts[:, 1]
-    for _ in range(iters):
-        wp = np.where(pos, w, 0.0)
-        wn = w - wp
-        sp, sn = wp.sum(), wn.sum()
-        mx = np.where(pos, (wp @ x) / sp, (wn @ x) / sn)
-        my = np.where(pos, (wp @ y) / sp, (wn @ y) / sn)
-        dx, dy = x - mx, y - my
-        sxx, syy, sxy = w @ (dx * dx), w @ (dy * dy), w @ (dx * dy)
-        theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)  # principal (long) direction
-        direction = np.array([math.cos(theta), math.sin(theta)])
-        if direction @ ref_dir < 0:
-            direction = -direction
-        n = np.array([-direction[1], direction[0]])
-        proj = pts @ n
-        c_pos = float((wp @ proj) / sp)
-        c_neg = float((wn @ proj) / sn)
-        res = proj - np.where(pos, c_pos, c_neg)
-        a = np.abs(res)
-        scale = max(1.4826 * float(median(a)), 0.02)
-        k = 1.5 * scale
-        w = np.where(a <= k, 1.0, k / np.maximum(a, 1e-12))
-        w[a > 6.0 * scale] = 0.0  # hard outliers (a jaw or dust on a caliper)
-    return direction, c_pos, c_neg, w, res
-
-
-def _sample(image: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
-    """Bilinear samples at (xs, ys), straight from the integer image (no rounding, no copy)."""
-    return sample_bilinear(
-        image, np.ascontiguousarray(xs, dtype=np.float64), np.ascontiguousarray(ys, dtype=np.float64)
-    )
-
-
-def _end_levels(
-    profiles: np.ndarray,
-    centre: int,
-    pts: np.ndarray,
-    side_at: np.ndarray,
-    side_dark: np.ndarray,
-    side_bright: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """End profiles corrected for a multiplicative illumination gradient along them, and their
-    dark and bright levels.
-
-    The part-to-field ratio rho = D/B does not depend on the illumination, so the side profiles
-    give it; each end profile's inner (dark) and outer (bright) plateaus then fix the gradient g
-    of I(x) = (1 + g x) f(x) along it (x from the expected edge). g and the bright level are
-    medians over the profiles whose outer end is bright field (not the mating part); with fewer
-    than three such profiles the levels are planes fitted to the side profiles' levels.
-    """
-    n = profiles.shape[1]
-    rho = float(median(side_dark / np.maximum(side_bright, 1e-9)))
-    # Plateaus: 5 samples at each end (the profiles reach 4 sigma + 3 px beyond the edge).
-    i_in = profiles[:, :5].mean(axis=1)
-    i_out = profiles[:, -5:].mean(axis=1)
-    x_in, x_out = 2.0 - centre, (n - 3.0) - centre
-    mid = 0.5 * (median(side_dark) + median(side_bright))
-    # The outer plateau is usable where the profile stays bright after its first rise.
-    rise = np.argmax(profiles >= mid, axis=1)
-    idx = np.arange(n)[None, :]
-    stays = ~np.any((profiles < mid) & (idx > rise[:, None] + 1), axis=1)
-    valid = stays & (i_out > mid) & (i_in < mid)
-    if np.count_nonzero(valid) >= 3:
-        R = i_in[valid] / (rho * i_out[valid])
-        g = float(median((1.0 - R) / (R * x_out - x_in)))
-        corr = 1.0 + g * (np.arange(n) - centre)
-        out = profiles / corr[None, :]
-        bright = np.full(len(profiles), float(median(i_out[valid] / (1.0 + g * x_out))))
-        return out, rho * bright, bright
-    A = np.column_stack([np.ones(len(side_at)), side_at - side_at.mean(axis=0)])
-    cd, *_ = np.linalg.lstsq(A, side_dark, rcond=None)
-    cb, *_ = np.linalg.lstsq(A, side_bright, rcond=None)
-    rel = pts - side_at.mean(axis=0)
-    D = cd[0] + rel[..., 0] * cd[1] + rel[..., 1] * cd[2]
-    B = cb[0] + rel[..., 0] * cb[1] + rel[..., 1] * cb[2]
-    m = len(profiles)
-    return (profiles - D) / np.maximum(B - D, 1e-9), np.zeros(m), np.ones(m)
-
-
 def _one_pass(
     image: np.ndarray,
-    offset: np.ndarray,
+    offset: tuple[float, float],
     prior: Prior,
     p: ExtractParams,
     known_cap_px: float | None,
     scale: float,
 ) -> tuple[CylinderObservation, Prior]:
-    h_img, w_img = image.shape
-    hw = prior.half_width_px
-    a = np.array([math.cos(prior.angle), math.sin(prior.angle)])
-    nrm = np.array([-a[1], a[0]])
-    end = np.asarray(prior.end_px, dtype=float) - offset
-    W = int(math.ceil(4.0 * prior.blur_px + 3.0 + prior.uncertainty_px))
-    xs = np.arange(-W, W + 1, dtype=float)
-    # A coarse prior marks the silhouette tip, not the disk centre, and knows nothing of the end
-    # ellipse (cap up to ~hw for a steep view): keep the side calipers clear of the cap and
-    # reach further into the body with the end calipers.
-    coarse = prior.uncertainty_px > 3.0 and known_cap_px is None
-    t_lo = max(p.side_t[0], 1.0) if coarse else p.side_t[0]
-    extra = int(math.ceil(0.45 * hw)) if coarse else 0
-    # Side profiles: inside (dark) -> outside, at +-(hw + x) from the midline.
-    ts = np.linspace(t_lo, p.side_t[1], p.n_side) * hw
-    t_side = np.concatenate([ts, ts])
-    sgn_side = np.concatenate([np.ones(p.n_side), -np.ones(p.n_side)])
-    base_side = end + t_side[:, None] * a
-    pts_side = base_side[:, None, :] + (sgn_side[:, None] * (hw + xs)[None, :])[:, :, None] * nrm
-    # End profiles: inside the body -> beyond the end, centred on the predicted outline.
-    W_in = W + extra
-    xs_e = np.arange(-W_in, W + 1, dtype=float)
-    s_end = np.linspace(-p.end_s, p.end_s, p.n_end) * hw
-    b_pred = prior.cap_px if known_cap_px is None else known_cap_px
-    t_pred = -b_pred * np.sqrt(np.clip(1.0 - (s_end / hw) ** 2, 0.0, 1.0))
-    base_end = end + s_end[:, None] * nrm + t_pred[:, None] * a
-    pts_end = base_end[:, None, :] - xs_e[None, :, None] * a
+    """One caliper pass (compiled: :func:`daemon.vision._extract_kernel.one_pass`) -> the
+    observation and the next pass's prior; a failed pass raises its typed rejection."""
+    status, info, r, end_pts = k.one_pass(
+        image,
+        offset[0],
+        offset[1],
+        float(prior.end_px[0]),
+        float(prior.end_px[1]),
+        float(prior.angle),
+        float(prior.half_width_px),
+        float(prior.cap_px),
+        float(prior.blur_px),
+        float(prior.uncertainty_px),
+        known_cap_px is not None,
+        0.0 if known_cap_px is None else float(known_cap_px),
+        scale,
+        p.n_side,
+        float(p.side_t[0]),
+        float(p.side_t[1]),
+        p.n_end,
+        float(p.end_s),
+        float(p.max_blur_px),
+        float(p.min_contrast),
+        p.min_side_profiles,
+    )
+    if status != k.ST_OK:
+        raise _rejection(status, info, prior, p, scale)
+    q = Quality(
+        float(r[k.R_EDGE_RMS]),
+        float(r[k.R_END_RMS]),
+        float(r[k.R_CONTRAST]),
+        float(r[k.R_BLUR]),
+        float(r[k.R_INLIERS]),
+    )
+    angle, cap, blur = float(r[k.R_ANGLE]), float(r[k.R_CAP]), float(r[k.R_BLUR])
+    end = (float(r[k.R_END_U]), float(r[k.R_END_V]))
+    obs = CylinderObservation(np.array(end), angle, float(r[k.R_WIDTH]), cap, q, end_pts)
+    return obs, Prior(end, angle, float(r[k.R_HALF_WIDTH]), cap, blur, 2.0)
 
-    def _inside(q: np.ndarray) -> np.ndarray:
-        ok_x = (q[..., 0] >= 0) & (q[..., 0] <= w_img - 1)
-        return (ok_x & (q[..., 1] >= 0) & (q[..., 1] <= h_img - 1)).all(axis=1)
 
-    in_side = _inside(pts_side)
-    if not _inside(pts_end).all():
-        raise VisionRejectedError(
+def _rejection(status: int, info: np.ndarray, prior: Prior, p: ExtractParams, scale: float) -> Exception:
+    """The typed rejection (and the operator's message) of a failed pass."""
+    if status == k.ST_END_OUT_OF_VIEW:
+        return VisionRejectedError(
             RejectReason.OUT_OF_VIEW,
             f"end at ({prior.end_px[0]:.0f}, {prior.end_px[1]:.0f}) px is too close to the image border",
         )
-    for sgn in (1, -1):
-        if np.count_nonzero(in_side & (sgn_side == sgn)) < p.min_side_profiles:
-            raise VisionRejectedError(RejectReason.OUT_OF_VIEW, "too little of the body is in view")
-    ps = _sample(image, pts_side[in_side, :, 0], pts_side[in_side, :, 1])
-    pe = _sample(image, pts_end[..., 0], pts_end[..., 1])
-    # --- side edges (levels fitted per profile) ---
-    dark0 = ps[:, :3].mean(axis=1)
-    bright0 = ps[:, -3:].mean(axis=1)
-    x_lin = linear_crossings(ps, dark0, bright0)
-    good_lin = np.isfinite(x_lin)
-    x_init = np.where(good_lin, x_lin, W)
-    s_init = np.full(len(ps), max(prior.blur_px, 0.6))
-    fit = fit_erf_edges(ps, x_init, s_init, dark0, bright0, True, p.max_blur_px * 1.5)
-    ok = (fit[:, 5] > 0) & good_lin
-    contrast_all = fit[:, 3] - fit[:, 2]
-    ok &= contrast_all > 0.5 * p.min_contrast * scale
-    if np.count_nonzero(ok) < p.min_side_profiles:
-        step = float(median(bright0 - dark0))
-        fitted_blur = float(median(fit[good_lin, 1])) if good_lin.any() else 0.0
-        if fitted_blur > p.max_blur_px:
-            raise VisionRejectedError(
-                RejectReason.OUT_OF_FOCUS, f"edge blur sigma ~{fitted_blur:.1f} px > {p.max_blur_px}"
-            )
-        if step < p.min_contrast * scale:
-            raise VisionRejectedError(
-                RejectReason.LOW_CONTRAST, f"part-to-field step {step:.1f} of full scale {scale:.0f}"
-            )
-        raise VisionRejectedError(
-            RejectReason.OCCLUDED, f"only {np.count_nonzero(ok)} of {len(ps)} side edge profiles fit"
+    if status == k.ST_BODY_OUT_OF_VIEW:
+        return VisionRejectedError(RejectReason.OUT_OF_VIEW, "too little of the body is in view")
+    if status == k.ST_SIDE_OUT_OF_FOCUS:
+        return VisionRejectedError(
+            RejectReason.OUT_OF_FOCUS, f"edge blur sigma ~{info[0]:.1f} px > {p.max_blur_px}"
         )
-    t_ok = t_side[in_side][ok]
-    sg_ok = sgn_side[in_side][ok]
-    offs = fit[ok, 0] - W  # outward offset of the edge from the predicted hw
-    edge_pts = end + t_ok[:, None] * a + (sg_ok * (hw + offs))[:, None] * nrm
-    for sgn in (1, -1):
-        if np.count_nonzero(sg_ok == sgn) < p.min_side_profiles:
-            raise VisionRejectedError(RejectReason.OCCLUDED, "one side edge is hidden")
-    direction, c_pos, c_neg, wts, res = _huber_parallel_lines(edge_pts, sg_ok, a)
-    n_new = np.array([-direction[1], direction[0]])
-    kept = wts > 0
-    edge_rms = float(np.sqrt(np.mean(res[kept] ** 2)))
-    width = abs(c_pos - c_neg)
-    hw_new = 0.5 * width
-    c_mid = 0.5 * (c_pos + c_neg)
-    dark = float(median(fit[ok, 2]))
-    bright = float(median(fit[ok, 3]))
-    blur = float(median(fit[ok, 1]))
-    # --- end outline (levels from the sides) ---
-    # Vignetting makes the levels vary across the field (else the end shifts by ~0.1 px at 4 px
-    # blur): see _end_levels.
-    pe, dk, br = _end_levels(pe, W_in, pts_end, edge_pts[kept], fit[ok, 2][kept], fit[ok, 3][kept])
-    x_lin_e = linear_crossings(pe, dk, br)
-    good_e = np.isfinite(x_lin_e)
-    x_e = np.where(good_e, x_lin_e, W_in)
-    fit_e = fit_erf_edges(pe, x_e, np.full(len(pe), blur), dk, br, False, p.max_blur_px * 1.5)
-    # Profiles that turn dark again beyond the end see the mating part: fit both edges.
-    x_back = falling_crossings(pe, x_e, dk, br)
-    gap = good_e & np.isfinite(x_back)
-    if gap.any():
-        fg = fit_gap_edges(
-            pe[gap],
-            x_e[gap],
-            x_back[gap],
-            np.full(int(gap.sum()), blur),
-            dk[gap],
-            br[gap],
-            p.max_blur_px * 1.5,
+    if status == k.ST_SIDE_LOW_CONTRAST:
+        return VisionRejectedError(
+            RejectReason.LOW_CONTRAST, f"part-to-field step {info[0]:.1f} of full scale {scale:.0f}"
         )
-        fit_e[gap, 0] = fg[:, 0]
-        fit_e[gap, 1] = fg[:, 1]
-        fit_e[gap, 5] = fg[:, 5]
-    ok_e = (fit_e[:, 5] > 0) & good_e
-    if np.count_nonzero(ok_e) < max(6, p.n_end // 2):
-        raise VisionRejectedError(
-            RejectReason.OCCLUDED, f"only {np.count_nonzero(ok_e)} of {len(pe)} end profiles fit"
+    if status == k.ST_SIDE_OCCLUDED:
+        return VisionRejectedError(
+            RejectReason.OCCLUDED, f"only {int(info[0])} of {int(info[1])} side edge profiles fit"
         )
-    end_pts = base_end[ok_e] - (fit_e[ok_e, 0] - W_in)[:, None] * a
-    # Frame of the new lines: origin on the midline, nearest to the prior end.
-    origin = end + (c_mid - float(n_new @ end)) * n_new
-    rel = end_pts - origin
-    t_e = rel @ direction
-    s_e = rel @ n_new
-    root = np.sqrt(np.clip(1.0 - (s_e / hw_new) ** 2, 0.0, 1.0))
-    w_e = np.ones(len(t_e))
-    for _ in range(4):
-        if known_cap_px is None:
-            # Weighted least squares of t = t_c - b root: 2x2 normal equations.
-            w2 = w_e * w_e
-            s0, s1, s2 = float(w2.sum()), float(w2 @ root), float(w2 @ (root * root))
-            r0, r1 = float(w2 @ t_e), float(w2 @ (t_e * root))
-            det = s0 * s2 - s1 * s1
-            if det <= 1e-12 * max(s0 * s2, 1e-300):
-                t_c, b = r0 / s0, 0.0
-            else:
-                t_c = (s2 * r0 - s1 * r1) / det
-                b = (s1 * r0 - s0 * r1) / det
-        else:
-            b = float(known_cap_px)
-            t_c = float(np.sum(w_e * (t_e + b * root)) / np.sum(w_e))
-        r_e = t_e - (t_c - b * root)
-        sc = max(1.4826 * float(median(np.abs(r_e))), 0.03)
-        w_e = np.where(np.abs(r_e) <= 1.5 * sc, 1.0, 1.5 * sc / np.maximum(np.abs(r_e), 1e-12))
-        w_e[np.abs(r_e) > 6 * sc] = 0.0
-    end_rms = float(np.sqrt(np.mean(r_e[w_e > 0] ** 2)))
-    new_end = origin + t_c * direction + offset
-    n_total = len(ps) + len(pe)
-    inliers = (np.count_nonzero(kept) + np.count_nonzero(w_e > 0)) / n_total
-    q = Quality(edge_rms, end_rms, bright - dark, blur, inliers)
-    obs = CylinderObservation(
-        new_end, math.atan2(direction[1], direction[0]), width, max(b, 0.0), q, end_pts[w_e > 0] + offset
-    )
-    nxt = Prior((float(new_end[0]), float(new_end[1])), obs.angle, hw_new, max(b, 0.0), blur, 2.0)
-    return obs, nxt
+    if status == k.ST_SIDE_HIDDEN:
+        return VisionRejectedError(RejectReason.OCCLUDED, "one side edge is hidden")
+    if status == k.ST_END_OCCLUDED:
+        return VisionRejectedError(
+            RejectReason.OCCLUDED, f"only {int(info[0])} of {int(info[1])} end profiles fit"
+        )
+    raise AssertionError(f"one_pass: unknown status {status}")
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the pass for the camera image types (uint8, uint16),
+    once per process, on a synthetic part: no compilation in the 50 Hz loop's first cycles.
+    Cold (a fresh clone) this takes ~20 s; from the cache ~0.3 s."""
+    global _warm
+    if _warm:
+        return
+    yy, xx = np.mgrid[0:96, 0:96]
+    dark = (np.abs(xx - 48.0) < 12.0) & (yy > 40)  # a part from below, end at row 40
+    for dtype, top in ((np.uint8, 200), (np.uint16, 3000)):
+        image = np.where(dark, top // 5, top).astype(dtype)
+        for cap in (None, 0.0):
+            try:
+                refine(image, Prior((48.0, 40.0), math.pi / 2, 12.0, uncertainty_px=8.0), known_cap_px=cap)
+            except VisionRejectedError:
+                pass  # only the compilation matters
+    k.refit_end(np.zeros((4, 2)), 0.0, 0.0, 0.0, 1.0, 0.0)
+    _warm = True
 
 
 def refine(
@@ -348,7 +190,8 @@ def refine(
     if image.ndim != 2:
         raise ValueError(f"image: expected a 2-D mono image, got shape {image.shape}")
     scale = _full_scale(image)
-    off = np.asarray(offset, dtype=float)
+    image = _kernel_image(image)
+    off = (float(offset[0]), float(offset[1]))
     obs, nxt = _one_pass(image, off, prior, p, known_cap_px, scale)
     # A prior from the previous frame is close enough for one pass (the calipers meet straight
     # edges obliquely but still on the edge); coarse priors get the second, re-centred pass.
@@ -356,6 +199,16 @@ def refine(
     for _ in range(passes - 1):
         obs, nxt = _one_pass(image, off, nxt, p, known_cap_px, scale)
     return _accept(obs, p, scale)
+
+
+def _kernel_image(image: np.ndarray) -> np.ndarray:
+    """The image as one of the array types the pass is compiled for (C-contiguous, writeable;
+    uint8, uint16 or float64: the samples are the same), so no other type triggers a compile."""
+    if image.dtype not in (np.uint8, np.uint16, np.float64):
+        return np.ascontiguousarray(image, dtype=np.float64)
+    if not (image.flags.c_contiguous and image.flags.writeable):
+        return np.array(image, order="C", copy=True)
+    return image
 
 
 def _accept(obs: CylinderObservation, p: ExtractParams, scale: float) -> CylinderObservation:
@@ -385,17 +238,20 @@ def refit_end(obs: CylinderObservation, cap_px: float) -> CylinderObservation:
     pts = obs.end_edge_px
     if len(pts) < 4:
         return obs
-    d = obs.direction
-    n = np.array([-d[1], d[0]])
-    rel = pts - obs.end_px
-    t = rel @ d
-    s = rel @ n
-    root = np.sqrt(np.clip(1.0 - (s / (0.5 * obs.width_px)) ** 2, 0.0, 1.0))
-    r = t + cap_px * root
-    t_c = float(np.mean(r))
-    resid = float(np.sqrt(np.mean((r - t_c) ** 2)))
-    q = replace(obs.quality, end_residual_px=resid)
-    return replace(obs, end_px=obs.end_px + t_c * d, cap_px=cap_px, quality=q)
+    e = obs.end_px
+    t_c, resid = k.refit_end(
+        np.ascontiguousarray(pts, dtype=np.float64),
+        float(e[0]),
+        float(e[1]),
+        float(obs.angle),
+        0.5 * float(obs.width_px),
+        float(cap_px),
+    )
+    q = obs.quality
+    quality = Quality(q.edge_residual_px, resid, q.contrast_dn, q.blur_px, q.inlier_fraction)
+    d0, d1 = math.cos(obs.angle), math.sin(obs.angle)
+    end = np.array([e[0] + t_c * d0, e[1] + t_c * d1])
+    return CylinderObservation(end, obs.angle, obs.width_px, cap_px, quality, obs.end_edge_px)
 
 
 def prior_from(obs: CylinderObservation, uncertainty_px: float = 3.0) -> Prior:

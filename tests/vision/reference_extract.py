@@ -1,7 +1,16 @@
 """The pure-numpy caliper pass of :mod:`daemon.vision.extract` as it was before the compiled
 kernel (``daemon/vision/_extract_kernel.py``): the reference the kernel is tested against
 (``test_extract_kernel.py``). Same formulas, numpy on small arrays; the erf and gap fits are
-numba as they were then (the daemon's now accumulate the normal equations in scalars)."""
+numba as they were then (the daemon's now accumulate the normal equations in scalars).
+
+Two changes make it deterministic, so that it can be compared to 1e-9: the dot products
+(``a @ b``, BLAS, whose summation order depends on the CPU's OpenBLAS kernel) are numpy sums of
+the products (``np.sum``'s pairwise order, which the kernel reproduces), and the level planes'
+``np.linalg.lstsq`` (LAPACK SVD) are the normal equations, solved by elimination. Mathematically
+the same; the last bits differ, and through a coarse prior's second pass (whose calipers sit
+where the first put them, and whose erf fits on noisy profiles need not converge in 14 steps)
+such differences grew to ~1e-9 px: the original numpy pass was reproducible only to that across
+machines. The verbatim original is in the history of this file."""
 
 from __future__ import annotations
 
@@ -232,18 +241,18 @@ def _huber_parallel_lines(
         wp = np.where(pos, w, 0.0)
         wn = w - wp
         sp, sn = wp.sum(), wn.sum()
-        mx = np.where(pos, (wp @ x) / sp, (wn @ x) / sn)
-        my = np.where(pos, (wp @ y) / sp, (wn @ y) / sn)
+        mx = np.where(pos, np.sum(wp * x) / sp, np.sum(wn * x) / sn)
+        my = np.where(pos, np.sum(wp * y) / sp, np.sum(wn * y) / sn)
         dx, dy = x - mx, y - my
-        sxx, syy, sxy = w @ (dx * dx), w @ (dy * dy), w @ (dx * dy)
+        sxx, syy, sxy = np.sum(w * (dx * dx)), np.sum(w * (dy * dy)), np.sum(w * (dx * dy))
         theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)  # principal (long) direction
         direction = np.array([math.cos(theta), math.sin(theta)])
-        if direction @ ref_dir < 0:
+        if direction[0] * ref_dir[0] + direction[1] * ref_dir[1] < 0:
             direction = -direction
         n = np.array([-direction[1], direction[0]])
-        proj = pts @ n
-        c_pos = float((wp @ proj) / sp)
-        c_neg = float((wn @ proj) / sn)
+        proj = x * n[0] + y * n[1]
+        c_pos = float(np.sum(wp * proj) / sp)
+        c_neg = float(np.sum(wn * proj) / sn)
         res = proj - np.where(pos, c_pos, c_neg)
         a = np.abs(res)
         scale = max(1.4826 * float(median(a)), 0.02)
@@ -258,6 +267,31 @@ def _sample(image: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     return sample_bilinear(
         image, np.ascontiguousarray(xs, dtype=np.float64), np.ascontiguousarray(ys, dtype=np.float64)
     )
+
+
+def _plane_fit(rel: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Least-squares (c0, c1, c2) of v = c0 + c1 rel_x + c2 rel_y (rel centred): the normal
+    equations, solved by Gaussian elimination with partial pivoting."""
+    x, y = rel[:, 0].copy(), rel[:, 1].copy()
+    one = np.ones(len(v))
+    cols = (one, x, y)
+    A = np.array([[np.sum(p * q) for q in cols] for p in cols])
+    b = np.array([np.sum(p * v) for p in cols])
+    for i in range(3):
+        piv = i + int(np.argmax(np.abs(A[i:, i])))
+        if abs(A[piv, i]) < 1e-300:
+            return np.array([np.sum(v) / len(v), 0.0, 0.0])
+        A[[i, piv]], b[[i, piv]] = A[[piv, i]], b[[piv, i]]
+        for r in range(i + 1, 3):
+            f = A[r, i] / A[i, i]
+            A[r, i:] -= f * A[i, i:]
+            b[r] -= f * b[i]
+    for i in range(2, -1, -1):
+        acc = b[i]
+        for c in range(i + 1, 3):
+            acc -= A[i, c] * b[c]
+        b[i] = acc / A[i, i]
+    return b
 
 
 def _end_levels(
@@ -296,10 +330,10 @@ def _end_levels(
         out = profiles / corr[None, :]
         bright = np.full(len(profiles), float(median(i_out[valid] / (1.0 + g * x_out))))
         return out, rho * bright, bright
-    A = np.column_stack([np.ones(len(side_at)), side_at - side_at.mean(axis=0)])
-    cd, *_ = np.linalg.lstsq(A, side_dark, rcond=None)
-    cb, *_ = np.linalg.lstsq(A, side_bright, rcond=None)
-    rel = pts - side_at.mean(axis=0)
+    centre = np.array([np.sum(side_at[:, 0].copy()), np.sum(side_at[:, 1].copy())]) / len(side_at)
+    cd = _plane_fit(side_at - centre, side_dark)
+    cb = _plane_fit(side_at - centre, side_bright)
+    rel = pts - centre
     D = cd[0] + rel[..., 0] * cd[1] + rel[..., 1] * cd[2]
     B = cb[0] + rel[..., 0] * cb[1] + rel[..., 1] * cb[2]
     m = len(profiles)
@@ -430,18 +464,18 @@ def reference_one_pass(
         )
     end_pts = base_end[ok_e] - (fit_e[ok_e, 0] - W_in)[:, None] * a
     # Frame of the new lines: origin on the midline, nearest to the prior end.
-    origin = end + (c_mid - float(n_new @ end)) * n_new
+    origin = end + (c_mid - (n_new[0] * end[0] + n_new[1] * end[1])) * n_new
     rel = end_pts - origin
-    t_e = rel @ direction
-    s_e = rel @ n_new
+    t_e = rel[:, 0] * direction[0] + rel[:, 1] * direction[1]
+    s_e = rel[:, 0] * n_new[0] + rel[:, 1] * n_new[1]
     root = np.sqrt(np.clip(1.0 - (s_e / hw_new) ** 2, 0.0, 1.0))
     w_e = np.ones(len(t_e))
     for _ in range(4):
         if known_cap_px is None:
             # Weighted least squares of t = t_c - b root: 2x2 normal equations.
             w2 = w_e * w_e
-            s0, s1, s2 = float(w2.sum()), float(w2 @ root), float(w2 @ (root * root))
-            r0, r1 = float(w2 @ t_e), float(w2 @ (t_e * root))
+            s0, s1, s2 = float(w2.sum()), float(np.sum(w2 * root)), float(np.sum(w2 * (root * root)))
+            r0, r1 = float(np.sum(w2 * t_e)), float(np.sum(w2 * (t_e * root)))
             det = s0 * s2 - s1 * s1
             if det <= 1e-12 * max(s0 * s2, 1e-300):
                 t_c, b = r0 / s0, 0.0
