@@ -107,9 +107,9 @@ class ViewTracker:
     def _check_jump(
         self, obs: CylinderObservation, last: CylinderObservation | None, predicted: Prior | None = None
     ) -> None:
-        ref_end = last.end_px if last is not None else np.asarray(predicted.end_px)
+        ref_end = last.end_px if last is not None else predicted.end_px
         ref_angle = last.angle if last is not None else predicted.angle
-        jump = float(np.linalg.norm(obs.end_px - ref_end))
+        jump = math.hypot(float(obs.end_px[0]) - float(ref_end[0]), float(obs.end_px[1]) - float(ref_end[1]))
         if jump > self.limits.max_jump_px:
             raise VisionRejectedError(RejectReason.POSE_JUMP, f"end moved {jump:.1f} px in one frame")
         turn = _angle_diff(obs.angle, ref_angle)
@@ -198,12 +198,15 @@ class StereoTracker:
                 max_residual_px=self.max_residual_px,
             )
             if self.last is not None:
-                jump = float(np.linalg.norm(pose.end - self.last.end))
+                d = (pose.end - self.last.end).tolist()
+                jump = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
                 if jump > self.limits.max_jump_m:
                     raise VisionRejectedError(
                         RejectReason.POSE_JUMP, f"end moved {jump * 1e6:.0f} um in one frame"
                     )
-                turn = math.acos(max(-1.0, min(1.0, float(pose.axis @ self.last.axis))))
+                a, b = pose.axis.tolist(), self.last.axis.tolist()
+                cos_turn = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+                turn = math.acos(max(-1.0, min(1.0, cos_turn)))
                 if turn > self.limits.max_turn_3d:
                     raise VisionRejectedError(
                         RejectReason.POSE_JUMP, f"axis turned {math.degrees(turn):.2f} deg"
