@@ -7,6 +7,8 @@ numpy."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -261,3 +263,34 @@ def test_compiled_crossings_and_fits_are_bit_identical_to_the_previous_ones(seed
         edges.fit_gap_edges(prof, x_init, x1, s_init, dark, bright, 12.0),
         ref.fit_gap_edges(prof, x_init, x1, s_init, dark, bright, 12.0),
     )
+
+
+def test_other_image_types_and_views_measure_as_their_uint8_original() -> None:
+    """The pass is compiled for C-contiguous uint8, uint16 and float64 images only; anything
+    else (float32, int32, a strided or read-only view) is converted losslessly first."""
+    image, offset, b, cam = _scene(0, 3.0, 0.3, 50e-6, None, False, RenderParams(), (0, 0), 5)
+    prior = _prior(cam, b, 0.7, -0.4, 0.003, 1.0, 1.2, 2.0)
+    want = refine(image, prior, offset=offset)
+    wide = np.zeros((image.shape[0], 2 * image.shape[1]), dtype=np.uint8)
+    wide[:, ::2] = image
+    frozen = image.copy()
+    frozen.flags.writeable = False
+    for other in (image.astype(np.float32), image.astype(np.int32), wide[:, ::2], frozen):
+        _assert_same_observation(refine(other, prior, offset=offset), want)
+
+
+def test_building_the_estimator_compiles_the_pass_for_camera_images() -> None:
+    """In a fresh interpreter: nothing compiled on import, uint8 and uint16 passes compiled (or
+    loaded from numba's cache) once the estimator exists, before any frame."""
+    code = """
+from daemon.vision import _extract_kernel as k
+from daemon.vision.camera_model import default_rig_cameras
+from daemon.vision.estimator import BodySpec, VisionPoseEstimator
+before = len(k.one_pass.signatures)
+VisionPoseEstimator(list(default_rig_cameras()), [BodySpec("b", 985e-6)])
+types = sorted({(s[0].dtype.name, s[0].layout) for s in k.one_pass.signatures})
+print(before, types, len(k.refit_end.signatures))
+"""
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == ["0", "[('uint16',", "'C'),", "('uint8',", "'C')]", "1"], res.stdout
