@@ -1,6 +1,7 @@
 """Vision figures: renderer ms/frame (640x480 ROI and full frame), extraction ms per cycle
-(2 cylinders x 2 views, tracking in ROIs), per-view and 3-D accuracy on seeded scenes with noise,
-defocus, vignetting and clutter, and the stage-grid Jacobian on rendered frames."""
+(2 cylinders x 2 views, tracking in ROIs), the daemon's ``VisionPoseEstimator.estimate`` on the
+rendered rig's binned frames, per-view and 3-D accuracy on seeded scenes with noise, defocus,
+vignetting and clutter, and the stage-grid Jacobian on rendered frames."""
 
 from __future__ import annotations
 
@@ -10,10 +11,14 @@ import time
 import numpy as np
 
 from calibration.fit import fit_jacobian
+from daemon.config import load_config
 from daemon.geometry.types import Cylinder
+from daemon.vision.estimator import BodySpec, VisionPoseEstimator
 from daemon.vision.reconstruct import triangulate
 from daemon.vision.tracker import StereoTracker
+from drivers.camera import Frame
 from sim_backends.render import RenderParams, render
+from sim_backends.sim_rig import SimRig
 from tests.vision.scenes import HARD, D, angle_between, perturbed_cameras, random_scene, render_views
 
 UP, DOWN = -math.pi / 2, math.pi / 2
@@ -96,6 +101,46 @@ def bench_extraction_and_accuracy(n_scenes: int = 20) -> None:
     )
 
 
+def bench_estimate_rendered_rig(n: int = 400) -> None:
+    """``VisionPoseEstimator.estimate`` on the default rig's frames (its ROIs and 2x2 binning,
+    both parts at their start poses, two views), tracking: what the 50 Hz loop pays per cycle
+    for vision. The frames are rendered here at full resolution and averaged 2x2 (as the
+    camera bins), not by the rig's render workers, so the figure is the estimator's alone."""
+    config = load_config(None)
+    rig = SimRig(config, with_cameras=False)
+    a, b = rig.true_poses()
+    cylinders = [*a.cylinders, *b.cylinders]
+    rng = np.random.default_rng(3)
+    frames = {}
+    for name, model in rig.camera_models.items():
+        cam = config.cameras[name]
+        x0, y0, w, h = cam.roi or (0, 0, model.width, model.height)
+        bh, bv = cam.binning
+        focus = float(model.depth(a.cylinders[0].base))
+        image = render(cylinders, model, (x0, y0, w, h), rng, RenderParams(focus_depth=focus))
+        binned = image.astype(float).reshape(h // bv, bv, w // bh, bh).mean(axis=(1, 3))
+        frames[name] = Frame(np.rint(binned).astype(np.uint8), 1, 0, 0.0, (x0, y0), binning=(bh, bv))
+    bodies = [
+        BodySpec(s.name, s.diameter_m, s.length_m, axis_up=s.arm == "upper") for s in config.bodies.values()
+    ]
+    t = time.perf_counter()
+    estimator = VisionPoseEstimator(list(rig.camera_models.values()), bodies)
+    build_s = time.perf_counter() - t
+    first = estimator.estimate(frames)  # acquisition: coarse search
+    assert first.rejected == (), first.rejected
+    ts = []
+    for _ in range(n):
+        t = time.perf_counter()
+        estimator.estimate(frames)
+        ts.append((time.perf_counter() - t) * 1e3)
+    shape = next(iter(frames.values())).image.shape
+    print(
+        f"estimate on the rig's frames ({shape[1]}x{shape[0]} binned, 2 parts x 2 views, tracking): "
+        f"{np.median(ts):.3f} ms median, {np.percentile(ts, 90):.3f} ms p90, best {min(ts):.3f} ms "
+        f"(estimator built, kernels compiled or loaded from numba's cache, in {build_s:.2f} s)"
+    )
+
+
 def bench_heavy_blur(n_scenes: int = 10) -> None:
     """Strong blur (4 px sigma in focus, NA 0.05 defocus) and ~7 DN noise, full frames."""
     prm = RenderParams(blur_sigma=4.0, read_noise=6.5, defocus_sigma_per_m=7e3)
@@ -161,6 +206,7 @@ def bench_calibration_grid() -> None:
 def main() -> None:
     bench_render()
     bench_extraction_and_accuracy()
+    bench_estimate_rendered_rig()
     bench_heavy_blur()
     bench_calibration_grid()
 
