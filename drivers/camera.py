@@ -32,6 +32,7 @@ e.g. incomplete buffers or buffer underruns).
 from __future__ import annotations
 
 import enum
+import os
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -189,6 +190,12 @@ class Camera(ABC):
         self._run = threading.Event()
         self._info: CameraInfo | None = None
         self._sensor: tuple[int, int] | None = None
+        #: SCHED_FIFO priority asked for the acquisition thread when it starts (None: normal
+        #: priority). A receive thread starved by other work on the host delivers frames late
+        #: (or, on GigE, loses packets); set it below the control loop's priority.
+        self.acquisition_priority: int | None = None
+        #: What the acquisition thread got: "SCHED_FIFO <p>", or why it runs at normal priority.
+        self.acquisition_scheduling = "not started"
 
     # ----------------------------------------------------------------- driver hooks
     @property
@@ -338,8 +345,8 @@ class Camera(ABC):
             self._require(CameraState.CONFIGURED, CameraState.ACTIVE)
             if self._settings.trigger is not TriggerMode.SOFTWARE:
                 raise NotConfiguredError(
-                    self.device_label, f"software trigger needs trigger mode 'software', "
-                    f"not {self._settings.trigger.value!r}"
+                    self.device_label,
+                    f"software trigger needs trigger mode 'software', not {self._settings.trigger.value!r}",
                 )
             self._software_trigger()
 
@@ -398,7 +405,20 @@ class Camera(ABC):
             if frame_id is not None:
                 self._slot.last_id = frame_id
 
+    def _set_thread_priority(self) -> None:
+        priority = self.acquisition_priority
+        if priority is None:
+            self.acquisition_scheduling = "normal priority (not requested)"
+            return
+        try:
+            os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as err:  # no CAP_SYS_NICE, or not Linux
+            self.acquisition_scheduling = f"normal priority (SCHED_FIFO {priority} not permitted: {err!r})"
+            return
+        self.acquisition_scheduling = f"SCHED_FIFO {priority}"
+
     def _acquisition_loop(self) -> None:
+        self._set_thread_priority()
         while self._run.is_set():
             try:
                 frame = self._acquire(self.poll_interval)

@@ -386,7 +386,7 @@ class SimRig:
             camera.trigger()
 
     def _start_cameras(self) -> None:
-        from daemon.runtime.hardware import camera_settings
+        from daemon.runtime.hardware import camera_priority, camera_settings
         from sim_backends.render import RenderParams
         from sim_backends.render_worker import ProcessRenderer
         from sim_backends.sim_camera import SimCamera
@@ -418,6 +418,7 @@ class SimRig:
                 frame_epoch=epoch,
                 poses_at=self._cylinders_at,
             )
+            camera.acquisition_priority = camera_priority(self.config)
             camera.configure()
             self.cameras[name] = camera
         for camera in self.cameras.values():

@@ -34,6 +34,15 @@ def camera_settings(cam: CameraConfig) -> CameraSettings:
     )
 
 
+def camera_priority(config: RigConfig) -> int | None:
+    """SCHED_FIFO priority of the cameras' acquisition threads: just below the loop's (a frame
+    the loop needs must not wait for the host's other work), or None when the loop asks none."""
+    loop = config.loop.realtime_priority
+    if loop is None or loop <= 1:
+        return None
+    return loop - 5 if loop > 5 else loop - 1
+
+
 def make_camera(cam: CameraConfig, base_dir: Path) -> Camera:
     """The driver for one ``[cameras.<name>]`` table (not yet configured)."""
     settings = camera_settings(cam)
@@ -60,9 +69,12 @@ def open_cameras(config: RigConfig) -> dict[str, Camera]:
         cam = config.cameras[name]
         return f"camera {name} ({cam.driver} {cam.device})"
 
-    return open_all(
-        list(config.cameras), lambda n: make_camera(config.cameras[n], base), label, close_cameras
-    )
+    def create(name: str) -> Camera:
+        camera = make_camera(config.cameras[name], base)
+        camera.acquisition_priority = camera_priority(config)
+        return camera
+
+    return open_all(list(config.cameras), create, label, close_cameras)
 
 
 def close_cameras(cameras: Mapping[str, Camera]) -> None:

@@ -249,3 +249,26 @@ def test_create_camera_builds_the_configured_driver(tmp_path):
     assert isinstance(replay, ReplayCamera) and replay.loop and replay.topic == "/camera/cam1/image"
     with pytest.raises(KeyError, match="unknown camera driver 'sim'"):
         create_camera("sim", "cam0", "x")
+
+
+@pytest.mark.parametrize("priority", [None, 7])
+def test_acquisition_thread_runs_at_the_priority_it_reports(priority):
+    """The acquisition thread asks for SCHED_FIFO when told to and says what it got; the
+    report matches the thread's real policy (asked for or refused without CAP_SYS_NICE)."""
+    import os
+
+    cam = ScriptedCamera()
+    cam.acquisition_priority = priority
+    with cam:
+        cam.feed.put(frame(1))
+        cam.grab(timeout=5.0)
+        policy = os.sched_getscheduler(cam._thread.native_id)
+        param = os.sched_getparam(cam._thread.native_id)
+    if priority is None:
+        assert cam.acquisition_scheduling == "normal priority (not requested)"
+        assert policy == os.SCHED_OTHER
+    elif cam.acquisition_scheduling == f"SCHED_FIFO {priority}":
+        assert policy == os.SCHED_FIFO and param.sched_priority == priority
+    else:
+        assert cam.acquisition_scheduling.startswith(f"normal priority (SCHED_FIFO {priority} not permitted")
+        assert policy == os.SCHED_OTHER
