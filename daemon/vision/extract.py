@@ -19,6 +19,11 @@ previous frame is close enough) or two passes from a coarse prior, each:
 Everything the calipers do not touch is ignored, so gripper jaws further up the body and the
 mating part beyond the end do not disturb the result. Coordinates: full-sensor pixels; an
 image may be an ROI whose top-left pixel is ``offset`` on the sensor.
+
+A pass is one compiled kernel (:func:`daemon.vision._extract_kernel.one_pass`, numba); this
+module turns priors and parameters into its arguments, its numbers into observations and its
+status into the typed rejection. :func:`warm_up` compiles it (``VisionPoseEstimator`` does so
+while configuring).
 """
 
 from __future__ import annotations
