@@ -7,10 +7,14 @@ per pass on dispatch over ~50-element arrays; here a pass costs about what its e
 
 Sums, including those of products, use numpy's pairwise order (:func:`_pwsum`): the pass is bit
 for bit the reference's (whose dot products are ``np.sum(a * b)``, not BLAS, whose order depends
-on the CPU). No Python objects: the pass returns
-an integer status (``ST_*``), a few numbers for the rejection message, the result numbers
-(``R_*`` indices) and the kept end-outline points; :mod:`daemon.vision.extract` turns them into
-the typed rejection or the observation. Coordinates: pixels of the image (ROI) unless noted.
+on the CPU). No Python objects: the pass returns an integer status (``ST_*``), a few numbers for
+the rejection message, the result numbers (``R_*`` indices) and the kept end-outline points;
+:mod:`daemon.vision.extract` turns them into the typed rejection or the observation.
+Coordinates: pixels of the image (ROI) unless noted.
+
+Compile time (cold cache, ~30 s on a loaded 2-core machine) is mostly :func:`_fit_pass`, which
+does not depend on the image type: a further image dtype costs only :func:`_profiles` and the
+thin :func:`one_pass` (~3 s).
 """
 
 from __future__ import annotations
