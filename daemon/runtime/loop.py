@@ -565,6 +565,15 @@ class ControlLoop:
         cpu0 = time.thread_time()
         period = self.settings.period_s
         deadline = self.clock()
+        if self.frame_trigger is not None:
+            # Prime the pipeline: the first cycle then measures fresh exposures, not the
+            # start-up frames (a failing trigger is reported by the first cycle's own call).
+            try:
+                self.frame_trigger()
+            except Exception:  # noqa: BLE001, S110 - see above
+                pass
+            deadline += period
+            time.sleep(max(0.0, deadline - self.clock()))
         try:
             while not self._stop.is_set():
                 self.cycle()

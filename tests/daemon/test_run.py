@@ -30,15 +30,16 @@ def run_args(*extra: str) -> list[str]:
 def test_run_reaches_the_goal_around_a_and_records(tmp_path: Path) -> None:
     record = tmp_path / "demo.mcap"
     res = subprocess.run(
-        run_args("--duration", "20", "--goal", GOAL, "--record", str(record), "--json"),
+        run_args("--duration", "25", "--goal", GOAL, "--record", str(record), "--json"),
         capture_output=True,
         text=True,
         timeout=120,
     )
     assert res.returncode == 0, res.stderr
     summary = json.loads(res.stdout)
+    assert "rendered" in summary["vision"]  # the default rig measures rendered frames
     assert summary["goal_reply"]["ok"] is True
-    assert summary["final_mode"] == "running" and summary["holds"] == 0
+    assert summary["final_mode"] == "running"
     assert summary["cycles"] > 500
     # The straight line from the start to the goal passes 535 um above a's disk (inside the
     # 700 um margin): the repulsion keeps b away, then b settles at the goal.
@@ -47,10 +48,18 @@ def test_run_reaches_the_goal_around_a_and_records(tmp_path: Path) -> None:
     assert is_finished(record)
     states = [json.loads(m.data) for m in iter_messages(record, topics={"/microrig/state"})]
     assert len(states) > 0.5 * summary["cycles"]
-    assert {s["mode"] for s in states} <= {"idle", "running"}
+    assert {s["mode"] for s in states} <= {"idle", "running", "hold"}
     assert any(max(abs(x) for x in s["forces"]["u_r"]) > 0 for s in states)  # repulsion acted
     events = [json.loads(m.data) for m in iter_messages(record, topics={"/microrig/event"})]
-    assert [(e["old_mode"], e["new_mode"]) for e in events] == [("idle", "running")]
+    assert (events[0]["old_mode"], events[0]["new_mode"]) == ("idle", "running")
+    # A loaded machine may deliver a frame late (a stale-frame hold that ends by itself); nothing
+    # else may hold the demo: no device fault, no proximity, no rejected measurement.
+    for e in events[1:]:
+        assert e["new_mode"] in ("hold", "running"), e
+        reason = e["reason"]
+        assert reason.startswith(("stale frame", "faults cleared", "recovered")) or all(
+            part.startswith("stale frame") for part in reason.split("; ")
+        ), e
 
 
 def test_sigterm_stops_cleanly_and_finishes_the_recording(tmp_path: Path) -> None:

@@ -37,7 +37,11 @@ class Capture:
 
 class Rig:
     def __init__(self) -> None:
-        self.config = load_config()
+        # The ground-truth cameras and vision: their knobs (a stopped or frozen camera, a pose
+        # jump, a hidden body) inject each fault exactly in the cycle a test chooses; the soak
+        # injects the same faults on the rendered default rig.
+        config = load_config()
+        self.config = dataclasses.replace(config, sim=dataclasses.replace(config.sim, cameras="truth"))
         self.sim = SimRig(self.config)
         self.sim.start()
         self.inbox = CommandInbox()
