@@ -46,7 +46,8 @@ R_HALF_WIDTH = 10  #: px, the next prior's half-width
 N_RESULTS = 11
 
 # numpy's error model: a degenerate division gives inf/NaN as in numpy, not an exception.
-_jit = numba.njit(cache=True, error_model="numpy")
+# nogil: the cameras' acquisition threads (frames for the next cycle) run while vision measures.
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
 @_jit

@@ -18,7 +18,7 @@ SQRT2 = math.sqrt(2.0)
 INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _solve(A: np.ndarray, b: np.ndarray, n: int) -> bool:
     """In-place Gaussian elimination with partial pivoting on the n x n block; b <- solution."""
     for i in range(n):
@@ -45,7 +45,7 @@ def _solve(A: np.ndarray, b: np.ndarray, n: int) -> bool:
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fill(
     A: np.ndarray,
     g: np.ndarray,
@@ -72,7 +72,7 @@ def _fill(
     g[0], g[1], g[2], g[3] = g0, g1, g2, g3
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def fit_erf_edges(
     profiles: np.ndarray,
     x0_init: np.ndarray,
@@ -171,7 +171,7 @@ def fit_erf_edges(
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def fit_gap_edges(
     profiles: np.ndarray,
     x0_init: np.ndarray,
@@ -259,7 +259,7 @@ def fit_gap_edges(
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _clip01(v: float) -> float:
     """np.clip(v, 0, 1) (NaN stays NaN)."""
     if v < 0.0:
@@ -269,7 +269,7 @@ def _clip01(v: float) -> float:
     return v
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def linear_crossing(profile: np.ndarray, dark: float, bright: float) -> float:
     """First 50 % crossing of one profile by linear interpolation (samples; NaN if none or if
     the profile starts above the level): the starting point of the erf fit."""
@@ -284,7 +284,7 @@ def linear_crossing(profile: np.ndarray, dark: float, bright: float) -> float:
     return math.nan
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def falling_crossing(profile: np.ndarray, start: float, dark: float, bright: float) -> float:
     """First 50 % crossing of one profile back to dark after sample ``start`` (NaN if none; a
     NaN start finds none)."""
@@ -300,7 +300,7 @@ def falling_crossing(profile: np.ndarray, start: float, dark: float, bright: flo
     return math.nan
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def linear_crossings(profiles: np.ndarray, dark: np.ndarray, bright: np.ndarray) -> np.ndarray:
     """:func:`linear_crossing` of every row of ``profiles`` (P, n) with its levels (P,)."""
     out = np.empty(profiles.shape[0])
@@ -309,7 +309,7 @@ def linear_crossings(profiles: np.ndarray, dark: np.ndarray, bright: np.ndarray)
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def falling_crossings(
     profiles: np.ndarray, start: np.ndarray, dark: np.ndarray, bright: np.ndarray
 ) -> np.ndarray:
@@ -320,7 +320,7 @@ def falling_crossings(
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def bilinear(image: np.ndarray, x: float, y: float) -> float:
     """Bilinear sample of ``image`` (any integer or float dtype, 2-D) at column x, row y,
     clamped to the image."""
@@ -336,7 +336,7 @@ def bilinear(image: np.ndarray, x: float, y: float) -> float:
     return top * (1.0 - fy) + bot * fy
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def sample_bilinear(image: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     """Bilinear samples of ``image`` (any integer or float dtype, 2-D) at (xs, ys) (same shape,
     2-D), coordinates clamped to the image: no float copy of the image is made."""
