@@ -21,8 +21,20 @@ import numpy as np
 
 from daemon.vision.edges import INV_SQRT_2PI, SQRT2, _solve, sample_bilinear
 from daemon.vision.extract import ExtractParams, Prior, _accept, _full_scale
-from daemon.vision.smallmath import median
 from daemon.vision.types import CylinderObservation, Quality, RejectReason, VisionRejectedError
+
+
+def median(values: np.ndarray) -> float:
+    """Median of a 1-D array, as ``np.median`` gives it (NaN if any element is NaN or the array
+    is empty), by sorting: the old pass's helper."""
+    s = np.sort(np.asarray(values, dtype=float).ravel())
+    n = len(s)
+    if n == 0 or math.isnan(s[-1]):
+        return math.nan
+    h = n // 2
+    if n % 2:
+        return float(s[h])
+    return float((s[h - 1] + s[h]) / 2.0)
 
 
 @numba.njit(cache=True)
