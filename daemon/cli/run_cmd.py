@@ -81,8 +81,13 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise CliError("--duration: expected a positive number of seconds")
     notifier = SdNotifier()
+    # Starting takes a while on a fresh checkout (numba compiles the vision, geometry and
+    # render kernels once, ~1 min; cached afterwards): tell a person at a terminal. Scripts and
+    # the service get only the summary, or one line naming what failed.
+    _progress(f"starting rig {config.rig_name} ({config.source}); the first start compiles kernels")
     with ExitStack() as stack:
         rig = _start_rig(config, stack)
+        _progress(f"rig {config.rig_name} started, loop at {1 / config.loop.period_s:g} Hz")
         inbox = CommandInbox()
         events = _Events()
         sinks: list[Any] = [events]
@@ -122,6 +127,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_summary(summary)
     return 0
+
+
+def _progress(message: str) -> None:
+    if sys.stderr.isatty():
+        print(f"microrig run: {message}", file=sys.stderr, flush=True)
 
 
 # --- assembling the rig ---------------------------------------------------------------------
