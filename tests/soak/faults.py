@@ -64,9 +64,9 @@ def _stage(sim: Any, rng: random.Random) -> str:
 
 def _link_knob(knob: str) -> Callable[[Any, random.Random, Any], Injection]:
     def arm(sim: Any, rng: random.Random, snap: Any) -> Injection:
-        # A controller refusing commands is noticed when it is commanded: the servo sends the
-        # axes it keeps still nothing, so a refusing lift went unseen (soak, 2026-12-13).
-        stage = "upper" if knob == "reject" else _stage(sim, rng)
+        # Any controller, the idle ones too: the drivers probe an idle controller with a no-op
+        # command, so one refusing commands while nothing is asked of it is noticed as well.
+        stage = _stage(sim, rng)
         faults = sim.emulators[stage].faults
         setattr(faults, knob, True)
         return Injection(
