@@ -35,6 +35,7 @@ import collections
 import enum
 import logging
 import math
+import os
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -245,6 +246,12 @@ class StageController(abc.ABC):
         self._rr = 0
         self._last_probe = 0.0
         self._refresh = 0.0  # recent longest time between two readings of one axis (s)
+        #: SCHED_FIFO priority asked for the I/O worker thread when it starts (None: normal
+        #: priority). A worker starved by other work on the host sends servo moves late and
+        #: refreshes the state late; set it below the control loop's priority.
+        self.io_priority: int | None = None
+        #: What the I/O worker got: "SCHED_FIFO <p>", or why it runs at normal priority.
+        self.io_scheduling = "not started"
         # Shared (under _state_lock).
         self._readings: dict[str, AxisState] = {}
         self._fault: DeviceError | None = None
@@ -309,7 +316,7 @@ class StageController(abc.ABC):
         self._run_on_worker(self._stop_and_deactivate)
 
     def _stop_and_deactivate(self) -> None:
-        self._velocity.clear()
+        self._leave_servo()
         self._mark_commanded(self.axes)
         self._do_stop(list(self.axes))
         self._do_deactivate()
@@ -524,7 +531,7 @@ class StageController(abc.ABC):
             return
         if self._estop.is_set():
             self._estop.clear()
-            self._velocity.clear()
+            self._leave_servo()
             self._mark_commanded(self.axes)
             self._do_emergency_stop()
             return
@@ -575,6 +582,18 @@ class StageController(abc.ABC):
             else:
                 self._queue.append(cmd)
             self._changed.notify_all()
+
+    def _settled(self, name: str) -> bool:
+        """Axis ``name`` was read idle after its last command and that command's busy grace:
+        its published position is final (a reading taken before the command says nothing of
+        it, however idle it looks). Worker thread."""
+        with self._state_lock:
+            reading = self._readings.get(name)
+            return (
+                reading is not None
+                and not reading.moving
+                and reading.timestamp > self._command_time[name] + self.busy_grace
+            )
 
     def _velocity_pending(self) -> bool:
         return any(v != 0.0 for v in self._velocity.values())
@@ -690,43 +709,75 @@ class StageController(abc.ABC):
 
     # ----------------------------------------------------------------- the worker
 
+    def _set_thread_priority(self) -> None:
+        priority = self.io_priority
+        if priority is None:
+            self.io_scheduling = "normal priority (not requested)"
+            return
+        try:
+            os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as err:  # no CAP_SYS_NICE, or not Linux
+            self.io_scheduling = f"normal priority (SCHED_FIFO {priority} not permitted: {err!r})"
+            return
+        self.io_scheduling = f"SCHED_FIFO {priority}"
+
     def _run(self) -> None:
+        self._set_thread_priority()
+        _logger.info("%s: I/O worker at %s", self.device, self.io_scheduling)
         while not self._closing.is_set():
-            try:
-                if not self._connected:
-                    self._fail_pending_calls()
-                    self._try_reconnect()
-                    continue
-                if self._estop.is_set():
-                    self._checkpoint()  # runs the emergency stop
-                    continue
-                cmd = self._pop()
-                if cmd is not None:
-                    self._execute(cmd)
-                elif self._velocity:
-                    self._servo(changed=False)
-                self._poll_next()
-                self._maybe_probe()
-                self._consecutive_timeouts = 0
-            except DisconnectedError as err:
+            if not self._connected:
+                self._step()
+                self._reconnect_wait()
+            elif self._step():
+                self._idle_wait()
+
+    def _step(self) -> bool:
+        """One turn of the worker: reconnect, or run one queued command (else a servo step)
+        and poll; errors become the latched fault. False: go on at once (an emergency stop
+        went out, poll now)."""
+        try:
+            if not self._connected:
+                self._fail_pending_calls()
+                self._try_reconnect()
+                return True
+            if self._estop.is_set():
+                self._checkpoint()  # runs the emergency stop
+                return False
+            cmd = self._pop()
+            if cmd is not None:
+                self._execute(cmd)
+            elif self._velocity:
+                self._servo(changed=False)
+            self._poll_next()
+            self._maybe_probe()
+            self._consecutive_timeouts = 0
+        except DisconnectedError as err:
+            self._link_lost(err)
+        except DeviceTimeoutError as err:
+            self._consecutive_timeouts += 1
+            with self._state_lock:
+                self._latch(err)
+                self._publish_locked()
+            if self._consecutive_timeouts >= self.timeouts_before_reconnect:
                 self._link_lost(err)
-            except DeviceTimeoutError as err:
-                self._consecutive_timeouts += 1
-                with self._state_lock:
-                    self._latch(err)
-                    self._publish_locked()
-                if self._consecutive_timeouts >= self.timeouts_before_reconnect:
-                    self._link_lost(err)
-            except DeviceError as err:
-                with self._state_lock:
-                    self._latch(err)
-                    self._publish_locked()
-            except Exception as err:  # noqa: BLE001 - a worker bug must surface as a fault, not kill I/O
-                _logger.exception("%s: worker error", self.device)
-                with self._state_lock:
-                    self._latch(DeviceError(self.device, f"internal driver error: {err!r}"))
-                    self._publish_locked()
-            self._idle_wait()
+        except DeviceError as err:
+            with self._state_lock:
+                self._latch(err)
+                self._publish_locked()
+        except Exception as err:  # noqa: BLE001 - a worker bug must surface as a fault, not kill I/O
+            _logger.exception("%s: worker error", self.device)
+            with self._state_lock:
+                self._latch(DeviceError(self.device, f"internal driver error: {err!r}"))
+                self._publish_locked()
+        return True
+
+    def _reconnect_wait(self) -> None:
+        """While the link is down, sleep until the next attempt (at most 50 ms; a close wakes
+        it): queued commands must not make a worker that may run at SCHED_FIFO spin."""
+        with self._changed:
+            if self._closing.is_set() or self._connected:
+                return
+            self._changed.wait(max(0.0, min(self._next_reconnect - time.monotonic(), 0.05)))
 
     def _fail_pending_calls(self) -> None:
         """While the link is down, synchronous requests (activate/deactivate) run at once and
@@ -761,7 +812,7 @@ class StageController(abc.ABC):
         # Any other command leaves servo mode.
         if self._velocity:
             servo_axes = [n for n in self._velocity if n not in cmd.payload] if cmd.kind != "stop" else []
-            self._velocity.clear()
+            self._leave_servo()
             if servo_axes:
                 self._do_stop(servo_axes)
         if cmd.kind == "move_to":
@@ -809,8 +860,14 @@ class StageController(abc.ABC):
             self._mark_commanded(self._velocity)
         self._do_velocity(dict(self._velocity), changed, elapsed)
         if not self._velocity_pending():
-            self._velocity.clear()
-            self._last_servo = 0.0
+            self._leave_servo()
+
+    def _leave_servo(self) -> None:
+        """Out of servo mode: the next velocity command starts afresh (its first servo step
+        integrates nothing), not from the last servo step before a stop, which would hand an
+        increment driver a whole lead of travel nobody commanded."""
+        self._velocity.clear()
+        self._last_servo = 0.0
 
     def _maybe_probe(self) -> None:
         """Idle controllers are asked for an acknowledged no-op now and then: with nothing
@@ -879,7 +936,7 @@ class StageController(abc.ABC):
         self._consecutive_timeouts = 0
         if self._velocity:
             # The controller may still be jogging on the last command it heard: stop it.
-            self._velocity.clear()
+            self._leave_servo()
             self._mark_commanded(self.axes)
             self._do_stop(list(self.axes))
         with self._state_lock:

@@ -12,8 +12,10 @@ as moving.
 
 Servo form (option ``servo``): ``"increment"`` (default) — **small incremental moves**: the
 displacement ``v * dt`` accumulated since the last one (at most ``v * servo_lead``), as
-``PULS n:GO CW|CCW``, whenever the axis is not busy (busy includes the 0.15 s busy-bit grace
-after each GO, so increments cannot be much shorter than ~0.2 s of travel). A DS102 that
+``PULS n:GO CW|CCW``, once a poll taken after the last GO and its 0.15 s busy-bit grace found
+the axis idle (so increments cannot be much shorter than ~0.2 s of travel; an idle reading
+from before the GO would stack increments). That idle position is final, so each increment
+has a known end: an axis found idle short of it latches a "stuck axis?" fault. A DS102 that
 loses its link finishes the increment in flight and stops: at most ``max_velocity *
 servo_lead`` of travel (0.3 s of full speed by default: 0.3 mm at the rig's 1 mm/s), within
 ``servo_lead`` plus the stage's ramps. ``"jog"`` — **jog with speed**:
@@ -191,11 +193,14 @@ class SurugaDs102(SerialStageController):
     def _do_velocity(self, velocities: Mapping[str, float], changed: bool, elapsed: float) -> None:
         if self.servo == "increment":
             self._increments.add(velocities, elapsed)
-            # "moving" includes the busy-bit grace after the last GO.
+            # Only after a reading that is idle and later than the last GO plus its busy-bit
+            # grace: an older idle reading (round-robin polls) would stack increments.
+            send = self._increments.take(a for a in velocities if self._settled(a))
             state = self.state().axes
-            send = self._increments.take(a for a in velocities if not state[a].moving)
             self._do_move_by(send)
-            self._mark_commanded(send)  # its busy bit, too, rises late
+            # Its busy bit, too, rises late. That idle reading is final, so the increment's end
+            # is known: an axis found idle elsewhere after the grace latches a stuck-axis fault.
+            self._mark_commanded(send, {a: state[a].position_steps + n for a, n in send.items()})
             return
         if not changed:
             return  # a jog runs on by itself

@@ -276,3 +276,57 @@ def test_no_command_sequence_leaves_the_soft_limits(ops):
             assert c.state().axes[name].position_steps == c.pos[name]
     finally:
         c.close()
+
+
+@pytest.mark.parametrize("priority", [None, 7])
+def test_io_worker_runs_at_the_priority_it_reports(priority):
+    """The I/O worker asks for SCHED_FIFO when told to and says what it got; the report
+    matches the thread's real policy (asked for or refused without CAP_SYS_NICE)."""
+    import os
+
+    c = Recorder("mem://0", AXES, poll_interval=0.002)
+    assert c.io_scheduling == "not started"
+    c.io_priority = priority
+    c.configure()
+    try:
+        c.activate()  # runs on the worker: its priority is set by now
+        policy = os.sched_getscheduler(c._worker.native_id)
+        param = os.sched_getparam(c._worker.native_id)
+    finally:
+        c.close()
+    if priority is None:
+        assert c.io_scheduling == "normal priority (not requested)"
+        assert policy == os.SCHED_OTHER
+    elif c.io_scheduling == f"SCHED_FIFO {priority}":
+        assert policy == os.SCHED_FIFO and param.sched_priority == priority
+    else:
+        assert c.io_scheduling.startswith(f"normal priority (SCHED_FIFO {priority} not permitted")
+        assert policy == os.SCHED_OTHER
+
+
+def test_a_worker_without_link_waits_between_reconnection_attempts():
+    """A lost link with commands queued (the loop's stop and velocity commands keep coming)
+    must not make the worker spin: a real-time worker that spins starves its core. Attempts
+    come at the back-off (0.1 s doubling to 2 s), so 0.5 s sees a handful, not thousands."""
+    c = Recorder("mem://0", AXES, poll_interval=0.002, reconnect_interval=0.1)
+    c.configure()
+    c.activate()
+    try:
+        c.fail_open = DisconnectedError(c.device, "unplugged")
+        c.fail_poll = DisconnectedError(c.device, "unplugged")
+        deadline = time.monotonic() + 2
+        while c.state().connected and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert not c.state().connected
+        opens = c.opens
+        turns = []
+        real_step = c._step
+        c._step = lambda: turns.append(1) or real_step()
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            c.stop()  # keeps the queue non-empty, as the loop's holds do
+            time.sleep(0.01)
+        assert 1 <= c.opens - opens <= 10
+        assert len(turns) < 200  # at most one turn per queued command or 50 ms
+    finally:
+        c.close()
