@@ -63,6 +63,9 @@ class _CommandTrace:
         self._t: list[float] = []
         self._c: list[float] = []
         self._v: list[float] = []
+        #: times at which the command went from motion to rest (a stop or a zero velocity):
+        #: there the servo drops whatever travel it still owed (see ``RigAxes._check_following``)
+        self._rests: list[float] = []
 
     def set(self, t: float, velocity: float) -> None:
         """From time ``t`` on the axis is commanded ``velocity``."""
@@ -73,6 +76,8 @@ class _CommandTrace:
                 return
             t = max(t, self._t[-1])
             c = self.at(t)
+            if velocity == 0.0 and not (self._rests and self._rests[-1] == t):
+                self._rests.append(t)
             if t == self._t[-1]:
                 self._c[-1], self._v[-1] = c, velocity  # several changes in one instant
                 return
@@ -95,11 +100,17 @@ class _CommandTrace:
         values.extend(self._c[lo:hi])
         return min(values), max(values)
 
+    def last_rest(self, a: float, b: float) -> float | None:
+        """Latest time in (a, b] at which the command came to rest, or None."""
+        i = bisect.bisect_right(self._rests, b) - 1
+        return self._rests[i] if i >= 0 and self._rests[i] > a else None
+
     def prune(self, before: float) -> None:
         """Forget what only matters for times before ``before``."""
         i = bisect.bisect_right(self._t, before) - 1
         if i > 0:
             del self._t[:i], self._c[:i], self._v[:i]
+        del self._rests[: bisect.bisect_right(self._rests, before)]
 
 
 @dataclass(frozen=True)
@@ -238,7 +249,10 @@ class RigAxes:
         travel is more than 5 % of full speed over the window. A healthy axis whose position
         is its commanded travel delayed by at most ``lag`` always passes; a stuck axis, a
         slipping motor or a controller that ignores its commands fails. Commands that reverse
-        within the window ask for no net travel and give no verdict."""
+        within the window ask for no net travel and give no verdict. A stop (or a zero
+        command) in the window cancels what the servo still owed: readings after it are held
+        to the travel commanded up to ``lag`` before it, so a run shorter than ``lag`` between
+        two holds asks for nothing provable (the driver's own checks cover that case)."""
         f = self._follow.get(b.name)
         if f is None or sampled < f.start:
             self._follow[b.name] = _Follow(sampled, position, sampled)
@@ -250,7 +264,13 @@ class RigAxes:
         if window < self.follow_window_s + lag:
             return None
         trace = self._traces[b.name]
-        end_lo, end_hi = trace.span(sampled - lag, sampled)
+        # A stop (or a zero command) ends the servo's debt: a healthy axis then halts wherever
+        # its delayed travel had got to, anywhere in the span of the last ``lag`` before the
+        # stop, and the travel it still owed is dropped, not done later. Readings after the
+        # stop are judged against that span (a new start from rest opens a new window).
+        rest = trace.last_rest(f.start, sampled)
+        end_from = (sampled if rest is None else min(rest, sampled)) - lag
+        end_lo, end_hi = trace.span(end_from, sampled)
         start_lo, start_hi = trace.span(f.start - lag, f.start)
         least, most = end_lo - start_hi, end_hi - start_lo
         moved = position - f.position
