@@ -61,7 +61,13 @@ def open_stages(
     ``port_for`` maps a stage to the port to open (default: its configured port; the simulated
     rig passes its emulators' URLs). Every controller is tried, so one error lists every device
     that failed; on any failure the ones that started are closed again.
+
+    Each controller's I/O worker asks for SCHED_FIFO just below the cameras' acquisition
+    threads (loop priority - 6; none when the loop asks none): a worker starved by the host's
+    other work sends servo moves and refreshes the state late. ``io_scheduling`` says what it got.
     """
+    loop = config.loop.realtime_priority
+    io_priority = None if loop is None or loop <= 1 else loop - 6 if loop > 6 else loop - 1
 
     def port(name: str) -> str:
         stage = config.stages[name]
@@ -72,7 +78,11 @@ def open_stages(
 
     def create(name: str) -> StageController:
         stage = config.stages[name]
-        return create_stage_controller(stage.driver, port(name), axis_configs(config, name), **stage.options)
+        controller = create_stage_controller(
+            stage.driver, port(name), axis_configs(config, name), **stage.options
+        )
+        controller.io_priority = io_priority
+        return controller
 
     return open_all(list(config.stages), create, label, close_stages, (KeyError,))
 
