@@ -62,9 +62,13 @@ Method (see :mod:`daemon.geometry.cases` for the case table):
   direction; a dense re-search runs when the certificate does not close.
 * overlap is proved by a witness point inside both solids (axis clipping, shell-shell, rims);
   the penetration depth is ``min_n t(n)``, ``t(n) = h_a(n) + h_b(-n)`` (support functions,
-  closed form) over the candidate normals: +-d_a, +-d_b, +-d_a x d_b, the two great circles
-  n . d_a = 0 and n . d_b = 0 (1-D searches), then a projected-gradient polish on the sphere
-  (rim-rim family).
+  closed form). t is smooth on the sphere except at the cone points +-d_a, +-d_b and along
+  the great circles n . d_a = 0, n . d_b = 0, so its minimum is one of: +-d_a, +-d_b,
+  +-d_a x d_b (closed form); the minimum along either circle (t is there a closed-form
+  function of one angle, split at the vertices: 8 samples per half bracket its minima,
+  Newton converges them); or an interior critical point (rim-rim: per pair of end rims, the
+  a-rim point is closed form given b's rim point, leaving a 1-D problem along b's rim).
+  Lower bounds skip every family, end pair and interval that cannot beat the best so far.
 """
 
 from __future__ import annotations
@@ -120,10 +124,14 @@ PERP_TOL = 1e-12
 NSAMP_FAST = 8
 NSAMP_DENSE = 64
 
-# Coarse sphere sampling that seeds the rim-rim search of the penetration normal, and the
-# samples per great circle n . d = 0.
-NSPHERE = 64
-NCIRCLE = 16
+# Samples per 1-D penetration family (a great circle, one rim): constant angles, so the
+# sampling costs no trig.
+NFAM = 16
+_FCOS = tuple([math.cos(TWO_PI * k / NFAM) for k in range(NFAM)])
+_FSIN = tuple([math.sin(TWO_PI * k / NFAM) for k in range(NFAM)])
+# One eighth of a sample interval: the rim-rim split's step.
+_SPLIT_COS = math.cos(TWO_PI / NFAM / 8.0)
+_SPLIT_SIN = math.sin(TWO_PI / NFAM / 8.0)
 
 # |n . d| below this counts as n . d = 0 for a semi-infinite body's support (rounding only).
 SNAP = 1e-12
@@ -525,98 +533,459 @@ def _shell_shell(ca, da, la, ra, cb, db, lb, rb):
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _support_point(n, c, d, length, r):
-    """A support point of the solid along n (ties broken arbitrarily: callers only take
-    its component along directions where it is unique)."""
-    nd = _dot(n, d)
-    w = _axpy(-nd, d, n)
-    wn = _norm(w)
-    x = c
-    if nd > 0.0 and length != INF:
-        x = _axpy(length, d, c)
-    if wn > 0.0:
-        x = _axpy(r / wn, w, x)
-    return x
+def _gc_eval(phi, ak, bb, s2, cc2, ry):
+    """Great-circle family: ``f = ak cos + bb sin + r_y sqrt(sin^2 + cc2 cos^2)`` (t(n) less
+    the constant r_x) and its first two derivatives along phi; ``s2 = 1 - cc2``."""
+    c = math.cos(phi)
+    s = math.sin(phi)
+    w2 = s * s + cc2 * c * c
+    w = math.sqrt(w2)
+    f = ak * c + bb * s + ry * w
+    if w == 0.0:
+        return f, 0.0, 0.0  # n = +-d_y: a cone point (a closed-form candidate)
+    g = -ak * s + bb * c + ry * s2 * s * c / w
+    h = -ak * c - bb * s + ry * s2 * ((c * c - s * s) * w2 - s2 * s * s * c * c) / (w2 * w)
+    return f, g, h
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _circle_eval(phi, e1, e2, ca, da, la, ra, cb, db, lb, rb):
-    """t(n(phi)) and its derivative z . n'(phi), z = x_a(n) - y_b(-n) (the gradient of a
-    support function is the support point)."""
-    cp = math.cos(phi)
-    sp = math.sin(phi)
-    n = _axpy(sp, e2, _scale(e1, cp))
-    val = _sep_value(n, ca, da, la, ra, cb, db, lb, rb)
-    if val == INF:
-        return val, 0.0
-    z = _sub(_support_point(n, ca, da, la, ra), _support_point(_scale(n, -1.0), cb, db, lb, rb))
-    dn = _axpy(cp, e2, _scale(e1, -sp))
-    return val, _dot(z, dn)
-
-
-@njit(cache=True, fastmath=False, error_model="numpy")
-def _great_circle_min(e1, e2, ca, da, la, ra, cb, db, lb, rb, nsamp):
-    """Minimum of t(n) over the great circle n = cos(phi) e1 + sin(phi) e2: sampled, then
-    every bracket of the derivative's sign change (- to +) refined by Illinois regula falsi
-    with a bisection safeguard to 1e-12 rad."""
-    h = TWO_PI / nsamp
-    best = INF
-    bphi = 0.0
-    f0, g0 = _circle_eval(0.0, e1, e2, ca, da, la, ra, cb, db, lb, rb)
-    if f0 < best:
-        best, bphi = f0, 0.0
-    fp, gp = f0, g0
-    for kk in range(1, nsamp + 1):
-        if kk == nsamp:
-            f, g = f0, g0
+def _gc_root(lo, hi, glo, ghi, ak, bb, s2, cc2, ry, cap):
+    """The minimum of ``_gc_eval`` in [lo, hi] where g goes from ``glo`` < 0 to ``ghi`` >= 0:
+    from the secant point, Newton kept inside the bracket, bisection otherwise, until a step
+    is below 1e-13 rad. Returns (angle, False), or (angle, True) once Newton has nearly
+    converged (step < 1e-3 rad) to an f 1 % of |cap| above ``cap`` even after twice the
+    model's decrease: that minimum cannot beat the best."""
+    x = lo - glo * (hi - lo) / (ghi - glo)
+    if not (lo < x < hi):
+        x = 0.5 * (lo + hi)
+    for _ in range(60):
+        f, g, gp = _gc_eval(x, ak, bb, s2, cc2, ry)
+        if g == 0.0:
+            return x, False
+        if g < 0.0:
+            lo = x
         else:
-            f, g = _circle_eval(kk * h, e1, e2, ca, da, la, ra, cb, db, lb, rb)
-            if f < best:
-                best, bphi = f, kk * h
-        # A bracket of a minimum: g from - to +, or running into the region where t is
-        # infinite (a semi-infinite body's axis side), which acts as a wall: g = +-inf there.
-        right_wall = fp < INF and gp < 0.0 and f == INF
-        left_wall = fp == INF and f < INF and g > 0.0
-        if (fp < INF and f < INF and gp < 0.0 and g >= 0.0) or right_wall or left_wall:
-            lo, hi = (kk - 1) * h, kk * h
-            glo = -INF if left_wall else gp
-            ghi = INF if right_wall else g
-            side = 0
-            for _ in range(100):
-                if hi - lo <= 1e-12:
-                    break
-                if glo == -INF or ghi == INF:
-                    if hi - lo <= 1e-7:
-                        break  # at the wall itself: that is +-d_a x d_b, a candidate already
-                    x = 0.5 * (lo + hi)
+            hi = x
+        xn = x - g / gp if gp > 0.0 else 0.5 * (lo + hi)
+        if not (lo < xn < hi):
+            xn = 0.5 * (lo + hi)
+        elif abs(xn - x) < 1e-3 and f - 0.5 * g * g / gp > cap + 0.01 * abs(cap) + abs(g * (xn - x)):
+            return xn, True
+        if abs(xn - x) <= 1e-13 or hi - lo <= 1e-15:
+            return xn, False
+        x = xn
+    return x, False
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _circle_family(dx, rx, dy, ly, ry, sigma, c0, best, bn, fam, fam_id, ca, da, la, ra, cb, db, lb, rb):
+    """Minimum of t(n) on the great circle n . d_x = 0 (x's shell generator against y), lowering
+    (best, bn, fam). There ``t = n . (C_a - C_b) + r_x + L_y max(0, sigma n . d_y) + r_y |P_y n|``
+    (``sigma`` -1 for y = b, +1 for y = a); with e1 along sigma P_x d_y, e2 = d_x x e1 and
+    n = cos(phi) e1 + sin(phi) e2 that is ``(A + K) cos + B sin + r_y sqrt(sin^2 + cc^2 cos^2)``
+    with K = L_y |P_x d_y| on the half cos > 0 (infeasible there for a semi-infinite y) and 0 on
+    the other. Each half is smooth between the vertices +-d_a x d_b (closed-form candidates):
+    8 sample intervals bracket its minima, Newton converges them; the candidate's value is the
+    full t(n)."""
+    # P_x d_y = P_x (d_y -+ d_x), whose difference is exact for nearly (anti)parallel axes.
+    py = _perp(_sub(dy, dx) if _dot(dx, dy) >= 0.0 else _add(dy, dx), dx)
+    s = _norm(py)
+    if s > 1e-300:
+        # Projected twice: for nearly parallel axes the first projection is mostly rounding.
+        e1 = _scale(_unit(_perp(_scale(py, 1.0 / s), dx)), sigma)
+    else:
+        e1, _ = _basis(dx)
+    e2 = _cross(dx, e1)
+    cc = _dot(dx, dy)
+    cc2 = cc * cc
+    s2 = 1.0 - cc2
+    aa = _dot(e1, c0)
+    bb = _dot(e2, c0)
+    # On the circle t >= r_x + r_y |cc| - |P_x c0| (|P_y n| >= |cc|, the end term >= 0).
+    if not rx + ry * abs(cc) - math.sqrt(aa * aa + bb * bb) < best:
+        return best, bn, fam
+    for half in range(2):
+        if half == 0:
+            k0 = NFAM // 4  # phi in [pi/2, 3 pi/2]: cos <= 0, y's end term off
+            ak = aa
+        else:
+            k0 = 3 * NFAM // 4  # phi in [-pi/2, pi/2]
+            if ly != INF:
+                ak = aa + ly * s
+            elif s <= SNAP:
+                ak = aa  # (anti)parallel axes: sigma n . d_y ~ 0 all round, feasible (see _snap)
+            else:
+                continue
+        # On the half (sign(cos) = sgn): ak cos + bb sin >= -|bb| if sgn * ak >= 0.
+        sgn = -1.0 if half == 0 else 1.0
+        lin = abs(bb) if sgn * ak >= 0.0 else math.sqrt(ak * ak + bb * bb)
+        if not rx + ry * abs(cc) - lin < best:
+            continue
+        gp = 0.0
+        fmin = INF
+        kmin = k0
+        refined = False
+        for j in range(NFAM // 2 + 1):
+            k = (k0 + j) % NFAM
+            c = _FCOS[k]
+            sn = _FSIN[k]
+            w = math.sqrt(sn * sn + cc2 * c * c)
+            g = -ak * sn + bb * c + (ry * s2 * sn * c / w if w > 0.0 else 0.0)
+            f = ak * c + bb * sn + ry * w
+            if f < fmin and 0 < j < NFAM // 2:
+                fmin, kmin = f, k
+            if j > 0 and gp < 0.0 and g >= 0.0:
+                refined = True
+                lo = TWO_PI * (k0 + j - 1) / NFAM
+                phi, above = _gc_root(lo, lo + TWO_PI / NFAM, gp, g, ak, bb, s2, cc2, ry, best - rx)
+                if above:
+                    gp = g
+                    continue
+                n = _axpy(math.sin(phi), e2, _scale(e1, math.cos(phi)))
+                val = _sep_value(n, ca, da, la, ra, cb, db, lb, rb)
+                if val < best and (best == INF or val < best - 1e-15 * abs(best)):
+                    best, bn, fam = val, n, fam_id
+            gp = g
+        if not refined:
+            # No interior minimum bracketed (e.g. coaxial bodies: t constant on the circle).
+            n = _axpy(_FSIN[kmin], e2, _scale(e1, _FCOS[kmin]))
+            val = _sep_value(n, ca, da, la, ra, cb, db, lb, rb)
+            if val < best and (best == INF or val < best - 1e-15 * abs(best)):
+                best, bn, fam = val, n, fam_id
+    return best, bn, fam
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rr_eval(phi, w0, w1, w2, a0, a1, a2, ra, sigma):
+    """Rim-rim family along b's rim angle phi: y = c_q + r_b u_b(phi) (a point of -b's end rim
+    in the Minkowski difference), a's rim point u_a = sigma P_a y / |P_a y| closed form, x = y +
+    r_a u_a. Returns |P_a y| and half of E = |x|^2 = (y . d_a)^2 + (|P_a y| + sigma r_a)^2 with
+    its first two derivatives (P_a y = w0 + cos w1 + sin w2, y . d_a = a0 + a1 cos + a2 sin):
+    (E, E'/2, E''/2)."""
+    c = math.cos(phi)
+    s = math.sin(phi)
+    p = _axpy(s, w2, _axpy(c, w1, w0))
+    dp = _axpy(c, w2, _scale(w1, -s))
+    rho = _norm(p)
+    a = a0 + a1 * c + a2 * s
+    da_ = -a1 * s + a2 * c
+    dda = -(a1 * c + a2 * s)
+    if rho == 0.0:
+        return INF, 0.0, 0.0
+    pdp = _dot(p, dp)
+    drho = pdp / rho
+    # p'' = -(p - w0)
+    ddrho = (_dot(dp, dp) - _dot(p, _sub(p, w0)) - drho * drho) / rho
+    m = rho + sigma * ra
+    g = a * da_ + m * drho
+    gp = da_ * da_ + a * dda + drho * drho + m * ddrho
+    return a * a + m * m, g, gp
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rr_root(lo, hi, glo, ghi, w0, w1, w2, a0, a1, a2, ra, sigma, cap):
+    """Root of the rim-rim derivative g in [lo, hi] (g changes sign there: ``glo``, ``ghi``):
+    from the secant point, Newton kept inside the bracket, bisection otherwise, until a step
+    is below 1e-13 rad. Returns (angle, False), or (angle, True) once Newton has nearly
+    converged (step < 1e-3 rad) to an E 1 % above ``cap`` even after twice the model's
+    decrease: the candidate t >= |x| cannot beat the best then."""
+    x = lo - glo * (hi - lo) / (ghi - glo)
+    if not (lo < x < hi):
+        x = 0.5 * (lo + hi)
+    neg_lo = glo < 0.0
+    for _ in range(60):
+        e, g, gp = _rr_eval(x, w0, w1, w2, a0, a1, a2, ra, sigma)
+        if g == 0.0:
+            return x, False
+        if (g < 0.0) == neg_lo:
+            lo = x
+        else:
+            hi = x
+        xn = x - g / gp if gp != 0.0 else 0.5 * (lo + hi)
+        if not (lo < xn < hi):
+            xn = 0.5 * (lo + hi)
+        elif abs(xn - x) < 1e-3 and e - g * g / gp > 1.01 * cap + abs(g * (xn - x)):
+            return xn, True
+        if abs(xn - x) <= 1e-13 or hi - lo <= 1e-15:
+            return xn, False
+        x = xn
+    return x, False
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rr_base(c, s, w0, w1, w2, a0, a1, a2):
+    """The branch-free part of a rim-rim sample at (cos, sin) of b's rim angle: |P_a y|, its
+    first two derivatives, y . d_a and its first two derivatives."""
+    p = _axpy(s, w2, _axpy(c, w1, w0))
+    rho = _norm(p)
+    a = a0 + a1 * c + a2 * s
+    if rho == 0.0:
+        return rho, 0.0, 0.0, a, 0.0, 0.0
+    dp = _axpy(c, w2, _scale(w1, -s))
+    drho = _dot(p, dp) / rho
+    ddrho = (_dot(dp, dp) - _dot(p, _sub(p, w0)) - drho * drho) / rho
+    return rho, drho, ddrho, a, a2 * c - a1 * s, -(a1 * c + a2 * s)
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rr_branch(b, ra, sigma):
+    """(|P_a y|, y . d_a, g = E'/2, E, g') of one branch from a ``_rr_base`` sample."""
+    rho, drho, ddrho, a, da_, dda = b
+    if rho == 0.0:
+        return rho, a, 0.0, 0.0, 0.0
+    m = rho + sigma * ra
+    return rho, a, a * da_ + m * drho, a * a + m * m, da_ * da_ + a * dda + drho * drho + m * ddrho
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rr_sample(c, s, w0, w1, w2, a0, a1, a2, ra, sigma):
+    """(|P_a y|, y . d_a, g = E'/2, E, g') of the rim-rim family at (cos, sin) of b's rim angle."""
+    return _rr_branch(_rr_base(c, s, w0, w1, w2, a0, a1, a2), ra, sigma)
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rr_candidate(lo, hi, glo, ghi, cap, fp, bodies):
+    """t(n) at the rim-rim critical point bracketed by [lo, hi] and its normal (INF when it
+    cannot beat ``cap`` = best^2)."""
+    cq, e1, e2, w0, w1, w2, a0, a1, a2, _, sigma, _ = fp
+    ca, da, la, ra, cb, db, lb, rb = bodies
+    phi, above = _rr_root(lo, hi, glo, ghi, w0, w1, w2, a0, a1, a2, ra, sigma, cap)
+    if above:
+        return INF, da
+    ub = _axpy(math.sin(phi), e2, _scale(e1, math.cos(phi)))
+    y = _add(cq, _scale(ub, rb))
+    pa = _perp(y, da)
+    pn = _norm(pa)
+    if pn == 0.0:
+        return INF, da
+    ua = _scale(pa, sigma / pn)
+    x = _axpy(ra, ua, y)
+    best = INF
+    bn = da
+    if _norm(x) > 0.0:
+        bn = _unit(x)
+        best = _sep_value(bn, ca, da, la, ra, cb, db, lb, rb)
+    # x / |x| has no digits left when the bodies barely overlap (x ~ 0); the surface normal
+    # t_a x t_b (rim tangents) is well conditioned there, oriented so that n . u_a > 0.
+    nt = _cross(_cross(da, ua), _cross(db, ub))
+    if _norm(nt) > 1e-3:
+        nt = _unit(nt)
+        if _dot(nt, ua) < 0.0:
+            nt = _scale(nt, -1.0)
+        val = _sep_value(nt, ca, da, la, ra, cb, db, lb, rb)
+        if val < best:
+            best, bn = val, nt
+    return best, bn
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _hermite_roots(g0, d0, g1, d1):
+    """True when the cubic Hermite interpolant of g on [0, 1] (ends g0, g1, slopes d0, d1)
+    changes sign more often than its ends show, at 8 points: a pair of roots may hide there."""
+    n = 0
+    prev = g0 < 0.0
+    for k in range(1, 9):
+        t = k / 8.0
+        t2 = t * t
+        t3 = t2 * t
+        v = (
+            (2.0 * t3 - 3.0 * t2 + 1.0) * g0
+            + (t3 - 2.0 * t2 + t) * d0
+            + (3.0 * t2 - 2.0 * t3) * g1
+            + (t3 - t2) * d1
+        )
+        if k == 8:
+            v = g1
+        neg = v < 0.0
+        if neg != prev:
+            n += 1
+        prev = neg
+    return n > 1
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rr_low(r0, y0, r1, y1, w, ra, rb, amp, sigma, ea):
+    """Lower bound of E = |x|^2 over a rim-rim interval of width w from its end samples
+    (|P_a y|, y . d_a), as |rho'| <= r_b and |(y . d_a)'| <= amp; INF where no critical point
+    can be one of t: where the '-' branch has no support point (|P_a y| >= r_a throughout), or
+    where x . d_a = y . d_a keeps the sign of the other end pair's side of n . d_a = 0 (t is
+    that pair's support function only on its side; ``ea`` 1: a's far end, n . d_a > 0)."""
+    if ea == 1:
+        if not 0.5 * (y0 + y1 + amp * w) > 0.0:
+            return INF
+    elif not 0.5 * (y0 + y1 - amp * w) < 0.0:
+        return INF
+    alo = max(0.5 * (abs(y0) + abs(y1) - amp * w), 0.0)
+    if sigma > 0.0:
+        m = max(0.5 * (r0 + r1 - rb * w), 0.0) + ra
+    else:
+        if not 0.5 * (r0 + r1 - rb * w) < ra:
+            return INF
+        m = max(ra - 0.5 * (r0 + r1 + rb * w), 0.0)
+    return alo * alo + m * m
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rr_leaf(lo, w, s0, s1, fp, bodies, best, bn, fam):
+    """One rim-rim interval [lo, lo + w] with end samples s = (|P_a y|, y . d_a, g, E, g'): the
+    critical point a sign change of g brackets, unless the interval's bound is not below the
+    best or it is a maximum of E whose ends are both above the best. ``fp`` is the end pair's
+    family (c_q, e1, e2, w0, w1, w2, a0, a1, a2, amp, sigma, ea), ``bodies`` the pair."""
+    cq, e1, e2, w0, w1, w2, a0, a1, a2, amp, sigma, ea = fp
+    ca, da, la, ra, cb, db, lb, rb = bodies
+    r0, y0, g0, e0, _ = s0
+    r1, y1, g1, e1_, _ = s1
+    if not (r0 > 0.0 and r1 > 0.0 and (g0 < 0.0) != (g1 < 0.0)):
+        return best, bn, fam
+    if not (g0 < 0.0 or min(e0, e1_) < best * best):
+        return best, bn, fam
+    if not _rr_low(r0, y0, r1, y1, w, ra, rb, amp, sigma, ea) < best * best:
+        return best, bn, fam
+    val, n = _rr_candidate(lo, lo + w, g0, g1, best * best, fp, bodies)
+    if val < best and (best == INF or val < best - 1e-15 * abs(best)):
+        best, bn, fam = val, n, C_P_RIM_RIM
+    return best, bn, fam
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rr_split(lo, w, s0, s1, fp, bodies, best, bn, fam):
+    """[lo, lo + w] in 8 leaves (skipped when its bound is not below the best): where g' changes
+    sign, g may have two roots between the ends (a minimum of E next to a maximum, as near a
+    cusp of x(phi) on the '-' branch) that the ends' signs do not show."""
+    _, _, _, w0, w1, w2, a0, a1, a2, amp, sigma, ea = fp
+    ra = bodies[3]
+    rb = bodies[7]
+    if not _rr_low(s0[0], s0[1], s1[0], s1[1], w, ra, rb, amp, sigma, ea) < best * best:
+        return best, bn, fam
+    ws = w / 8.0
+    # Sub-sample angles by rotation from (cos, sin) of lo (a few ulp off: they only bracket).
+    c = math.cos(lo)
+    sn = math.sin(lo)
+    sp = s0
+    for kk in range(1, 9):
+        c, sn = c * _SPLIT_COS - sn * _SPLIT_SIN, sn * _SPLIT_COS + c * _SPLIT_SIN
+        if kk == 8:
+            ss = s1
+        else:
+            ss = _rr_sample(c, sn, w0, w1, w2, a0, a1, a2, ra, sigma)
+        best, bn, fam = _rr_leaf(lo + (kk - 1) * ws, ws, sp, ss, fp, bodies, best, bn, fam)
+        sp = ss
+    return best, bn, fam
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rr_pair_low(q, ca, da, la, ra, cb, db, lb, rb, amp, sab):
+    """Lower bound of |x| on the rim-rim family of end pair q (bit 0: a's far end, bit 1:
+    b's far end; INF for a semi-infinite body's far end): |x| >= |c_q| - r_a - r_b,
+    |x . d_a| >= |c_q . d_a| - r_b |P_b d_a|, |x . d_b| >= |c_q . d_b| - r_a |P_a d_b|."""
+    ea = q & 1
+    eb = q >> 1
+    if (ea == 1 and la == INF) or (eb == 1 and lb == INF):
+        return INF
+    cq = _sub(_axpy(la, da, ca) if ea == 1 else ca, _axpy(lb, db, cb) if eb == 1 else cb)
+    return max(_norm(cq) - ra - rb, abs(_dot(cq, da)) - amp, abs(_dot(cq, db)) - ra * sab)
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rim_rim_family(best, bn, fam, ca, da, la, ra, cb, db, lb, rb):
+    """Interior critical points of t(n) off the great circles, lowering (best, bn, fam).
+
+    Per pair of end rims (the ends n faces), t = n . c_q + r_a |P_a n| + r_b |P_b n| is the
+    support function of the sum of the two end disks; its critical points x = t n satisfy
+    x = c_q + r_a u_a + r_b u_b, x . (d_a x u_a) = x . (d_b x u_b) = 0. The first makes
+    u_a = +-P_a y / |P_a y| (y = c_q + r_b u_b), so they are the critical points of the 1-D
+    E(phi) = |x|^2 = (y . d_a)^2 + (|P_a y| +- r_a)^2 along b's rim angle phi, one branch per
+    sign; the '-' one is a support point only where |P_a y| < r_a. Each point gives the
+    candidate t(x / |x|) >= |x|, so an end pair whose |x| is bounded below by the best so far
+    is skipped (most are), as is a bracket of a maximum of E whose ends are above it.
+    Sampling: 16 intervals; where y passes near a's axis, u_a turns fast (rate <= r_b / |P_a
+    y|) and the '-' branch has a maximum between two minima there, so those intervals are
+    subdivided until u_a turns by <= pi/4 per step (at most 64 steps)."""
+    py = _perp(_sub(da, db) if _dot(da, db) >= 0.0 else _add(da, db), db)  # as in _circle_family
+    sab = _norm(py)
+    if sab > 1e-300:
+        e1 = _unit(_perp(_scale(py, 1.0 / sab), db))  # twice, as in _circle_family
+    else:
+        e1, _ = _basis(db)
+    e2 = _cross(db, e1)
+    w1 = _scale(_perp(e1, da), rb)
+    w2 = _scale(_perp(e2, da), rb)
+    a1 = rb * _dot(e1, da)
+    a2 = rb * _dot(e2, da)
+    amp = math.sqrt(a1 * a1 + a2 * a2)
+    h = TWO_PI / NFAM
+    bodies = (ca, da, la, ra, cb, db, lb, rb)
+    # End pairs by their lower bound, the most promising first (its answer prunes the others).
+    l0 = _rr_pair_low(0, ca, da, la, ra, cb, db, lb, rb, amp, sab)
+    l1 = _rr_pair_low(1, ca, da, la, ra, cb, db, lb, rb, amp, sab)
+    l2 = _rr_pair_low(2, ca, da, la, ra, cb, db, lb, rb, amp, sab)
+    l3 = _rr_pair_low(3, ca, da, la, ra, cb, db, lb, rb, amp, sab)
+    for _ in range(4):
+        q, lq = 0, l0
+        if l1 < lq:
+            q, lq = 1, l1
+        if l2 < lq:
+            q, lq = 2, l2
+        if l3 < lq:
+            q, lq = 3, l3
+        if not lq < best:
+            break
+        if q == 0:
+            l0 = INF
+        elif q == 1:
+            l1 = INF
+        elif q == 2:
+            l2 = INF
+        else:
+            l3 = INF
+        ea = q & 1
+        eb = q >> 1
+        cq = _sub(_axpy(la, da, ca) if ea == 1 else ca, _axpy(lb, db, cb) if eb == 1 else cb)
+        a0 = _dot(cq, da)
+        w0 = _perp(cq, da)
+        low_a = max(abs(a0) - amp, 0.0)
+        plus = math.sqrt(low_a * low_a + ra * ra) < best
+        fp_p = (cq, e1, e2, w0, w1, w2, a0, a1, a2, amp, 1.0, ea)
+        fp_m = (cq, e1, e2, w0, w1, w2, a0, a1, a2, amp, -1.0, ea)
+        b0 = _rr_base(_FCOS[0], _FSIN[0], w0, w1, w2, a0, a1, a2)
+        sp0 = _rr_branch(b0, ra, 1.0)
+        sm0 = _rr_branch(b0, ra, -1.0)
+        for j in range(NFAM):
+            k = (j + 1) % NFAM
+            b1 = _rr_base(_FCOS[k], _FSIN[k], w0, w1, w2, a0, a1, a2)
+            sp1 = _rr_branch(b1, ra, 1.0)
+            sm1 = _rr_branch(b1, ra, -1.0)
+            for branch in range(2):
+                if branch == 0:
+                    if not plus:
+                        continue
+                    sigma, s0, s1 = 1.0, sp0, sp1
                 else:
-                    x = lo - glo * (hi - lo) / (ghi - glo)
-                    if not (lo < x < hi):
-                        x = 0.5 * (lo + hi)
-                fx, gx = _circle_eval(x, e1, e2, ca, da, la, ra, cb, db, lb, rb)
-                if fx == INF:
-                    gx = -INF if left_wall else INF
-                elif fx <= best:  # '<=': later iterates are the converged ones
-                    best, bphi = fx, x
-                if gx == 0.0:
-                    break
-                if gx < 0.0:
-                    lo, glo = x, gx
-                    if side == -1 and ghi != INF:
-                        ghi *= 0.5
-                    side = -1
+                    sigma, s0, s1 = -1.0, sm0, sm1
+                # Split where g' changes sign, and on the '-' branch where y may pass near a's
+                # axis (u_a turns at up to r_b / |P_a y| there; |rho'| <= r_b).
+                near_axis = sigma < 0.0 and s0[0] + s1[0] - rb * h < rb
+                if near_axis or _hermite_roots(s0[2], s0[4] * h, s1[2], s1[4] * h):
+                    best, bn, fam = _rr_split(
+                        j * h, h, s0, s1, fp_m if sigma < 0.0 else fp_p, bodies, best, bn, fam
+                    )
                 else:
-                    hi, ghi = x, gx
-                    if side == 1 and glo != -INF:
-                        glo *= 0.5
-                    side = 1
-        fp, gp = f, g
-    return best, _axpy(math.sin(bphi), e2, _scale(e1, math.cos(bphi)))
+                    best, bn, fam = _rr_leaf(
+                        j * h, h, s0, s1, fp_m if sigma < 0.0 else fp_p, bodies, best, bn, fam
+                    )
+            sp0, sm0 = sp1, sm1
+    return best, bn, fam
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
 def _penetration(ca, da, la, ra, cb, db, lb, rb, hint):
-    """Minimum translation distance of b out of a: (depth, unit normal, family case id)."""
+    """Minimum translation distance of b out of a: (depth, unit normal, family case id).
+
+    ``t(n) = h_a(n) + h_b(-n)`` is smooth on the sphere but for cone points at +-d_a, +-d_b
+    and kinks along the great circles n . d_a = 0 and n . d_b = 0 (the end terms switch), so
+    its minimum is one of: the cone points and the circles' crossings +-d_a x d_b (closed
+    form), a minimum along either circle (1-D, :func:`_circle_family`), or an interior
+    critical point (rim-rim, 1-D per pair of end rims, :func:`_rim_rim_family`)."""
     if la == INF and lb == INF and _dot(da, db) > 0.0:
         cr = _cross(da, _sub(db, da))
         if _norm(cr) < 1e-6:
@@ -633,8 +1002,9 @@ def _penetration(ca, da, la, ra, cb, db, lb, rb, hint):
         val = _sep_value(n, ca, da, la, ra, cb, db, lb, rb)
         if val < best:
             best, bn, fam = val, n, C_P_DISK_B
-    # d_a x (d_b - d_a) = d_a x d_b exactly, but accurate for nearly parallel axes.
-    cr = _cross(da, _sub(db, da))
+    # d_a x (d_b -+ d_a) = d_a x d_b exactly, but accurate for nearly (anti)parallel axes
+    # (d_b -+ d_a is exact there).
+    cr = _cross(da, _sub(db, da) if _dot(da, db) >= 0.0 else _add(db, da))
     if _norm(cr) > 0.0:
         cu = _unit(cr)
         for sgn in (1.0, -1.0):
@@ -642,45 +1012,14 @@ def _penetration(ca, da, la, ra, cb, db, lb, rb, hint):
             val = _sep_value(n, ca, da, la, ra, cb, db, lb, rb)
             if val < best:
                 best, bn, fam = val, n, C_P_SHELL_SHELL
-    u, v = _basis(da)
-    val, n = _great_circle_min(u, v, ca, da, la, ra, cb, db, lb, rb, NCIRCLE)
-    if val < best and (best == INF or val < best - 1e-15 * abs(best)):
-        best, bn, fam = val, n, C_P_SHELL_RIM
-    u, v = _basis(db)
-    val, n = _great_circle_min(u, v, ca, da, la, ra, cb, db, lb, rb, NCIRCLE)
-    if val < best and (best == INF or val < best - 1e-15 * abs(best)):
-        best, bn, fam = val, n, C_P_RIM_SHELL
-    # Rim-rim family (general n): compass searches on the sphere from the best normal found
-    # so far and from the two best of a coarse Fibonacci sampling of the sphere.
-    s1v = INF
-    s1n = bn
-    s2v = INF
-    s2n = bn
-    golden_angle = math.pi * (3.0 - math.sqrt(5.0))
-    for kk in range(NSPHERE):
-        z = 1.0 - (2.0 * kk + 1.0) / NSPHERE
-        rr = math.sqrt(max(0.0, 1.0 - z * z))
-        n = (rr * math.cos(golden_angle * kk), rr * math.sin(golden_angle * kk), z)
-        val = _sep_value(n, ca, da, la, ra, cb, db, lb, rb)
-        if val < s1v:
-            s2v, s2n = s1v, s1n
-            s1v, s1n = val, n
-        elif val < s2v:
-            s2v, s2n = val, n
-    for start in range(2):
-        if start == 0:
-            n0, v0 = bn, best
-        elif start == 1:
-            n0, v0 = s1n, s1v
-        else:
-            n0, v0 = s2n, s2v
-        if v0 == INF:
-            continue
-        val, n = _compass(n0, v0, ca, da, la, ra, cb, db, lb, rb)
-        val, n = _newton_sphere(n, val, ca, da, la, ra, cb, db, lb, rb)
-        if val < best and (best == INF or val < best - 1e-15 * abs(best)):
-            best, bn, fam = val, n, C_P_RIM_RIM
-    return best, bn, fam
+    c0 = _sub(ca, cb)
+    best, bn, fam = _circle_family(
+        da, ra, db, lb, rb, -1.0, c0, best, bn, fam, C_P_SHELL_RIM, ca, da, la, ra, cb, db, lb, rb
+    )
+    best, bn, fam = _circle_family(
+        db, rb, da, la, ra, 1.0, c0, best, bn, fam, C_P_RIM_SHELL, ca, da, la, ra, cb, db, lb, rb
+    )
+    return _rim_rim_family(best, bn, fam, ca, da, la, ra, cb, db, lb, rb)
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -721,89 +1060,6 @@ def _thin_lune(ca, da, ra, cb, db, rb, cr):
         if val < best:
             best, bn = val, n
     return best, bn, C_P_SHELL_SHELL
-
-
-@njit(cache=True, fastmath=False, error_model="numpy")
-def _sphere_grad(n, e1, e2, ca, da, la, ra, cb, db, lb, rb):
-    """Components along e1, e2 of the gradient of t on the sphere at n: the tangential part
-    of z = x_a(n) - y_b(-n) (a support function's gradient is its support point)."""
-    z = _sub(_support_point(n, ca, da, la, ra), _support_point(_scale(n, -1.0), cb, db, lb, rb))
-    return _dot(z, e1), _dot(z, e2)
-
-
-@njit(cache=True, fastmath=False, error_model="numpy")
-def _newton_sphere(n, val, ca, da, la, ra, cb, db, lb, rb):
-    """Newton polish of t(n) on the sphere (Hessian by central differences of the analytic
-    gradient), with backtracking; only ever lowers t. Converges where t is smooth (rim-rim,
-    rim-shell sides of the kinks), to a step of 1e-13 rad."""
-    if val == INF:
-        return val, n
-    eps = 1e-6
-    for _ in range(10):
-        e1, e2 = _basis(n)
-        g1, g2 = _sphere_grad(n, e1, e2, ca, da, la, ra, cb, db, lb, rb)
-        np1 = _unit(_axpy(eps, e1, n))
-        nm1 = _unit(_axpy(-eps, e1, n))
-        np2 = _unit(_axpy(eps, e2, n))
-        nm2 = _unit(_axpy(-eps, e2, n))
-        a1, b1 = _sphere_grad(np1, e1, e2, ca, da, la, ra, cb, db, lb, rb)
-        a2, b2 = _sphere_grad(nm1, e1, e2, ca, da, la, ra, cb, db, lb, rb)
-        c1, d1 = _sphere_grad(np2, e1, e2, ca, da, la, ra, cb, db, lb, rb)
-        c2, d2 = _sphere_grad(nm2, e1, e2, ca, da, la, ra, cb, db, lb, rb)
-        h11 = (a1 - a2) / (2.0 * eps)
-        h12 = 0.25 * ((b1 - b2) + (c1 - c2)) / eps
-        h22 = (d1 - d2) / (2.0 * eps)
-        det = h11 * h22 - h12 * h12
-        if h11 > 0.0 and det > 0.0:
-            s1 = -(h22 * g1 - h12 * g2) / det
-            s2 = -(h11 * g2 - h12 * g1) / det
-        else:
-            gn = math.sqrt(g1 * g1 + g2 * g2)
-            if gn == 0.0:
-                break
-            scale = min(1e-2, 1e-2 * gn) / gn
-            s1, s2 = -g1 * scale, -g2 * scale
-        moved = False
-        for _ in range(16):
-            trial = _unit(_axpy(s2, e2, _axpy(s1, e1, n)))
-            tv = _sep_value(trial, ca, da, la, ra, cb, db, lb, rb)
-            if tv < val:
-                n, val = trial, tv
-                moved = True
-                break
-            s1 *= 0.5
-            s2 *= 0.5
-        if not moved or math.sqrt(s1 * s1 + s2 * s2) < 1e-13:
-            break
-    return val, n
-
-
-@njit(cache=True, fastmath=False, error_model="numpy")
-def _compass(bn, best, ca, da, la, ra, cb, db, lb, rb):
-    """Compass search of t(n) on the sphere from bn, to a step of 1e-5 rad (Newton then
-    finishes where t is smooth)."""
-    step = 0.03
-    e1, e2 = _basis(bn)
-    for _ in range(400):
-        if step < 1e-5:
-            break
-        improved = False
-        # Eight directions: at a face normal t has a cone-shaped kink whose descent
-        # directions can fall between the four axis moves.
-        for kdir in range(8):
-            ang = kdir * (math.pi / 4.0)
-            s1 = step * math.cos(ang)
-            s2 = step * math.sin(ang)
-            trial = _unit(_axpy(s2, e2, _axpy(s1, e1, bn)))
-            val = _sep_value(trial, ca, da, la, ra, cb, db, lb, rb)
-            if val < best and (best == INF or val < best - 1e-15 * abs(best)):
-                best, bn = val, trial
-                improved = True
-                e1, e2 = _basis(bn)
-                break
-        # Expand on success so that long valleys cost few steps; shrink on failure.
-        step = step * 2.0 if improved else step * 0.25
-    return best, bn
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -1415,8 +1671,14 @@ def solve_packed_into(pa, pb, out):
     caller's row ``out`` (OUT_SIZE). Compiled for this one signature, so the wrapper can call
     the compiled entry point (:data:`solve_packed_entry`) without numba's per-call typing."""
     solve_into(
-        (pa[0], pa[1], pa[2]), (pa[3], pa[4], pa[5]), pa[6], pa[7],
-        (pb[0], pb[1], pb[2]), (pb[3], pb[4], pb[5]), pb[6], pb[7],
+        (pa[0], pa[1], pa[2]),
+        (pa[3], pa[4], pa[5]),
+        pa[6],
+        pa[7],
+        (pb[0], pb[1], pb[2]),
+        (pb[3], pb[4], pb[5]),
+        pb[6],
+        pb[7],
         out,
     )
 

@@ -104,8 +104,10 @@ Answer = tuple[float, np.ndarray, np.ndarray]  # signed distance, point on a, po
 
 
 def _microrig(pairs: list[tuple[Pose, Pose]]) -> tuple[list[Callable[[], object]], Callable]:
-    cyl = [(Cylinder(a.base, a.axis, a.length, a.diameter), Cylinder(b.base, b.axis, b.length, b.diameter))
-           for a, b in pairs]
+    cyl = [
+        (Cylinder(a.base, a.axis, a.length, a.diameter), Cylinder(b.base, b.axis, b.length, b.diameter))
+        for a, b in pairs
+    ]
     calls = [lambda ca=ca, cb=cb: separation(ca, cb) for ca, cb in cyl]
 
     def answer(out) -> Answer:  # noqa: ANN001
@@ -211,11 +213,14 @@ def _score(pairs, refs, answers: list[Answer]) -> dict[str, float]:  # noqa: ANN
             e = abs(max(sd, 0.0) - ref.distance) / D
             if sd < 0:
                 false_pen += 1
-            w = max(
-                surface_distance(solid(a), pa)[0],
-                surface_distance(solid(b), pb)[0],
-                abs(np.linalg.norm(pb - pa) - ref.distance),
-            ) / D
+            w = (
+                max(
+                    surface_distance(solid(a), pa)[0],
+                    surface_distance(solid(b), pb)[0],
+                    abs(np.linalg.norm(pb - pa) - ref.distance),
+                )
+                / D
+            )
             dist_err = max(dist_err, e)
             wit_err = max(wit_err, w)
             if e > worst[0]:
@@ -227,8 +232,15 @@ def _score(pairs, refs, answers: list[Answer]) -> dict[str, float]:  # noqa: ANN
             pen_err = max(pen_err, e)
             if e > worst[0]:
                 worst = (e, (a, b))
-    return {"dist": dist_err, "witness": wit_err, "pen": pen_err, "false_pen": false_pen, "missed": missed,
-            "bad": bad, "worst": worst}
+    return {
+        "dist": dist_err,
+        "witness": wit_err,
+        "pen": pen_err,
+        "false_pen": false_pen,
+        "missed": missed,
+        "bad": bad,
+        "worst": worst,
+    }
 
 
 FIELDS = ("base", "axis", "length", "diameter")
@@ -265,8 +277,10 @@ def _split_rates(pairs: list[tuple[Pose, Pose]], overlap: list[bool]) -> str:
     sep = [p for p, o in zip(pairs, overlap, strict=True) if not o]
     ovl = [p for p, o in zip(pairs, overlap, strict=True) if o]
     rates = [_batch_rate(sep, m), _batch_rate(ovl, m)]
-    return "  ".join(f"{what} {'-' if math.isnan(r) else f'{r / 1e6:.2f}'} M/s"
-                     for what, r in zip(("apart", "overlapping"), rates, strict=True))
+    return "  ".join(
+        f"{what} {'-' if math.isnan(r) else f'{r / 1e6:.2f}'} M/s"
+        for what, r in zip(("apart", "overlapping"), rates, strict=True)
+    )
 
 
 def _batch_throughput(rng: np.random.Generator, seeds: list[tuple[Pose, Pose]] | None = None) -> float:
@@ -289,23 +303,33 @@ def main() -> None:
     rng = np.random.default_rng(20261213)
     fams = _families(rng)
     warm = fams["finite, random"][0]
-    separation(Cylinder(warm[0].base, warm[0].axis, warm[0].length, warm[0].diameter),
-               Cylinder(warm[1].base, warm[1].axis, warm[1].length, warm[1].diameter))
+    separation(
+        Cylinder(warm[0].base, warm[0].axis, warm[0].length, warm[0].diameter),
+        Cylinder(warm[1].base, warm[1].axis, warm[1].length, warm[1].diameter),
+    )
     t0 = time.perf_counter()
     refs = {name: [reference(a, b) for a, b in pairs] for name, pairs in fams.items()}
     n_pairs = sum(len(p) for p in fams.values())
-    print(f"reference: {n_pairs} pairs in {time.perf_counter() - t0:.1f} s; "
-          f"uncertified {sum(not r.certified for rs in refs.values() for r in rs)}")
+    print(
+        f"reference: {n_pairs} pairs in {time.perf_counter() - t0:.1f} s; "
+        f"uncertified {sum(not r.certified for rs in refs.values() for r in rs)}"
+    )
     inexact = sum(
         not _standin_exact(a, b, r) for name in fams for (a, b), r in zip(fams[name], refs[name], strict=True)
     )
     print(f"semi-infinite -> {LONG:g} m stand-in inexact for {inexact} pairs (excluded: none expected)")
 
-    methods = {"microrig": lambda p: _microrig(p), "coal default": lambda p: _coal(p, False),
-               "coal tight": lambda p: _coal(p, True), "python-fcl": lambda p: _fcl(p)}
-    header = (f"{'family':<20} {'method':<13} {'n':>4} {'med us':>8} {'p99 us':>8} {'mean us':>8} "
-              f"{'dist err/D':>10} {'pts err/D':>10} {'pen err/D':>10} {'false pen':>9} "
-              f"{'missed':>6} {'fail':>4}")
+    methods = {
+        "microrig": lambda p: _microrig(p),
+        "coal default": lambda p: _coal(p, False),
+        "coal tight": lambda p: _coal(p, True),
+        "python-fcl": lambda p: _fcl(p),
+    }
+    header = (
+        f"{'family':<20} {'method':<13} {'n':>4} {'med us':>8} {'p99 us':>8} {'mean us':>8} "
+        f"{'dist err/D':>10} {'pts err/D':>10} {'pen err/D':>10} {'false pen':>9} "
+        f"{'missed':>6} {'fail':>4}"
+    )
     print(header)
     print("-" * len(header))
     overall: dict[str, list[np.ndarray]] = {m: [] for m in methods}
@@ -322,46 +346,59 @@ def main() -> None:
             if s["worst"][0] > worst_all[mname][0]:
                 worst_all[mname] = (s["worst"][0], s["worst"][1], name)
             med, p99 = np.median(times), np.percentile(times, 99)
-            print(f"{name:<20} {mname:<13} {len(pairs):>4} {med:8.2f} {p99:8.2f} {np.mean(times):8.2f} "
-                  f"{s['dist']:10.2e} {s['witness']:10.2e} {s['pen']:10.2e} {s['false_pen']:>9} "
-                  f"{s['missed']:>6} {s['bad']:>4}")
+            print(
+                f"{name:<20} {mname:<13} {len(pairs):>4} {med:8.2f} {p99:8.2f} {np.mean(times):8.2f} "
+                f"{s['dist']:10.2e} {s['witness']:10.2e} {s['pen']:10.2e} {s['false_pen']:>9} "
+                f"{s['missed']:>6} {s['bad']:>4}"
+            )
         try:
             overlap = [r.signed_distance < 0.0 for r in refs[name]]
-            per_pair = (f"{_batch_per_pair(pairs):8.2f}  (batch time / pairs; pairs/s of the batch path: "
-                        f"{_split_rates(pairs, overlap)})")
+            per_pair = (
+                f"{_batch_per_pair(pairs):8.2f}  (batch time / pairs; pairs/s of the batch path: "
+                f"{_split_rates(pairs, overlap)})"
+            )
         except Exception as err:  # noqa: BLE001 - reported, the table goes on
             per_pair = f"raised {type(err).__name__}: {err}"
         print(f"{name:<20} {'mrig batch':<13} {len(pairs):>4} {'':>8} {'':>8} {per_pair}")
     print("-" * len(header))
     for mname, chunks in overall.items():
         t = np.concatenate(chunks)
-        print(f"all pairs            {mname:<13} {len(t):>4} {np.median(t):8.2f} {np.percentile(t, 99):8.2f} "
-              f"{np.mean(t):8.2f}")
+        print(
+            f"all pairs            {mname:<13} {len(t):>4} {np.median(t):8.2f} {np.percentile(t, 99):8.2f} "
+            f"{np.mean(t):8.2f}"
+        )
     paper = [pair for name, pairs in fams.items() if name.startswith("paper") for pair in pairs]
     mixed = [random_pair(rng, bool(rng.random() < 0.5), bool(rng.random() < 0.5)) for _ in range(500)]
     mixed_refs = [reference(a, b) for a, b in mixed]
     apart = [p for p, r in zip(mixed, mixed_refs, strict=True) if r.signed_distance >= 0.0]
     inside = [p for p, r in zip(mixed, mixed_refs, strict=True) if r.signed_distance < 0.0]
-    for what, seeds in ((f"random pairs ({len(inside)} of {len(mixed)} seeds overlapping)", mixed),
-                        ("paper-case poses (apart)", paper),
-                        (f"random pairs, apart only ({len(apart)} seeds)", apart),
-                        (f"random pairs, overlapping only ({len(inside)} seeds)", inside)):
+    # Issue 2's goal is 1e6 pairs/s; overlapping pairs alone (the penetration search) aim at 2.5e5.
+    for what, seeds, goal in (
+        (f"random pairs ({len(inside)} of {len(mixed)} seeds overlapping)", mixed, "1e6"),
+        ("paper-case poses (apart)", paper, "1e6"),
+        (f"random pairs, apart only ({len(apart)} seeds)", apart, "1e6"),
+        (f"random pairs, overlapping only ({len(inside)} seeds)", inside, "2.5e5"),
+    ):
         try:
             rate = f"{_batch_throughput(rng, seeds):,.0f} pairs/s"
         except Exception as err:  # noqa: BLE001
             rate = f"raised {type(err).__name__}: {err}"
-        print(f"separation_batch throughput, one core, {what}: {rate} (goal >= 1e6)")
+        print(f"separation_batch throughput, one core, {what}: {rate} (goal >= {goal})")
     mr = np.median(np.concatenate(overall["microrig"]))
     co = np.median(np.concatenate(overall["coal default"]))
-    print(f"single call median: microrig {mr:.2f} us vs coal default {co:.2f} us (goal: faster) -> "
-          f"{'faster' if mr < co else 'SLOWER'} by {co / mr:.2f}x")
+    print(
+        f"single call median: microrig {mr:.2f} us vs coal default {co:.2f} us (goal: faster) -> "
+        f"{'faster' if mr < co else 'SLOWER'} by {co / mr:.2f}x"
+    )
     for mname, (err, pair, fam) in worst_all.items():
         if pair is not None:
             a, b = pair
-            print(f"worst {mname}: {err:.3e} D in '{fam}': a=(C0 {np.round(a.base, 9).tolist()}, d "
-                  f"{np.round(a.axis, 9).tolist()}, L {a.length}, D {a.diameter}) b=(C0 "
-                  f"{np.round(b.base, 9).tolist()}, d {np.round(b.axis, 9).tolist()}, L {b.length}, "
-                  f"D {b.diameter})")
+            print(
+                f"worst {mname}: {err:.3e} D in '{fam}': a=(C0 {np.round(a.base, 9).tolist()}, d "
+                f"{np.round(a.axis, 9).tolist()}, L {a.length}, D {a.diameter}) b=(C0 "
+                f"{np.round(b.base, 9).tolist()}, d {np.round(b.axis, 9).tolist()}, L {b.length}, "
+                f"D {b.diameter})"
+            )
 
 
 if __name__ == "__main__":
