@@ -670,8 +670,8 @@ class StageController(abc.ABC):
                     self._latch(
                         DeviceError(
                             self.device,
-                            f"axis {name}: stopped at {reading.position_steps} steps, "
-                            f"commanded {target} (stuck axis?)",
+                            f"axis {name} does not follow its commands: stopped at "
+                            f"{reading.position_steps} steps, commanded {target} (stuck axis?)",
                         )
                     )
                 self._target_steps[name] = None
@@ -814,6 +814,7 @@ class StageController(abc.ABC):
             servo_axes = [n for n in self._velocity if n not in cmd.payload] if cmd.kind != "stop" else []
             self._leave_servo()
             if servo_axes:
+                self._mark_commanded(servo_axes)  # a stopped increment does not reach its end
                 self._do_stop(servo_axes)
         if cmd.kind == "move_to":
             targets = {n: int(v) for n, v in cmd.payload.items()}
