@@ -166,6 +166,9 @@ class Replayer:
         self.report = ReplayReport()
         self._prev_mode: str | None = None
         self._goal: Goal | None = None
+        self._prev_cycle: int | None = None
+        self._control_lost = False  # a state is missing: the law's memory cannot be followed
+        self._gaps = 0
         # Recorded frames by (camera, frame id), newest last, and states waiting for theirs.
         self._frames: OrderedDict[tuple[str, int], Any] = OrderedDict()
         self._waiting: deque[tuple[Mapping[str, Any], dict[str, Body]]] = deque(maxlen=MAX_WAITING)
@@ -181,6 +184,11 @@ class Replayer:
                 self._frame(message)
         if self.estimator is not None:
             self._vision_notes()
+        if self._gaps:
+            self.report.notes.append(
+                f"control: {self._gaps} gap(s) in the recorded cycles; control not compared from each "
+                "gap to the loop's next reset of the law (its memory cannot be followed)"
+            )
         return self.report
 
     def _vision_notes(self) -> None:
@@ -259,13 +267,22 @@ class Replayer:
     ) -> None:
         mode = state["mode"]
         goal = goal_from_json(state["goal"])
+        cycle = int(state["cycle"])
+        if self._prev_cycle is not None and cycle != self._prev_cycle + 1:
+            # States are missing (dropped by an overloaded sink, or the file was cut): the law's
+            # memory (rate filter, stuck hysteresis) is unknown until the loop next resets it.
+            self._gaps += 1
+            self._control_lost = True
+        self._prev_cycle = cycle
         if goal != self._goal:
             self._goal = goal  # a new object only when the goal changes (the law caches by identity)
             self.control.reset()
+            self._control_lost = False
         elif self._prev_mode != "running":
             self.control.reset()
+            self._control_lost = False
         self._prev_mode = mode
-        if mode != "running" or self._goal is None:
+        if mode != "running" or self._goal is None or self._control_lost:
             return
         positions = {
             name: a["position"] for name, a in state.get("axes", {}).items() if a["position"] is not None
@@ -329,11 +346,25 @@ class Replayer:
                 continue
             rec, rep = body.cylinders[0], measured[name].cylinders[0]
             err = float(np.linalg.norm(rep.base - rec.base))
-            self._differ(f"vision {name} base", state, f"body {name} base (m)", _fmt(rec.base),
-                         _fmt(rep.base), err, self.tol.pose_m)
+            self._differ(
+                f"vision {name} base",
+                state,
+                f"body {name} base (m)",
+                _fmt(rec.base),
+                _fmt(rep.base),
+                err,
+                self.tol.pose_m,
+            )
             turn = math.acos(max(-1.0, min(1.0, float(rep.axis @ rec.axis))))
-            self._differ(f"vision {name} axis", state, f"body {name} axis (rad)", _fmt(rec.axis),
-                         _fmt(rep.axis), turn, self.tol.axis_rad)
+            self._differ(
+                f"vision {name} axis",
+                state,
+                f"body {name} axis (rad)",
+                _fmt(rec.axis),
+                _fmt(rep.axis),
+                turn,
+                self.tol.axis_rad,
+            )
 
 
 def replay_file(path: Path, replayer: Replayer) -> ReplayReport:

@@ -1,9 +1,12 @@
 """The sink thread: hands the loop's snapshots and events to the sinks off the critical path.
 
 The loop calls :meth:`SinkDispatcher.offer` (a snapshot) and :meth:`SinkDispatcher.event`
-(a mode event); both return at once. Snapshots go through a single latest-wins slot (a slow
-sink misses intermediate cycles, counted in ``dropped_snapshots``); events go through a
-bounded queue so none is lost unless thousands pile up (``dropped_events``).
+(a mode event); both return at once. Both go through bounded queues, delivered in order:
+a recording must hold every cycle's state (replay re-steps the control law state by state,
+and a missing cycle breaks its memory), so a sink thread that a loaded host starves for a
+while catches up instead of skipping cycles. Only when ``max_snapshots`` (10 s at 50 Hz) or
+``max_events`` pile up are the oldest dropped (``dropped_snapshots``, ``dropped_events``).
+Sinks that only want the newest state (telemetry) keep their own latest-wins slot.
 """
 
 from __future__ import annotations
@@ -22,9 +25,10 @@ class SinkDispatcher:
     """Owns one daemon thread that feeds every sink. A sink that raises is reported once
     (logged with its traceback) and then skipped for that item; it never stops the others."""
 
-    def __init__(self, sinks: Sequence[Sink], max_events: int = 4096) -> None:
+    def __init__(self, sinks: Sequence[Sink], max_events: int = 4096, max_snapshots: int = 500) -> None:
         self._sinks = list(sinks)
-        self._slot: CycleSnapshot | None = None
+        self._snapshots: deque[CycleSnapshot] = deque()
+        self._max_snapshots = max_snapshots
         self._events: deque[ModeEvent] = deque()
         self._max_events = max_events
         self._cond = threading.Condition()
@@ -42,11 +46,12 @@ class SinkDispatcher:
         self._thread.start()
 
     def offer(self, snapshot: CycleSnapshot) -> None:
-        """Replace the pending snapshot (latest wins). Never blocks beyond a short lock."""
+        """Queue a snapshot (the oldest is dropped when full). Never blocks beyond a short lock."""
         with self._cond:
-            if self._slot is not None:
+            if len(self._snapshots) >= self._max_snapshots:
+                self._snapshots.popleft()
                 self.dropped_snapshots += 1
-            self._slot = snapshot
+            self._snapshots.append(snapshot)
             self._cond.notify()
 
     def event(self, event: ModeEvent) -> None:
@@ -71,20 +76,22 @@ class SinkDispatcher:
     def _run(self) -> None:
         while True:
             with self._cond:
-                while self._slot is None and not self._events and not self._stopping:
+                while not self._snapshots and not self._events and not self._stopping:
                     self._cond.wait()
                 events = list(self._events)
                 self._events.clear()
-                snapshot, self._slot = self._slot, None
+                snapshots = list(self._snapshots)
+                self._snapshots.clear()
                 stopping = self._stopping
+            # Events first: an event is raised by the cycle whose snapshot follows it.
             for event in events:
                 self._call("on_event", event)
-            if snapshot is not None:
+            for snapshot in snapshots:
                 self._call("publish", snapshot)
                 self.published += 1
             if stopping:
                 with self._cond:
-                    if self._slot is None and not self._events:
+                    if not self._snapshots and not self._events:
                         break
         for sink in self._sinks:
             close = getattr(sink, "close", None)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+import time
 
 import pytest
 from hypothesis import given
@@ -143,18 +144,37 @@ class BrokenSink:
         raise RuntimeError("boom")
 
 
-def test_slow_sink_gets_latest_snapshot_and_every_event() -> None:
+def test_slow_sink_catches_up_on_every_snapshot_and_event() -> None:
+    """A sink stalled for a while (a starved thread) gets every cycle afterwards, in order:
+    a recording must not skip states."""
     gate = threading.Event()
     sink = RecordingSink(gate)
     dispatcher = SinkDispatcher([BrokenSink(), sink])
     dispatcher.start()
+    t0 = time.monotonic()
     for cycle in range(1, 101):  # the sink is blocked: offers must not block
         dispatcher.offer(make_snapshot(cycle))
         if cycle % 10 == 0:
             dispatcher.event(ModeEvent(cycle * 0.02, 0, cycle, "running", "hold", f"r{cycle}"))
+    assert time.monotonic() - t0 < 1.0
     gate.set()
     dispatcher.stop()
     assert sink.closed
-    assert sink.snapshots[-1] == 100  # latest wins
-    assert len(sink.snapshots) < 100 and dispatcher.dropped_snapshots > 0
+    assert sink.snapshots == list(range(1, 101)) and dispatcher.dropped_snapshots == 0
     assert sink.events == [f"r{c}" for c in range(10, 101, 10)]
+
+
+def test_a_sink_stalled_beyond_the_queue_loses_the_oldest_snapshots_only() -> None:
+    gate = threading.Event()
+    sink = RecordingSink(gate)
+    dispatcher = SinkDispatcher([sink], max_snapshots=30)
+    dispatcher.start()
+    dispatcher.offer(make_snapshot(0))  # taken by the thread, which then blocks on the gate
+    deadline = time.monotonic() + 5.0
+    while dispatcher._snapshots and time.monotonic() < deadline:
+        time.sleep(0.001)
+    for cycle in range(1, 101):
+        dispatcher.offer(make_snapshot(cycle))
+    gate.set()
+    dispatcher.stop()
+    assert sink.snapshots == [0, *range(71, 101)] and dispatcher.dropped_snapshots == 70

@@ -51,8 +51,11 @@ class MemoryLaw:
         return ControlStep(u_a, u_r, u_s, zero, u_a + u_r + u_s)
 
 
-def make_recording(path: Path, law: MemoryLaw, modes: list[str]) -> list[CycleSnapshot]:
-    """Snapshots as the loop would make them with ``law``, recorded to ``path``."""
+def make_recording(
+    path: Path, law: MemoryLaw, modes: list[str], lose: frozenset[int] = frozenset()
+) -> list[CycleSnapshot]:
+    """Snapshots as the loop would make them with ``law``, recorded to ``path`` except the
+    cycles in ``lose`` (states a recorder never got)."""
     goal = Goal((1e-3, 0.0, 2e-3))
     snaps = []
     prev_mode = None
@@ -103,7 +106,8 @@ def make_recording(path: Path, law: MemoryLaw, modes: list[str]) -> list[CycleSn
         )
     with McapRecorder(path, options=RecorderOptions(image_period_s=None)) as rec:
         for s in snaps:
-            rec.publish(s)
+            if s.cycle not in lose:
+                rec.publish(s)
     return snaps
 
 
@@ -144,6 +148,18 @@ def test_missing_reset_after_hold_is_found(tmp_path):
     report = replay_file(path, Replayer(body_separations, NoReset()))
     cycles = sorted({d.cycle for d in report.differences if d.what == "u_s"})
     assert cycles and cycles[0] == 15  # first running cycle after the hold
+
+
+def test_missing_states_suspend_the_control_check_until_the_next_reset(tmp_path):
+    """States lost on the way to the file break the law's memory: replay says so and compares
+    control again from the loop's next reset (here the running cycle after the hold)."""
+    path = tmp_path / "r.mcap"
+    make_recording(path, MemoryLaw(), MODES, lose=frozenset({6, 7}))
+    report = replay_file(path, Replayer(body_separations, MemoryLaw()))
+    assert report.ok, [d.line() for d in report.differences]
+    # Running cycles 3-5 compared, 8-12 not (memory unknown), 15-24 compared after the reset.
+    assert report.checks["control"].compared == (3 + 10) * 5
+    assert any("1 gap(s) in the recorded cycles" in n for n in report.notes)
 
 
 def test_tampered_recording_geometry_and_force(tmp_path):

@@ -64,10 +64,13 @@ def test_replay_re_runs_vision_on_a_rendered_recording(tmp_path, capsys):
     rec = tmp_path / "run.mcap"
     res = subprocess.run(
         [sys.executable, "-m", "daemon", "run", "--config", str(config), "--no-telemetry",
-         "--duration", "3", "--goal", "-1319 -1314 1400 um", "--record", str(rec), "--json"],
+         "--duration", "5", "--goal", "-1319 -1314 1400 um", "--record", str(rec), "--json"],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert res.returncode == 0, res.stderr
+    running = [m for m in iter_messages(rec, {STATE_TOPIC}) if m.json()["mode"] == "running"]
+    events = json.loads(res.stdout)["recent_events"]
+    assert running, f"the rig never ran (nothing for replay to step): {events}"
     # The files change after the run: replay must use the copies stored in the recording.
     (tmp_path / "calibration.toml").write_text("not a calibration", encoding="utf-8")
     config.write_text("not a config", encoding="utf-8")
