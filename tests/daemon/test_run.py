@@ -39,7 +39,9 @@ def test_run_reaches_the_goal_around_a_and_records(tmp_path: Path) -> None:
     summary = json.loads(res.stdout)
     assert "rendered" in summary["vision"]  # the default rig measures rendered frames
     assert summary["goal_reply"]["ok"] is True
-    assert summary["final_mode"] == "running"
+    # Running at the end, or in a stale-frame hold that ends by itself (every event is checked
+    # below: nothing latched the rig).
+    assert summary["final_mode"] in ("running", "hold")
     assert summary["cycles"] > 500
     # The straight line from the start to the goal passes 535 um above a's disk (inside the
     # 700 um margin): the repulsion keeps b away, then b settles at the goal.
