@@ -80,10 +80,14 @@ def main() -> None:
     sim.start()
     inbox = CommandInbox()
     sink = _Counter()
-    loop = build_loop(config, sim.cameras, sim.vision, sim.kinematics, sim.controllers, inbox, sink)
+    loop = build_loop(
+        config, sim.cameras, sim.vision, sim.kinematics, sim.controllers, inbox, sink,
+        frame_trigger=sim.frame_trigger,
+    )  # fmt: skip
     try:
         loop.warm_up()
         wall0, cpu0 = time.monotonic(), time.process_time()
+        children0 = os.times().children_user + os.times().children_system
         loop.start()
         while loop.last_snapshot is None or "b" not in loop.last_snapshot.bodies:
             time.sleep(0.02)
@@ -91,7 +95,8 @@ def main() -> None:
         loop.run_until_stopped(duration)
         wall, cpu = time.monotonic() - wall0, time.process_time() - cpu0
     finally:
-        sim.close()
+        sim.close()  # waits for the render workers: their CPU time is then the children's
+    children = os.times().children_user + os.times().children_system - children0
     s = loop.stats
     compute = np.array(s.compute_s) * 1e3
     period = np.array(s.period_s[1:]) * 1e3
@@ -108,7 +113,10 @@ def main() -> None:
         f"|dev| p99 {np.percentile(dev, 99):.3f} ms, max {dev.max():.3f} ms"
     )
     loop_share, process_share = 100 * s.thread_cpu_s / wall, 100 * cpu / wall
-    print(f"CPU share: loop thread {loop_share:.1f} %, whole process {process_share:.1f} % of one core")
+    print(
+        f"CPU share: loop thread {loop_share:.1f} %, whole process {process_share:.1f} % of one core; "
+        f"the simulated cameras' render workers {100 * children / wall:.1f} %"
+    )
     print(f"minimum distance {s.min_distance_m * 1e6:.1f} um")
     vision_at_roi(config)
 
