@@ -136,6 +136,10 @@ _SPLIT_SIN = math.sin(TWO_PI / NFAM / 8.0)
 # |n . d| below this counts as n . d = 0 for a semi-infinite body's support (rounding only).
 SNAP = 1e-12
 RESIDUE = 2e-16
+# |d_a x (d_b - d_a)| below this: the axes are parallel to rounding (1 ulp of a unit axis is
+# ~1e-16 rad) and their kink circles coincide; the "lune" between them is noise, not geometry
+# (it would only matter where the axes meet, > 1e11 D out). The reference uses the same cut.
+PARALLEL_CROSS = 1e-14
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -473,7 +477,9 @@ def _clip_axis(cx, dx, lx, cy, dy, ly, ry):
     qa = _dot(w1, w1)
     qb = _dot(w0, w1)
     qc = _dot(w0, w0) - ry * ry
-    if qa == 0.0:
+    if qa < PARALLEL_CROSS * PARALLEL_CROSS:
+        # Axes parallel to rounding: the lateral offset is w0 all along (a 1e-16 rad turn
+        # would otherwise "meet" the other axis ~1e13 m out, a witness of nothing).
         if qc > 0.0:
             return -1.0
     else:
@@ -1029,11 +1035,16 @@ def _thin_lune(ca, da, ra, cb, db, rb, cr):
     axis angle (< 1e-6 rad) around the great circle between the axes, where
     t(n) = r_a + r_b - n . (C0_b - C0_a) up to r phi^2. Its minimum over the lune is at the
     lune's vertices +-d_a x d_b or at the maximiser of n . (C0_b - C0_a) on a boundary arc
-    when that point is feasible. (A search would wander off the lune by rounding.)"""
+    when that point is feasible. (A search would wander off the lune by rounding.) Axes
+    parallel to rounding (``|cr| < PARALLEL_CROSS``) have no lune: the maximiser on the
+    circle is feasible whatever the rounding sign of n . (d_b - d_a)."""
     dc = _sub(cb, ca)
     best = INF
     bn = da
-    has_vertex = _norm(cr) > 0.0
+    # Axes parallel to rounding: no lune, the whole circle n . d = 0 is feasible. (Taking a
+    # 1-ulp cross product as a vertex let rounding signs reject the sideways push below and
+    # left the vertex, up to r_a + r_b - |offset| too deep.)
+    has_vertex = _norm(cr) >= PARALLEL_CROSS
     cu = _unit(cr)
     for kk in range(4):
         if kk < 2:
@@ -1050,7 +1061,9 @@ def _thin_lune(ca, da, ra, cb, db, rb, cr):
             if has_vertex and _dot(n, _sub(da, db)) > 0.0:
                 continue  # n . d_a > 0
         if n[0] == 0.0 and n[1] == 0.0 and n[2] == 0.0:
-            u, _ = _basis(da)  # coaxial: every direction on the circle is as good
+            if has_vertex:
+                continue  # coaxial in a real lune: only its vertices are sure to be feasible
+            u, _ = _basis(da)  # coaxial, parallel: every direction on the circle is as good
             n = u
         val = (
             _dot(n, _sub(ca, cb))
