@@ -473,7 +473,9 @@ def _clip_axis(cx, dx, lx, cy, dy, ly, ry):
         return -1.0
     # Radial |w0 + t w1|^2 <= ry^2.
     w0 = _perp(rel, dy)
-    w1 = _perp(dx, dy)
+    # perp(d_x -+ d_y) = perp(d_x), without the cancellation for nearly (anti)parallel axes
+    # (the parallel cut below must see the same angle as the shell-shell candidate).
+    w1 = _perp(_sub(dx, dy) if a1 >= 0.0 else _add(dx, dy), dy)
     qa = _dot(w1, w1)
     qb = _dot(w0, w1)
     qc = _dot(w0, w0) - ry * ry
@@ -512,10 +514,12 @@ def _shell_shell(ca, da, la, ra, cb, db, lb, rb):
     """
     dc = _sub(cb, ca)
     w0 = _perp(dc, da)
-    w1 = _perp(db, da)
+    # perp(d_b -+ d_a) = perp(d_b), but d_b -+ d_a is exact for nearly (anti)parallel axes,
+    # so w1 keeps its digits down to the parallel cut (the reference's, 1e-14 rad).
+    w1 = _perp(_sub(db, da) if _dot(da, db) >= 0.0 else _add(db, da), da)
     vv = _dot(w1, w1)
     zero = (0.0, 0.0, 0.0)
-    if vv <= 1e-24:
+    if vv < PARALLEL_CROSS * PARALLEL_CROSS:
         return False, 0.0, zero, zero, zero
     t = -_dot(w0, w1) / vv
     if not (0.0 < t < lb):

@@ -32,8 +32,10 @@ How the reference works (all lengths in one consistent unit, e.g. metres):
   A semi-infinite body's +inf is tested strictly (n.d > 0), except for directions built on its
   kink circle. For two semi-infinite bodies with nearly parallel axes the feasible directions
   form a lune ~angle wide that no sampling resolves; its vertex d_a x d_b is formed as
-  d_a x (d_b -+ d_a) (accurate to relative rounding) and evaluated as lying on both circles, and
-  other directions within 1e-6 rad of it are not trusted (rounding of n.d, amplified by 1/angle).
+  d_a x (d_b -+ d_a) (accurate to relative rounding) and evaluated as lying on both circles;
+  a direction built on one kink circle is judged by its projection onto that circle
+  (n.(d_other - d_own), exact), and free directions within max(1e-6, 1e-15 / angle) rad of
+  the vertex are not trusted (the lune is narrower there than the rounding of n.d).
   Unit axes are read bit for bit (no renormalisation), so the reference sees the very lines the
   implementation sees: with closest points 1e5 m out a 1e-16 rad turn moves the answer 1e-11 m.
   Overlap itself is certified by a point inside both solids (rim witness, common-perpendicular
@@ -373,9 +375,22 @@ def _circle_search(a: Solid, b: Solid, which: str, m: int = 720, n_refine: int =
     def circle(psi: np.ndarray) -> np.ndarray:
         return np.cos(psi)[:, None] * u + np.sin(psi)[:, None] * v
 
+    lune = thin_lune(a, b)
+
+    def value(pts: np.ndarray) -> np.ndarray:
+        if not lune:
+            return mtd_function(a, b, pts, **flags)
+        # Thin lune: the other axis's n.d is rounding-level along much of the circle; judge the
+        # direction projected onto the circle, n.d_other - (n.d_own) c = n.(d_other - d_own)
+        # + (n.d_own)(1 - c), where d_other - d_own is exact.
+        own, other = (a.axis, b.axis) if which == "a" else (b.axis, a.axis)
+        proj = pts @ (other - own) + (pts @ own) * (1.0 - float(a.axis @ b.axis))
+        bad = proj < 0.0 if which == "a" else proj > 0.0
+        return np.where(bad, np.inf, mtd_function(a, b, pts, on_a=True, on_b=True))
+
     h = 2 * math.pi / m
     psi = np.arange(m) * h
-    fv = mtd_function(a, b, circle(psi), **flags)
+    fv = value(circle(psi))
     finite = np.isfinite(fv)
     if not finite.any():
         return np.empty((0, 3)), np.empty(0)
@@ -386,14 +401,14 @@ def _circle_search(a: Solid, b: Solid, which: str, m: int = 720, n_refine: int =
     for _ in range(80):
         x1 = hi - GOLDEN * (hi - lo)
         x2 = lo + GOLDEN * (hi - lo)
-        left = mtd_function(a, b, circle(x1), **flags) <= mtd_function(a, b, circle(x2), **flags)
+        left = value(circle(x1)) <= value(circle(x2))
         hi = np.where(left, x2, hi)
         lo = np.where(left, lo, x1)
     # keep both ends of the final bracket: a minimum on the edge of a semi-infinite body's
     # feasible arc is approached from the finite side
     cand = np.concatenate([psi[idx], 0.5 * (lo + hi), lo, hi])
     pts = circle(cand)
-    return pts, mtd_function(a, b, pts, **flags)
+    return pts, value(pts)
 
 
 def structured_directions(a: Solid, b: Solid, extra: np.ndarray | None = None) -> np.ndarray:
@@ -430,7 +445,9 @@ def minimise_mtd_function(a: Solid, b: Solid, extra: np.ndarray | None = None, n
     allf = np.concatenate(vals + best_f)
     nv = 0 if vertex is None else 2
     if thin_lune(a, b) and vertex is not None:
-        allf = _drop_near_vertex(allc, allf, vertex, keep=sum(len(c) for c in cands), nv=nv)
+        allf = _drop_near_vertex(
+            allc, allf, vertex, keep=sum(len(c) for c in cands), nv=nv, angle=_lune_angle(a, b)
+        )
     order = np.argsort(allf, kind="stable")
     starts: list[np.ndarray] = []
     for i in order:
@@ -440,21 +457,32 @@ def minimise_mtd_function(a: Solid, b: Solid, extra: np.ndarray | None = None, n
             starts.append(allc[i])
     n, fn = pattern_search(a, b, np.array(starts))
     if thin_lune(a, b) and vertex is not None:
-        fn = np.where(np.abs(n @ vertex) > math.cos(1e-6), np.inf, fn)
+        fn = np.where(np.abs(n @ vertex) > math.cos(_near_vertex(_lune_angle(a, b))), np.inf, fn)
     allc = np.concatenate([allc, n])
     allf = np.concatenate([allf, fn])
     k = int(np.argmin(allf))
     return float(allf[k]), allc[k]
 
 
+def _lune_angle(a: Solid, b: Solid) -> float:
+    return float(np.linalg.norm(cross(a.axis, b.axis - a.axis)))
+
+
+def _near_vertex(angle: float) -> float:
+    """Radius (rad) around the vertices of a lune ``angle`` wide within which a free (not
+    circle-built) direction is judged on rounding: the lune is ~angle x s wide at s from a
+    vertex, against ~1e-16 of rounding in n.d; 1e-15 / angle keeps a 10x margin."""
+    return min(max(1e-6, 1e-15 / angle), 0.5)
+
+
 def _drop_near_vertex(
-    allc: np.ndarray, allf: np.ndarray, vertex: np.ndarray, keep: int, nv: int
+    allc: np.ndarray, allf: np.ndarray, vertex: np.ndarray, keep: int, nv: int, angle: float
 ) -> np.ndarray:
-    """In a thin lune, directions within 1e-6 rad of the vertices +-d_a x d_b are judged on
-    rounding (n.d ~ 1e-17 against a lune ~1e-6 x theta wide there): keep only the exact vertex
-    candidates (rows keep .. keep+nv) for that neighbourhood."""
-    near = np.abs(allc @ vertex) > math.cos(1e-6)
-    near[keep : keep + nv] = False
+    """In a thin lune, free directions near the vertices +-d_a x d_b (:func:`_near_vertex`)
+    are judged on rounding: drop them (rows before ``keep``); the exact vertices and the
+    circle-built candidates (judged by their projection onto their circle) stay."""
+    near = np.abs(allc @ vertex) > math.cos(_near_vertex(angle))
+    near[keep:] = False
     return np.where(near, np.inf, allf)
 
 

@@ -94,10 +94,9 @@ def test_side_by_side_ulp_axes_are_pushed_sideways() -> None:
             check_separation(a, b, sep)
 
 
-# Angles between the axes: 0, rounding (renormalised axes), and nearly parallel. (From ~1e-14 to
-# ~1e-11 rad the lune is so thin near its vertex that the reference's own feasibility test is
-# rounding: see FINDINGS.md F12.)
-ANGLES = (0.0, 1e-16, 3e-16, 1e-9, 1e-8, 1e-7)
+# Angles between the axes: 0, rounding (renormalised axes), around the parallel cut (1e-14 rad),
+# and nearly parallel (FINDINGS.md F12, F13).
+ANGLES = (0.0, 1e-16, 3e-16, 1e-14, 3e-14, 1e-13, 1e-12, 1e-11, 1e-10, 1e-9, 1e-8, 1e-7)
 
 
 def near_coaxial_pair(rng: np.random.Generator) -> tuple[Pose, Pose]:
