@@ -359,19 +359,16 @@ class SimRig:
         negligible: 20 mm/s^2 over 10 ms is 1 um)."""
         now = self.clock()
         epoch, period = self._frame_grid
-        slot = epoch + math.floor((now - epoch) / period) * period
-        back = max(0.0, now - slot)
-        positions = {
-            name: float(axis.position) - (axis.velocity * back if isinstance(axis, SimAxis) else 0.0)
-            for name, axis in self.axes.items()
-        }
-        a, b = self.kinematics.poses(positions)
-        return [*a.cylinders, *b.cylinders]
+        return self._world_at(epoch + math.floor((now - epoch) / period) * period, now)
 
     def _cylinders_at(self, t: float) -> list[Cylinder]:
         """The world at ``t`` (``clock()`` s, a trigger's instant, shortly before now),
-        back-extrapolated from now with the axes' velocities as in :meth:`_cylinders`."""
-        back = max(0.0, self.clock() - t)
+        back-extrapolated from now as in :meth:`_cylinders`."""
+        return self._world_at(t, self.clock())
+
+    def _world_at(self, t: float, now: float) -> list[Cylinder]:
+        """The cylinders at ``t``: each axis taken back from ``now`` at its current velocity."""
+        back = max(0.0, now - t)
         positions = {
             name: float(axis.position) - (axis.velocity * back if isinstance(axis, SimAxis) else 0.0)
             for name, axis in self.axes.items()
