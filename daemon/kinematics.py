@@ -117,6 +117,22 @@ class RigKinematics:
         b = _transform(self.body_b, np.eye(3), np.array([q["bx"], q["by"], q["bz"]]))
         return a, b
 
+    def arm_travel(
+        self, arm: str, before: Mapping[str, float], after: Mapping[str, float], body: Body
+    ) -> Body:
+        """``body`` (rig frame, carried by ``arm``: "upper" or "lower") moved as that arm moves
+        from axis positions ``before`` to ``after`` (m, rad)."""
+        if arm == "upper":
+            q0, q1 = _positions(before), _positions(after)
+            shift = np.array([q1["bx"] - q0["bx"], q1["by"] - q0["by"], q1["bz"] - q0["bz"]])
+            return _transform(body, np.eye(3), shift)
+        if arm == "lower":
+            R0, R1 = self.platform_rotation(before), self.platform_rotation(after)
+            O0, O1 = self.platform_origin(before), self.platform_origin(after)
+            R = R1 @ R0.T
+            return _transform(body, R, O1 - R @ O0)
+        raise ValueError(f"arm: expected 'upper' or 'lower', got {arm!r}")
+
     def to_platform(self, body: Body, axis_positions: Mapping[str, float]) -> Body:
         """A rig-frame body expressed in the platform frame."""
         R = self.platform_rotation(axis_positions)

@@ -22,6 +22,7 @@ from daemon.kinematics import RigKinematics, default_rig
 from daemon.runtime.actuation import AxisBinding, RigAxes
 from daemon.runtime.control_adapter import PaperControl
 from daemon.runtime.loop import ControlLoop, LoopSettings
+from daemon.runtime.occlusion import OcclusionBridge
 from daemon.runtime.ports import FrameSource, PoseEstimator
 from daemon.runtime.snapshot import CommandInbox
 from drivers.errors import DeviceError
@@ -215,4 +216,5 @@ def build_loop(
         sink,
         on_healthy_cycle=on_healthy_cycle,
         frame_trigger=frame_trigger,
+        occlusion=OcclusionBridge(kinematics, {b.name: b.arm for b in config.bodies.values()}),
     )

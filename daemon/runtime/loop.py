@@ -36,6 +36,7 @@ import numpy as np
 from daemon.geometry.types import Body
 from daemon.runtime.actuation import RigAxes
 from daemon.runtime.modes import Hazard, Mode, ModeError, ModeMachine, Transition
+from daemon.runtime.occlusion import OcclusionBridge
 from daemon.runtime.ports import ControlLaw, FrameSource, Measurement, PoseEstimator, SeparationsFn
 from daemon.runtime.snapshot import (
     ZERO5,
@@ -145,6 +146,8 @@ class ControlLoop:
             frames one period old, on the loop's own clock, with no phase drift between the
             cameras and the loop.
         stats_window: how many compute/period samples to keep for percentiles (ring).
+        occlusion: carries bodies hidden in some views on their stages' travel; without it
+            such a body is a rejected measurement (hold).
     """
 
     def __init__(
@@ -162,6 +165,7 @@ class ControlLoop:
         on_healthy_cycle: Callable[[], None] | None = None,
         stats_window: int = 60_000,
         frame_trigger: Callable[[], None] | None = None,
+        occlusion: OcclusionBridge | None = None,
     ) -> None:
         self.cameras = dict(cameras)
         self.estimator = estimator
@@ -175,6 +179,8 @@ class ControlLoop:
         self.wall_clock_ns = wall_clock_ns
         self.on_healthy_cycle = on_healthy_cycle
         self.frame_trigger = frame_trigger
+        self.occlusion = occlusion
+        self._carried: frozenset[str] = frozenset()
         self.modes = ModeMachine(max(1, round(settings.auto_resume_s / settings.period_s)))
         self.goal: Goal | None = None
         self.stats = LoopStats()
@@ -214,12 +220,12 @@ class ControlLoop:
 
         hazards: list[Hazard] = []
         self._measured_frames: dict[str, int] = {}
-        measurement = self._measure(start, hazards)
+        readout = self.axes.read(start)  # cached states; read first so occluded bodies can be carried
+        measurement = self._measure(start, hazards, readout.positions)
         bodies = measurement.bodies if measurement is not None else {}
         if measurement is not None:
             self._bodies = bodies
         raw_pairs, pairs, min_distance = self._separations(bodies, hazards)
-        readout = self.axes.read(start)
         hazards.extend(readout.hazards)
         self._positions = readout.positions
 
@@ -280,7 +286,9 @@ class ControlLoop:
             self.on_healthy_cycle()
         return snapshot
 
-    def _measure(self, now: float, hazards: list[Hazard]) -> Measurement | None:
+    def _measure(
+        self, now: float, hazards: list[Hazard], positions: Mapping[str, float]
+    ) -> Measurement | None:
         stale = self.settings.stale_limit_s
         frames: dict[str, Any] = {}
         for name, cam in self.cameras.items():
@@ -330,6 +338,7 @@ class ControlLoop:
             return None
         for reason in m.rejected:
             hazards.append(Hazard("rejected", f"rejected measurement: {reason}"))
+        m = self._carry_occluded(m, positions, hazards)
         age = now - m.timestamp
         if age > stale:
             hazards.append(Hazard("stale_pose", f"stale pose ({age * 1e3:.0f} ms old)"))
@@ -347,6 +356,36 @@ class ControlLoop:
                     )
             self._prev_bases[name] = base
         return m
+
+    def _carry_occluded(
+        self, m: Measurement, positions: Mapping[str, float], hazards: list[Hazard]
+    ) -> Measurement:
+        """Bodies hidden in some views: carried on their arm's travel when the views that still
+        see them agree (:mod:`daemon.runtime.occlusion`), else a rejected measurement."""
+        if self.occlusion is not None:
+            self.occlusion.measured(m.bodies, positions)
+        if not m.occluded:
+            self._carried = frozenset()
+            return m
+        bodies = dict(m.bodies)
+        for name, occ in m.occluded.items():
+            if self.occlusion is None:
+                hazards.append(Hazard("rejected", f"rejected measurement: {occ.detail}"))
+                continue
+            carried, why = self.occlusion.carry(name, occ, positions)
+            if carried is None:
+                hazards.append(Hazard("rejected", f"rejected measurement: {occ.detail}; {why}"))
+            else:
+                bodies[name] = carried
+        carried_now = frozenset(n for n in m.occluded if n in bodies)
+        for name in carried_now - self._carried:
+            _logger.info(
+                "body %s hidden in some views: carried on its stages' travel (%s)",
+                name,
+                m.occluded[name].detail,
+            )
+        self._carried = carried_now
+        return Measurement(bodies, m.timestamp, m.rejected)
 
     def _pixels_frozen(self, name: str, frame: Any, now: float, stale: float, hazards: list[Hazard]) -> bool:
         """A sensor that re-sends the same pixels under new frame ids (a stuck readout) is a

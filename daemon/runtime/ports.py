@@ -6,7 +6,7 @@ Frames: stage (rig) frame, metres, radians, seconds (``time.monotonic()``).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -31,6 +31,24 @@ class FrameSource(Protocol):
 
 
 @dataclass(frozen=True)
+class OccludedBody:
+    """A body lost in some views (the mating part in front of it, say) but still tracked in
+    the others: no measurement, but enough to confirm a pose predicted by other means.
+
+    Attributes:
+        last: the body as last measured in every view (stage frame, m).
+        detail: which views lost it and why.
+        disagreement: ``disagreement(candidate)`` is ``None`` when a candidate pose of the body
+            (stage frame) agrees with every view that still sees it, else a line saying which
+            view disagrees and by how much.
+    """
+
+    last: Body
+    detail: str
+    disagreement: Callable[[Body], str | None]
+
+
+@dataclass(frozen=True)
 class Measurement:
     """The bodies seen in one set of frames.
 
@@ -39,11 +57,15 @@ class Measurement:
         timestamp: ``time.monotonic()`` of the oldest frame used (s).
         rejected: one line per rejected measurement (out of view, occluded, out of focus,
             pose jump, inconsistent views, ...); empty when everything was accepted.
+        occluded: name -> a body lost in some views only (not in ``bodies`` nor ``rejected``);
+            the loop either carries it on its stages' travel or holds
+            (:mod:`daemon.runtime.occlusion`).
     """
 
     bodies: Mapping[str, Body]
     timestamp: float
     rejected: tuple[str, ...] = ()
+    occluded: Mapping[str, OccludedBody] = field(default_factory=dict)
 
 
 class PoseEstimator(Protocol):

@@ -7,6 +7,8 @@ derived from the calibration: the upper arm's part hangs with its axis along sta
 lower arm's part stands with its axis along -z. Binned frames are measured through the binned
 camera models (:mod:`daemon.vision.binning`): one set of trackers per binning. A rejected body
 is left out of the measurement and named, with the typed reason, in ``rejected``; the loop then holds.
+A body lost in some views only goes to ``occluded`` with its last full pose and a check against
+the views that still see it (the loop may carry it on its stages' travel).
 """
 
 from __future__ import annotations
@@ -19,12 +21,12 @@ from typing import Any
 import numpy as np
 
 from daemon.geometry.types import Body, Cylinder
-from daemon.runtime.ports import Measurement
+from daemon.runtime.ports import Measurement, OccludedBody
 from daemon.vision.binning import binned_camera, binned_offset
 from daemon.vision.camera_model import CameraModel
 from daemon.vision.extract import warm_up
 from daemon.vision.tracker import StereoTracker
-from daemon.vision.types import VisionRejectedError
+from daemon.vision.types import HiddenInViewsError, VisionRejectedError
 
 
 @dataclass(frozen=True)
@@ -95,11 +97,32 @@ class VisionPoseEstimator:
         ]
         bodies: dict[str, Body] = {}
         rejected: list[str] = []
+        occluded: dict[str, OccludedBody] = {}
         for spec in self.bodies:
+            tracker = trackers[spec.name]
             try:
-                pose = trackers[spec.name].update(images, offsets)
+                pose = tracker.update(images, offsets)
+            except HiddenInViewsError as e:
+                occluded[spec.name] = _occluded(spec, tracker, e)
+                continue
             except VisionRejectedError as e:
                 rejected.append(f"body {spec.name}: {e}")
                 continue
-            bodies[spec.name] = Body(spec.name, (Cylinder(pose.end, pose.axis, spec.length, spec.diameter),))
-        return Measurement(bodies, stamp, tuple(rejected))
+            bodies[spec.name] = _body(spec, pose.end, pose.axis)
+        return Measurement(bodies, stamp, tuple(rejected), occluded)
+
+
+def _body(spec: BodySpec, end: np.ndarray, axis: np.ndarray) -> Body:
+    return Body(spec.name, (Cylinder(end, axis, spec.length, spec.diameter),))
+
+
+def _occluded(spec: BodySpec, tracker: StereoTracker, err: HiddenInViewsError) -> OccludedBody:
+    """What the loop needs to carry a body hidden in some views: its last full pose and a check
+    of a candidate pose against the views that still see it."""
+    seen = list(err.seen)
+
+    def disagreement(candidate: Body) -> str | None:
+        c = candidate.cylinders[0]
+        return tracker.disagreement(seen, c.base, c.axis)
+
+    return OccludedBody(_body(spec, err.last.end, err.last.axis), f"body {spec.name}: {err}", disagreement)

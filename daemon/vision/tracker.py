@@ -24,7 +24,22 @@ from daemon.vision.reconstruct import (
     expected_width_px,
     reconstruct,
 )
-from daemon.vision.types import CylinderObservation, CylinderPose3D, RejectReason, VisionRejectedError
+from daemon.vision.types import (
+    CylinderObservation,
+    CylinderPose3D,
+    HiddenInViewsError,
+    RejectReason,
+    VisionRejectedError,
+)
+
+#: A view that lost a part the other views still track runs a coarse search (costly: a few ms)
+#: on every this-many-th frame, a single caliper pass where the part should be on the others.
+HIDDEN_SEARCH_EVERY = 5
+#: A pose predicted for a part hidden in some views must project within this of what each view
+#: that still sees it measures (end-disk centre, m in the stage frame; image axis angle, rad):
+#: ~1.5 px of the default (2x2-binned) views, a fifth of the 50 um hard minimum separation.
+CONFIRM_OFFSET_M = 10e-6
+CONFIRM_TURN = math.radians(0.3)
 
 
 @dataclass(frozen=True)
@@ -94,6 +109,42 @@ class ViewTracker:
             obs = refine(image, cands[0].prior, self.params, offset=offset)
             if predicted is not None:
                 self._check_jump(obs, None, predicted)
+        return self._accept(obs)
+
+    def search_near(self, image: np.ndarray, offset: tuple[int, int], near: Prior) -> CylinderObservation:
+        """A coarse search keeping the part of ``near``'s direction closest to it, with no jump
+        limit (the part may have moved far while it was hidden here; the other views and the
+        3-D consistency check judge it)."""
+        try:
+            self.coarse_searches += 1
+            cands = coarse_search(
+                image,
+                offset=offset,
+                half_width_px=self.half_width_px,
+                expected_angle=near.angle,
+                near_px=near.end_px,
+            )
+            if not cands:
+                raise VisionRejectedError(
+                    RejectReason.NOT_FOUND, "no cylinder of the expected direction and width"
+                )
+            return self._accept(refine(image, cands[0].prior, self.params, offset=offset))
+        except VisionRejectedError:
+            self.last = None
+            raise
+
+    def reacquire(self, image: np.ndarray, offset: tuple[int, int], prior: Prior) -> CylinderObservation:
+        """One caliper pass at ``prior`` (where the part should be), no coarse search: the cheap
+        retry of a view that lost a part the other views still track."""
+        try:
+            obs = refine(image, prior, self.params, offset=offset)
+            self._check_jump(obs, None, prior)
+            return self._accept(obs)
+        except VisionRejectedError:
+            self.last = None
+            raise
+
+    def _accept(self, obs: CylinderObservation) -> CylinderObservation:
         if self.half_width_px and abs(0.5 * obs.width_px - self.half_width_px) > (
             self.limits.width_tolerance * self.half_width_px
         ):
@@ -151,9 +202,11 @@ class StereoTracker:
         self.max_residual_px = max_residual_px
         self.last: CylinderPose3D | None = None
         self.last_observations: list[CylinderObservation] = []
+        self._hidden_frames = 0
 
     def reset(self) -> None:
         self.last = None
+        self._hidden_frames = 0
         for v in self.views:
             v.reset()
 
@@ -164,16 +217,17 @@ class StereoTracker:
         predicted: CylinderPose3D | None = None,
     ) -> CylinderPose3D:
         """Track in every view, reconstruct, re-fit the ends with the 3-D cap size, reconstruct
-        again. Raises VisionRejectedError (the track is dropped) on any implausible measurement."""
+        again. Raises VisionRejectedError (the track is dropped) on any implausible measurement.
+
+        A part lost in some views but still tracked in the others (the mating part passing in
+        front of it, say) raises :class:`HiddenInViewsError` instead and keeps the track: the
+        last full pose and the views that still see the part. Each frame a hidden view retries
+        with one caliper pass where the last full pose projects, and every
+        ``HIDDEN_SEARCH_EVERY``-th frame with a coarse search near it (the part may have moved
+        meanwhile). Lost in every view, the track is dropped."""
         offs = list(offsets) if offsets is not None else [(0, 0)] * len(images)
         try:
-            pred_priors: list[Prior | None] = [None] * len(self.cameras)
-            if predicted is not None:
-                pred_priors = [self._prior_for(cam, predicted) for cam in self.cameras]
-            obs = [
-                v.update(img, off, pp)
-                for v, img, off, pp in zip(self.views, images, offs, pred_priors, strict=True)
-            ]
+            obs = self._observe(images, offs, predicted)
             first = reconstruct(
                 self.cameras,
                 obs,
@@ -197,7 +251,7 @@ class StereoTracker:
                 min_conditioning=self.min_conditioning,
                 max_residual_px=self.max_residual_px,
             )
-            if self.last is not None:
+            if self.last is not None and self._hidden_frames == 0:  # (not across a hidden spell)
                 d = (pose.end - self.last.end).tolist()
                 jump = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
                 if jump > self.limits.max_jump_m:
@@ -211,12 +265,73 @@ class StereoTracker:
                     raise VisionRejectedError(
                         RejectReason.POSE_JUMP, f"axis turned {math.degrees(turn):.2f} deg"
                     )
+        except HiddenInViewsError:
+            raise  # the track stays: the views that still see the part keep theirs
         except VisionRejectedError:
             self.reset()
             raise
         self.last = pose
         self.last_observations = refit
+        self._hidden_frames = 0
         return pose
+
+    def _observe(
+        self,
+        images: Sequence[np.ndarray],
+        offsets: Sequence[tuple[int, int]],
+        predicted: CylinderPose3D | None,
+    ) -> list[CylinderObservation]:
+        """One observation per view, or :class:`HiddenInViewsError` when only some views have one."""
+        if predicted is not None or self.last is None:
+            priors = [None if predicted is None else self._prior_for(c, predicted) for c in self.cameras]
+            return [
+                v.update(img, off, pp)
+                for v, img, off, pp in zip(self.views, images, offsets, priors, strict=True)
+            ]
+        search = self._hidden_frames % HIDDEN_SEARCH_EVERY == HIDDEN_SEARCH_EVERY - 1
+        obs: list[CylinderObservation | None] = []
+        hidden: dict[str, str] = {}
+        first_error: VisionRejectedError | None = None
+        for v, cam, img, off in zip(self.views, self.cameras, images, offsets, strict=True):
+            try:
+                if v.last is not None:
+                    obs.append(v.update(img, off))
+                elif search:
+                    obs.append(v.search_near(img, off, self._prior_for(cam, self.last)))
+                else:
+                    obs.append(v.reacquire(img, off, self._prior_for(cam, self.last)))
+            except VisionRejectedError as err:
+                obs.append(None)
+                hidden[cam.name] = str(err)
+                first_error = first_error or err
+        if not hidden:
+            return obs  # type: ignore[return-value]
+        seen = [(cam, o) for cam, o in zip(self.cameras, obs, strict=True) if o is not None]
+        if not seen:
+            raise first_error  # type: ignore[misc]  # lost everywhere: the track is dropped
+        self._hidden_frames += 1
+        raise HiddenInViewsError(self.last, hidden, seen)
+
+    def disagreement(
+        self, seen: Sequence[tuple[CameraModel, CylinderObservation]], end: np.ndarray, axis: np.ndarray
+    ) -> str | None:
+        """``None`` when a candidate pose (end-disk centre, m; unit axis; stage frame) projects
+        onto what every view in ``seen`` observes within ``CONFIRM_OFFSET_M`` and
+        ``CONFIRM_TURN``, else which view disagrees and by how much."""
+        for cam, obs in seen:
+            ref = refit_end(obs, cap_px(cam, axis, self.radius))
+            e = cam.project(end)
+            u = cam.project_direction(axis)
+            offset_m = math.hypot(float(e[0]) - float(ref.end_px[0]), float(e[1]) - float(ref.end_px[1]))
+            offset_m /= cam.pixels_per_metre()
+            turn = _angle_diff(math.atan2(float(u[1]), float(u[0])), ref.angle)
+            if offset_m > CONFIRM_OFFSET_M or turn > CONFIRM_TURN:
+                return (
+                    f"camera {cam.name} sees it {offset_m * 1e6:.1f} um and {math.degrees(turn):.2f} deg "
+                    f"from there (limits {CONFIRM_OFFSET_M * 1e6:.0f} um, "
+                    f"{math.degrees(CONFIRM_TURN):.2f} deg)"
+                )
+        return None
 
     def _prior_for(self, cam: CameraModel, pose: CylinderPose3D) -> Prior:
         e = cam.project(pose.end)

@@ -53,6 +53,32 @@ class DegenerateAxisError(VisionRejectedError):
         self.end = end
 
 
+class HiddenInViewsError(VisionRejectedError):
+    """The part was lost in some views (occluded by the mating part, say) while the others still
+    track it. Not a measurement: it carries what is needed to check a pose predicted by other
+    means (the stages' travel since ``last``) against the views that still see the part.
+
+    Attributes:
+        last: the last pose measured in every view (stage frame, m).
+        hidden: camera name -> why that view lost the part.
+        seen: (camera, observation) of each view that still tracks it this frame.
+    """
+
+    def __init__(
+        self,
+        last: CylinderPose3D,
+        hidden: dict[str, str],
+        seen: list[tuple[object, CylinderObservation]],
+    ) -> None:
+        lost = "; ".join(f"camera {name}: {why}" for name, why in hidden.items())
+        super().__init__(
+            RejectReason.OCCLUDED, f"lost in {len(hidden)} of {len(hidden) + len(seen)} views ({lost})"
+        )
+        self.last = last
+        self.hidden = hidden
+        self.seen = seen
+
+
 @dataclass(frozen=True)
 class Quality:
     """How trustworthy one per-view measurement is.

@@ -12,9 +12,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from daemon.geometry.types import Body, Cylinder, Separation
+from daemon.kinematics import default_rig
 from daemon.runtime.actuation import AxisBinding, RigAxes
 from daemon.runtime.loop import ControlLoop, LoopSettings
-from daemon.runtime.ports import ControlStep, Measurement
+from daemon.runtime.occlusion import OcclusionBridge
+from daemon.runtime.ports import ControlStep, Measurement, OccludedBody
 from daemon.runtime.snapshot import CommandInbox, CycleSnapshot, Goal, ModeEvent
 
 D = 985e-6
@@ -138,6 +140,8 @@ class FakeVision:
         self.jump = np.zeros(3)
         self.lag = 0.0
         self.raise_error = False
+        self.occlude: set[str] = set()  #: bodies lost in some views (reported as occluded)
+        self.slip = np.zeros(3)  #: where an occluded body really is, beyond its stages' travel
 
     def b_position(self) -> np.ndarray:
         p = self.stage.position
@@ -154,8 +158,19 @@ class FakeVision:
         self.jump = np.zeros(3)
         if self.hide is not None:
             bodies.pop(self.hide)
+        occluded = {name: self._occluded(bodies.pop(name)) for name in sorted(self.occlude & set(bodies))}
         rejected = (self.reject,) if self.reject else ()
-        return Measurement(bodies, self.clock.t - self.lag, rejected)
+        return Measurement(bodies, self.clock.t - self.lag, rejected, occluded)
+
+    def _occluded(self, true: Body) -> OccludedBody:
+        """The views that still see it measure its true base (plus ``slip``) to 1 um."""
+        seen = true.cylinders[0].base + self.slip
+
+        def disagreement(candidate: Body) -> str | None:
+            off = float(np.linalg.norm(candidate.cylinders[0].base - seen))
+            return None if off < 1e-6 else f"camera cam0 sees it {off * 1e6:.1f} um from there"
+
+        return OccludedBody(true, f"body {true.name}: occluded: lost in 1 of 2 views", disagreement)
 
 
 @dataclass
@@ -249,7 +264,7 @@ class Harness:
         return future.result(timeout=0)
 
 
-def make_harness(b_start=(0.0, 0.0, 3e-3), **settings) -> Harness:
+def make_harness(b_start=(0.0, 0.0, 3e-3), occlusion: bool = False, **settings) -> Harness:
     clock = FakeClock()
     cams = {"cam0": FakeCamera(clock), "cam1": FakeCamera(clock)}
     stage = FakeStage(clock, ["bx", "by", "bz"])
@@ -270,5 +285,6 @@ def make_harness(b_start=(0.0, 0.0, 3e-3), **settings) -> Harness:
         sink,
         clock=clock,
         wall_clock_ns=lambda: 0,
+        occlusion=OcclusionBridge(default_rig(), {"a": "lower", "b": "upper"}) if occlusion else None,
     )
     return Harness(clock, cams, stage, vision, control, inbox, sink, loop)

@@ -215,7 +215,9 @@ def _limit_switch(sim: Any, rng: random.Random, snap: Any) -> Injection | None:
     )
 
 
-def _pose_jump(sim: Any, rng: random.Random, snap: Any) -> Injection:
+def _pose_jump(sim: Any, rng: random.Random, snap: Any) -> Injection | None:
+    if sim.controlled_body in getattr(sim.vision, "occluded_now", ()):
+        return None  # hidden in a view, carried on its stages: no measurement to corrupt
     limit = sim.config.limits.max_pose_jump_m
     direction = [rng.gauss(0.0, 1.0) for _ in range(3)]
     norm = sum(x * x for x in direction) ** 0.5 or 1.0

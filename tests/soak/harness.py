@@ -387,6 +387,8 @@ class Soak:
             rec.survived = back is not None
             rec.recover_s = round(time.monotonic() - t_clear, 3)
             rec.note = f"{watch.holds} hold(s) while active" if watch.holds else "rode through"
+            if not rec.survived:
+                rec.note += f"; never back to running; {self._hold_reasons()}"
             return
         end = time.monotonic() + self.o.detect_timeout_s
         while watch.hit(inj.needle) is None and time.monotonic() < end:
@@ -418,7 +420,16 @@ class Soak:
             problems.append("did not get back to running")
         rec.recover_s = round(time.monotonic() - t_clear, 3)
         rec.survived = not problems
+        if problems:
+            problems.append(self._hold_reasons())
         rec.note = "; ".join(problems)
+
+    def _hold_reasons(self) -> str:
+        """The reasons of the holds since this fault was injected (for a failed fault's note)."""
+        reasons = [e.reason for _, e in self.sink.events_since(self._event_cursor) if e.new_mode != "running"]
+        if not reasons:
+            return "no hold event"
+        return f"first hold: {reasons[0]}; last: {reasons[-1]}" if len(reasons) > 1 else f"hold: {reasons[0]}"
 
     def _operator_resume(self, timeout: float) -> Any:
         """Resume as an operator does: retry while the loop refuses (the cause persists)."""

@@ -28,6 +28,7 @@ class KnobbedVision:
         self.inner = inner
         self.controlled = controlled
         self.knobs = VisionKnobs()
+        self.occluded_now: frozenset[str] = frozenset()  #: hidden in some views, last estimate
 
     def __getattr__(self, name: str) -> Any:  # warm_up and the like go to the real vision
         return getattr(self.inner, name)
@@ -43,4 +44,6 @@ class KnobbedVision:
             bodies[self.controlled] = Body(body.name, (moved, *body.cylinders[1:]))
             k.jump = None
         rejected = m.rejected if k.reject is None else (*m.rejected, k.reject)
-        return replace(m, bodies=bodies, rejected=rejected)
+        occluded = {n: o for n, o in m.occluded.items() if n != k.hide}
+        self.occluded_now = frozenset(occluded)
+        return replace(m, bodies=bodies, rejected=rejected, occluded=occluded)

@@ -1,0 +1,59 @@
+"""Bodies hidden in some views (the mating part in front of them): the loop carries them on
+their arm's stage travel while the views that still see them agree, and holds otherwise."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from daemon.runtime.snapshot import SetGoal
+from tests.daemon.test_loop import GOAL, assert_held_at_once, running_harness
+from tests.daemon.test_loop_fakes import make_harness
+
+
+def test_a_still_body_hidden_in_a_view_is_carried_and_the_rig_keeps_running() -> None:
+    h = running_harness(occlusion=True)
+    h.vision.occlude = {"a"}
+    for _ in range(100):
+        snap = h.tick()
+        assert snap.mode == "running", snap.faults
+        assert snap.faults == ()
+        assert snap.bodies["a"].base_m == pytest.approx((0.0, 0.0, 0.0), abs=1e-12)
+    assert h.loop.occlusion is not None and h.loop.occlusion.carried_cycles == 100
+
+
+def test_a_moving_body_hidden_in_a_view_follows_its_stages_to_the_goal() -> None:
+    h = running_harness(occlusion=True)
+    h.vision.occlude = {"b"}
+    for _ in range(250):
+        snap = h.tick()
+        assert snap.mode == "running", snap.faults
+        assert np.allclose(snap.bodies["b"].base_m, h.vision.b_position(), atol=1e-9)
+    assert h.vision.b_position() == pytest.approx(GOAL, abs=1e-6)  # the servo got there on it
+    h.vision.occlude = set()
+    assert h.tick().mode == "running"
+
+
+def test_a_hidden_body_that_moved_on_its_own_holds_at_once() -> None:
+    h = running_harness(occlusion=True)
+    h.vision.occlude = {"a"}
+    h.tick(10)
+    h.vision.slip = np.array([0.0, 0.0, 20e-6])  # a slipped in its holder: no stage moved
+    assert_held_at_once(h, "body a: occluded: lost in 1 of 2 views; not where its stages put it: camera cam0")
+
+
+def test_a_body_hidden_before_its_first_full_measurement_is_not_carried() -> None:
+    h = make_harness(occlusion=True)
+    h.vision.occlude = {"a"}
+    snap = h.tick()
+    assert "a" not in snap.bodies
+    assert any("body a: occluded" in f and "no full measurement" in f for f in snap.faults)
+    reply = h.command(SetGoal(GOAL))  # accepted, but the rig holds: it knows nothing of a
+    assert reply["ok"] and reply["mode"] == "hold"
+    assert h.tick().mode == "hold" and "velocity" not in h.stage.calls
+
+
+def test_without_a_bridge_a_hidden_body_is_a_rejected_measurement() -> None:
+    h = running_harness()
+    h.vision.occlude = {"a"}
+    assert_held_at_once(h, "rejected measurement: body a: occluded: lost in 1 of 2 views")
