@@ -231,7 +231,8 @@ def _scalars(value: object, name: str, m: int) -> np.ndarray:
 def _unit_rows(axis: np.ndarray, name: str) -> np.ndarray:
     # Same operation order as Cylinder.__post_init__, so the bits agree.
     x, y, z = axis[:, 0], axis[:, 1], axis[:, 2]
-    norm = np.sqrt((x * x + y * y) + z * z)
+    with np.errstate(over="ignore", invalid="ignore"):  # a huge row overflows to inf: named below
+        norm = np.sqrt((x * x + y * y) + z * z)
     bad = ~(np.isfinite(norm) & (norm > 0.0))
     if np.any(bad):
         i = int(np.argmax(bad))
