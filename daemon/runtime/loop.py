@@ -197,7 +197,7 @@ class ControlLoop:
         self._prev_bases: dict[str, np.ndarray] = {}
         self._bodies: Mapping[str, Body] = {}
         self._positions: Mapping[str, float] = {}
-        self._hazard_kinds: frozenset[str] = frozenset()
+        self._hazard_ids: frozenset[str] = frozenset()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._exit_error: BaseException | None = None
@@ -236,7 +236,7 @@ class ControlLoop:
         elif self._hazard_set_changed(hazards):
             reason = _join(hazards) if hazards else "faults cleared"
             self._emit(self.modes.mode, self.modes.mode, reason, start)
-        self._hazard_kinds = frozenset(h.kind for h in hazards)
+        self._hazard_ids = frozenset(h.identity for h in hazards)
         if not hazards and self.modes.mode is not Mode.FAULT:
             self._logged.clear()
 
@@ -543,7 +543,9 @@ class ControlLoop:
             _logger.error("%s: %s", message, err, exc_info=err)
 
     def _hazard_set_changed(self, hazards: Sequence[Hazard]) -> bool:
-        return frozenset(h.kind for h in hazards) != self._hazard_kinds
+        """An event is due when a hazard appears or clears (not when only its figures change):
+        a second camera going stale, or a fault injected beside a hold of the same kind, is news."""
+        return frozenset(h.identity for h in hazards) != self._hazard_ids
 
     def _account(self, compute: float, period: float, min_distance: float | None) -> None:
         s = self.stats

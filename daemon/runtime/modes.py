@@ -17,6 +17,7 @@ refused while any hazard persists.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
@@ -30,6 +31,10 @@ class Mode(StrEnum):
     FAULT = "fault"
 
 
+#: Figures in a hazard message (ages, latencies, counts); see :attr:`Hazard.identity`.
+_FIGURES = re.compile(r"(?<![A-Za-z_])\d+(?:\.\d+)?")  # not the digits of a name (cam0, AXI2)
+
+
 @dataclass(frozen=True)
 class Hazard:
     """A reason not to move this cycle. ``kind`` is a stable key (``"stale_frame"``,
@@ -38,6 +43,13 @@ class Hazard:
     kind: str
     message: str
     latched: bool = False
+
+    @property
+    def identity(self) -> str:
+        """The message without its figures: the same hazard while only its numbers change
+        (a frame's age, a reply's latency), a different one when its subject does (a second
+        camera, another axis)."""
+        return _FIGURES.sub("#", self.message)
 
 
 @dataclass(frozen=True)

@@ -95,6 +95,22 @@ def test_stale_frame_holds_and_recovers_by_itself() -> None:
     assert h.sink.events[-1].reason.startswith("recovered")
 
 
+def test_a_hold_gets_an_event_when_a_hazard_joins_not_when_its_figures_change() -> None:
+    h = running_harness()
+    h.cameras["cam1"].stale = True
+    h.tick(2)
+    assert_held_at_once(h, "stale frame from camera cam1")
+    n = len(h.sink.events)
+    h.tick(5)  # the frame ages every cycle: the same hazard, no new event
+    assert len(h.sink.events) == n
+    h.cameras["cam0"].stale = True  # a second camera (same kind of hazard) is news
+    h.tick(3)
+    assert len(h.sink.events) == n + 1
+    last = h.sink.events[-1]
+    assert (last.old_mode, last.new_mode) == ("hold", "hold")
+    assert "camera cam0" in last.reason and "camera cam1" in last.reason
+
+
 def test_frozen_frame_holds() -> None:
     h = running_harness()
     h.cameras["cam0"].frozen = True
