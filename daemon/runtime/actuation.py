@@ -154,6 +154,7 @@ class RigAxes:
         for b in self.bindings.values():
             self._by_controller.setdefault(b.controller, []).append(b)
         self._positions: dict[str, float] = {}
+        self._stamps: dict[str, float] = {}  # when each position was read (controller's time)
         self.limited_commands = 0
         self.follow_window_s = follow_window_s
         self.default_lag_s = default_lag_s
@@ -186,6 +187,7 @@ class RigAxes:
                     )
                     continue
                 positions[b.name] = float(axis.position)
+                self._stamps[b.name] = float(axis.timestamp)
                 lag = float(getattr(controller, "following_lag_s", self.default_lag_s))
                 stuck = self._check_following(b, positions[b.name], float(axis.timestamp), lag)
                 if stuck is not None:
@@ -206,6 +208,18 @@ class RigAxes:
                         )
                     )
         return AxesReadout(dict(positions), hazards)
+
+    def positions_at(self, t: float) -> dict[str, float]:
+        """Every axis's position (m, rad) at loop time ``t`` (a frame's, say): its latest
+        reading moved by the travel commanded between the reading and ``t`` (at most 1 s
+        either way). Readings come at the controllers' own pace (a DS102 poll takes ~50 ms
+        per query), so the raw positions of a moving axis are up to a poll old."""
+        out = dict(self._positions)
+        for name, stamp in self._stamps.items():
+            trace = self._traces[name]
+            dt = max(-1.0, min(1.0, t - stamp))
+            out[name] = self._positions[name] + trace.at(stamp + dt) - trace.at(stamp)
+        return out
 
     def limit(self, name: str, velocity: float) -> tuple[float, bool]:
         """``velocity`` for axis ``name`` after the velocity and soft limits; ``True`` when

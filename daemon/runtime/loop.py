@@ -221,7 +221,7 @@ class ControlLoop:
         hazards: list[Hazard] = []
         self._measured_frames: dict[str, int] = {}
         readout = self.axes.read(start)  # cached states; read first so occluded bodies can be carried
-        measurement = self._measure(start, hazards, readout.positions)
+        measurement = self._measure(start, hazards)
         bodies = measurement.bodies if measurement is not None else {}
         if measurement is not None:
             self._bodies = bodies
@@ -286,9 +286,7 @@ class ControlLoop:
             self.on_healthy_cycle()
         return snapshot
 
-    def _measure(
-        self, now: float, hazards: list[Hazard], positions: Mapping[str, float]
-    ) -> Measurement | None:
+    def _measure(self, now: float, hazards: list[Hazard]) -> Measurement | None:
         stale = self.settings.stale_limit_s
         frames: dict[str, Any] = {}
         for name, cam in self.cameras.items():
@@ -338,7 +336,7 @@ class ControlLoop:
             return None
         for reason in m.rejected:
             hazards.append(Hazard("rejected", f"rejected measurement: {reason}"))
-        m = self._carry_occluded(m, positions, hazards)
+        m = self._carry_occluded(m, hazards)
         age = now - m.timestamp
         if age > stale:
             hazards.append(Hazard("stale_pose", f"stale pose ({age * 1e3:.0f} ms old)"))
@@ -357,12 +355,13 @@ class ControlLoop:
             self._prev_bases[name] = base
         return m
 
-    def _carry_occluded(
-        self, m: Measurement, positions: Mapping[str, float], hazards: list[Hazard]
-    ) -> Measurement:
+    def _carry_occluded(self, m: Measurement, hazards: list[Hazard]) -> Measurement:
         """Bodies hidden in some views: carried on their arm's travel when the views that still
-        see them agree (:mod:`daemon.runtime.occlusion`), else a rejected measurement."""
+        see them agree (:mod:`daemon.runtime.occlusion`), else a rejected measurement. The
+        stages are taken at the frames' time, so a full measurement and its anchor agree."""
+        positions: Mapping[str, float] = {}
         if self.occlusion is not None:
+            positions = self.axes.positions_at(m.timestamp)
             self.occlusion.measured(m.bodies, positions)
         if not m.occluded:
             self._carried = frozenset()

@@ -203,6 +203,7 @@ class StereoTracker:
         self.last: CylinderPose3D | None = None
         self.last_observations: list[CylinderObservation] = []
         self._hidden_frames = 0
+        self._reacquired: list[int] = []  # views found again this frame after hiding
 
     def reset(self) -> None:
         self.last = None
@@ -228,43 +229,12 @@ class StereoTracker:
         offs = list(offsets) if offsets is not None else [(0, 0)] * len(images)
         try:
             obs = self._observe(images, offs, predicted)
-            first = reconstruct(
-                self.cameras,
-                obs,
-                min_conditioning=self.min_conditioning,
-                max_residual_px=10 * self.max_residual_px,
-            )
-            refit = [
-                refit_end(o, cap_px(cam, first.axis, self.radius))
-                for o, cam in zip(obs, self.cameras, strict=True)
-            ]
-            for o, cam in zip(refit, self.cameras, strict=True):
-                exp_w = expected_width_px(cam, first.axis, self.radius)
-                if abs(o.width_px - exp_w) > self.limits.width_tolerance * exp_w:
-                    raise VisionRejectedError(
-                        RejectReason.WIDTH_MISMATCH,
-                        f"camera {cam.name}: width {o.width_px:.1f} px, expected {exp_w:.1f} px",
-                    )
-            pose = reconstruct(
-                self.cameras,
-                refit,
-                min_conditioning=self.min_conditioning,
-                max_residual_px=self.max_residual_px,
-            )
-            if self.last is not None and self._hidden_frames == 0:  # (not across a hidden spell)
-                d = (pose.end - self.last.end).tolist()
-                jump = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-                if jump > self.limits.max_jump_m:
-                    raise VisionRejectedError(
-                        RejectReason.POSE_JUMP, f"end moved {jump * 1e6:.0f} um in one frame"
-                    )
-                a, b = pose.axis.tolist(), self.last.axis.tolist()
-                cos_turn = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-                turn = math.acos(max(-1.0, min(1.0, cos_turn)))
-                if turn > self.limits.max_turn_3d:
-                    raise VisionRejectedError(
-                        RejectReason.POSE_JUMP, f"axis turned {math.degrees(turn):.2f} deg"
-                    )
+            try:
+                pose, refit = self._fit(obs)
+            except VisionRejectedError as err:
+                if not self._reacquired:
+                    raise
+                raise self._still_hidden(obs, err) from err
         except HiddenInViewsError:
             raise  # the track stays: the views that still see the part keep theirs
         except VisionRejectedError:
@@ -275,6 +245,61 @@ class StereoTracker:
         self._hidden_frames = 0
         return pose
 
+    def _fit(self, obs: list[CylinderObservation]) -> tuple[CylinderPose3D, list[CylinderObservation]]:
+        """Reconstruct, re-fit the ends with the 3-D cap size, check widths, reconstruct again,
+        check the jump from the last pose (not across a hidden spell: the part moved unseen)."""
+        first = reconstruct(
+            self.cameras,
+            obs,
+            min_conditioning=self.min_conditioning,
+            max_residual_px=10 * self.max_residual_px,
+        )
+        refit = [
+            refit_end(o, cap_px(cam, first.axis, self.radius))
+            for o, cam in zip(obs, self.cameras, strict=True)
+        ]
+        for o, cam in zip(refit, self.cameras, strict=True):
+            exp_w = expected_width_px(cam, first.axis, self.radius)
+            if abs(o.width_px - exp_w) > self.limits.width_tolerance * exp_w:
+                raise VisionRejectedError(
+                    RejectReason.WIDTH_MISMATCH,
+                    f"camera {cam.name}: width {o.width_px:.1f} px, expected {exp_w:.1f} px",
+                )
+        pose = reconstruct(
+            self.cameras,
+            refit,
+            min_conditioning=self.min_conditioning,
+            max_residual_px=self.max_residual_px,
+        )
+        if self.last is not None and self._hidden_frames == 0:
+            d = (pose.end - self.last.end).tolist()
+            jump = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            if jump > self.limits.max_jump_m:
+                raise VisionRejectedError(
+                    RejectReason.POSE_JUMP, f"end moved {jump * 1e6:.0f} um in one frame"
+                )
+            a, b = pose.axis.tolist(), self.last.axis.tolist()
+            cos_turn = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+            turn = math.acos(max(-1.0, min(1.0, cos_turn)))
+            if turn > self.limits.max_turn_3d:
+                raise VisionRejectedError(RejectReason.POSE_JUMP, f"axis turned {math.degrees(turn):.2f} deg")
+        return pose, refit
+
+    def _still_hidden(self, obs: list[CylinderObservation], err: VisionRejectedError) -> HiddenInViewsError:
+        """A hidden view found something that does not fit the other views (the mating part's
+        silhouette, say): it stays hidden, the views tracked all along keep the part."""
+        hidden: dict[str, str] = {}
+        seen: list[tuple[CameraModel, CylinderObservation]] = []
+        for k, (v, cam, o) in enumerate(zip(self.views, self.cameras, obs, strict=True)):
+            if k in self._reacquired:
+                v.reset()
+                hidden[cam.name] = f"found again but {err}"
+            else:
+                seen.append((cam, o))
+        self._hidden_frames += 1
+        assert self.last is not None  # a view is only reacquired while the track stays
+        return HiddenInViewsError(self.last, hidden, seen)
+
     def _observe(
         self,
         images: Sequence[np.ndarray],
@@ -282,6 +307,7 @@ class StereoTracker:
         predicted: CylinderPose3D | None,
     ) -> list[CylinderObservation]:
         """One observation per view, or :class:`HiddenInViewsError` when only some views have one."""
+        self._reacquired = []
         if predicted is not None or self.last is None:
             priors = [None if predicted is None else self._prior_for(c, predicted) for c in self.cameras]
             return [
@@ -289,6 +315,7 @@ class StereoTracker:
                 for v, img, off, pp in zip(self.views, images, offsets, priors, strict=True)
             ]
         search = self._hidden_frames % HIDDEN_SEARCH_EVERY == HIDDEN_SEARCH_EVERY - 1
+        self._reacquired = [k for k, v in enumerate(self.views) if v.last is None]
         obs: list[CylinderObservation | None] = []
         hidden: dict[str, str] = {}
         first_error: VisionRejectedError | None = None

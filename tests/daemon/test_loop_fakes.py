@@ -88,8 +88,10 @@ class FakeStage:
         self.fault: Exception | None = None
         self.frozen_state = False
         self.velocity_ignored = False  # a stuck axis: commands accepted, nothing moves
+        self.read_lag = 0.0  # readings taken this long ago (s), as a polled controller's are
         self._t = clock.t
         self._state_time = clock.t
+        self._history: list[tuple[float, dict[str, float]]] = [(clock.t, dict(self.position))]
         self.calls: list[str] = []
 
     def _advance(self) -> None:
@@ -97,14 +99,25 @@ class FakeStage:
         for a, v in self.velocity.items():
             self.position[a] += v * dt
         self._t = self.clock.t
+        self._history.append((self._t, dict(self.position)))
+        del self._history[:-200]
+
+    def _position_at(self, t: float) -> dict[str, float]:
+        """Positions at time ``t`` (piecewise linear between the advances)."""
+        for (t0, p0), (t1, p1) in zip(self._history[-2::-1], self._history[:0:-1], strict=False):
+            if t0 <= t <= t1:
+                w = 0.0 if t1 == t0 else (t - t0) / (t1 - t0)
+                return {a: p0[a] + w * (p1[a] - p0[a]) for a in p0}
+        return dict(self._history[0][1])
 
     def state(self) -> FakeState:
         self._advance()
         if not self.frozen_state:
-            self._state_time = self.clock.t
+            self._state_time = self.clock.t - self.read_lag
+        position = self._position_at(self._state_time) if self.read_lag else self.position
         axes = {
             a: FakeAxisState(p, round(p / 1e-7), self.velocity[a] != 0.0, self.at_limit[a], self._state_time)
-            for a, p in self.position.items()
+            for a, p in position.items()
         }
         return FakeState(axes, self.fault)
 

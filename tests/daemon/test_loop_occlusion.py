@@ -34,6 +34,23 @@ def test_a_moving_body_hidden_in_a_view_follows_its_stages_to_the_goal() -> None
     assert h.tick().mode == "running"
 
 
+def test_a_moving_hidden_body_is_carried_at_the_frames_time_not_the_readings() -> None:
+    # Polled controllers report positions tens of ms old; the moving b, carried on those raw
+    # readings, would be that many um behind where camera cam0 sees it. The loop takes the
+    # stages at the frames' time (readings plus the travel commanded since).
+    h = running_harness(occlusion=True)
+    h.stage.read_lag = 0.06
+    h.tick(5)
+    h.vision.occlude = {"b"}
+    fastest = 0.0
+    for _ in range(60):
+        snap = h.tick()
+        assert snap.mode == "running", snap.faults
+        assert np.allclose(snap.bodies["b"].base_m, h.vision.b_position(), atol=1e-6)
+        fastest = max(fastest, *(abs(v) for v in h.stage.velocity.values()))
+    assert fastest > 0.5e-3  # m/s: 30 um of travel per reading lag
+
+
 def test_a_hidden_body_that_moved_on_its_own_holds_at_once() -> None:
     h = running_harness(occlusion=True)
     h.vision.occlude = {"a"}

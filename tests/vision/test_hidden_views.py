@@ -5,6 +5,7 @@ view that still sees it, never as a measurement, and takes it back as soon as th
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -12,8 +13,11 @@ import pytest
 
 from daemon.config import load_config
 from daemon.geometry.types import Body, Cylinder
-from daemon.vision.tracker import CONFIRM_OFFSET_M, HIDDEN_SEARCH_EVERY
+from daemon.vision.tracker import CONFIRM_OFFSET_M, HIDDEN_SEARCH_EVERY, StereoTracker
+from daemon.vision.types import HiddenInViewsError, RejectReason, VisionRejectedError
+from sim_backends.render import render
 from sim_backends.sim_rig import SimRig
+from tests.vision.scenes import D, perturbed_cameras
 
 #: b's end 0.83 mm below a's and 1.86 mm off along x, beside a: camera i (looking along +y)
 #: sees the two well apart; in camera j (along +x) b covers the end of a once b is less than
@@ -96,3 +100,39 @@ def test_a_part_lost_in_every_view_is_rejected(rig) -> None:
     m, _ = _measure(rig, B_X, -1.1e-3, B_Z + 40e-3)  # b leaves both views at once
     assert "b" not in m.bodies and "b" not in m.occluded
     assert len(m.rejected) == 1 and m.rejected[0].startswith("body b: ")
+
+
+def _views(cams, objects_per_view, b: Cylinder, rng):
+    imgs, offs = [], []
+    for cam, objects in zip(cams, objects_per_view, strict=True):
+        e = cam.project(b.base)
+        x0, y0 = int(e[0]) - 320, int(e[1]) - 400
+        imgs.append(render(objects, cam, (x0, y0, 640, 480), rng))
+        offs.append((x0, y0))
+    return imgs, offs
+
+
+def test_a_view_found_again_on_something_the_other_views_contradict_stays_hidden(monkeypatch) -> None:
+    rng = np.random.default_rng(17)
+    cams = perturbed_cameras(rng)
+    tr = StereoTracker("b", cams, D, expected_angles=[-math.pi / 2, -math.pi / 2])
+    b = Cylinder((0.0, 0.0, 0.2e-3), (0.05, 0.03, 1.0), math.inf, D)
+    full = tr.update(*_views(cams, [[b], [b]], b, rng))
+    with pytest.raises(HiddenInViewsError) as hidden:  # gone from camera j only
+        tr.update(*_views(cams, [[b], []], b, rng))
+    assert set(hidden.value.hidden) == {cams[1].name} and tr.last is full
+    # Camera j shows it again, but (as if it had found the mating part) the views disagree:
+    # camera j stays hidden, camera i keeps its track, the last full pose stays.
+    fit = tr._fit
+
+    def contradicted(obs):
+        raise VisionRejectedError(RejectReason.INCONSISTENT_VIEWS, "end points disagree by 9 px")
+
+    monkeypatch.setattr(tr, "_fit", contradicted)
+    with pytest.raises(HiddenInViewsError) as still:
+        tr.update(*_views(cams, [[b], [b]], b, rng))
+    assert "found again but inconsistent_views" in still.value.hidden[cams[1].name]
+    assert tr.views[1].last is None and tr.views[0].last is not None and tr.last is full
+    monkeypatch.setattr(tr, "_fit", fit)
+    pose = tr.update(*_views(cams, [[b], [b]], b, rng))  # the next frame fits: a full pose again
+    assert np.linalg.norm(pose.end - b.base) < 1e-6 and tr._hidden_frames == 0
