@@ -59,6 +59,11 @@ from drivers.errors import DeviceError
 
 _logger = logging.getLogger(__name__)
 
+
+class GoalOutOfViewError(ValueError):
+    """A goal where the cameras could not measure the controlled body."""
+
+
 #: Hazards read from the stage controllers (re-read after an operator's acknowledgement).
 _DEVICE_HAZARDS = frozenset({"device_fault", "limit_switch", "stuck_axis", "stale_stage"})
 
@@ -495,6 +500,7 @@ class ControlLoop:
             if self.settings.controlled_body not in self._bodies:
                 raise ModeError(f"body {self.settings.controlled_body} not measured yet: goal refused")
             self.control.check_goal(goal, self._bodies, self._positions)
+            self._check_goal_in_view(goal)
             self.goal = goal
             self.control.reset()
             self._apply(self.modes.on_goal(hazards), now)
@@ -502,6 +508,17 @@ class ControlLoop:
         if isinstance(command, Status):
             return ok_reply(**self.status())
         return error_reply(f"unknown command {type(command).__name__}")
+
+    def _check_goal_in_view(self, goal: Goal) -> None:
+        """Refuse a goal where the cameras could not measure the controlled body (when the
+        vision can tell): the rig would hold there, blind, with no way back."""
+        cannot = getattr(self.estimator, "cannot_measure", None)
+        if cannot is None:
+            return
+        body = self._bodies[self.settings.controlled_body].cylinders[0]  # b's axis never turns
+        why = cannot(self.settings.controlled_body, goal.position_m, body.axis)
+        if why is not None:
+            raise GoalOutOfViewError(f"goal refused: {why}")
 
     def status(self) -> dict[str, Any]:
         snap = self.last_snapshot

@@ -28,6 +28,12 @@ from daemon.vision.extract import warm_up
 from daemon.vision.tracker import StereoTracker
 from daemon.vision.types import HiddenInViewsError, VisionRejectedError
 
+#: How much of a part beyond its end must be in view to be measured: the vision needs 8 of its
+#: 24 side calipers per side (spread over 0.2-3 half-widths from the end, ExtractParams) inside
+#: the image, i.e. ~1.05 half-widths; a little more here. And the margin beyond the outline.
+REACH_HALF_WIDTHS = 1.5
+FIELD_MARGIN_PX = 24.0
+
 
 @dataclass(frozen=True)
 class BodySpec:
@@ -58,6 +64,8 @@ class VisionPoseEstimator:
         warm_up()
         self._trackers: dict[tuple[int, ...], dict[str, StereoTracker]] = {}
         self.trackers = self._trackers_for(tuple((1, 1) for _ in self.cameras))
+        #: camera name -> (x0, y0, x1, y1) of its latest frame on the full sensor (px)
+        self._fields: dict[str, tuple[float, float, float, float]] = {}
 
     def _trackers_for(self, binnings: tuple[tuple[int, int], ...]) -> dict[str, StereoTracker]:
         """The trackers of one combination of per-camera binnings (made on first use)."""
@@ -83,12 +91,46 @@ class VisionPoseEstimator:
             for tracker in trackers.values():
                 tracker.reset()
 
+    def cannot_measure(self, body: str, end: Sequence[float], axis: Sequence[float]) -> str | None:
+        """Why ``body`` with its end-disk centre at ``end`` (m, stage frame) and axis ``axis``
+        could not be measured in the cameras' current fields (ROIs), or ``None`` when it
+        could: its end and the body the side calipers need (``REACH_HALF_WIDTHS`` half-widths
+        along the axis) must lie a half-width plus ``FIELD_MARGIN_PX`` inside every view (a
+        little stricter than the vision itself, never looser). A
+        goal that takes the part out of that field would leave the rig holding, unable to see
+        it and so unable to move it back. ``None`` too before the first frames."""
+        spec = next((b for b in self.bodies if b.name == body), None)
+        if spec is None:
+            return None
+        e, a = np.asarray(end, dtype=float), np.asarray(axis, dtype=float)
+        r = 0.5 * spec.diameter
+        for cam in self.cameras:
+            field = self._fields.get(cam.name)
+            if field is None:
+                return None
+            x0, y0, x1, y1 = field
+            margin = r * cam.pixels_per_metre() + FIELD_MARGIN_PX
+            for t in np.linspace(0.0, REACH_HALF_WIDTHS * r, 5):
+                u, v = cam.project(e + t * a)
+                if not (x0 + margin <= u <= x1 - margin and y0 + margin <= v <= y1 - margin):
+                    return (
+                        f"body {body} would leave camera {cam.name}'s field there (its end and the "
+                        f"{REACH_HALF_WIDTHS * r * 1e3:.2f} mm of body beyond it must stay "
+                        f"{margin:.0f} px inside the ROI)"
+                    )
+        return None
+
     def estimate(self, frames: Mapping[str, Any]) -> Measurement:
         missing = [c.name for c in self.cameras if c.name not in frames]
         stamp = min((f.host_timestamp for f in frames.values()), default=0.0)
         if missing:
             return Measurement({}, stamp, (f"no frame from camera {', '.join(missing)}",))
         binnings = tuple(tuple(int(b) for b in frames[c.name].binning) for c in self.cameras)
+        for c, (bx, by) in zip(self.cameras, binnings, strict=True):
+            f = frames[c.name]
+            h, w = f.image.shape[:2]
+            x0, y0 = (float(v) for v in f.offset)
+            self._fields[c.name] = (x0, y0, x0 + w * bx, y0 + h * by)
         trackers = self._trackers_for(binnings)  # type: ignore[arg-type]
         images = [frames[c.name].image for c in self.cameras]
         offsets = [

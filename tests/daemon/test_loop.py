@@ -56,6 +56,22 @@ def test_a_goal_the_controller_refuses_leaves_the_rig_idle() -> None:
     assert h.loop.modes.mode == "idle" and h.loop.goal is None
 
 
+def test_a_goal_where_the_cameras_could_not_measure_b_is_refused() -> None:
+    # There the rig would hold, blind, with no way back (the vision says where that is).
+    h = make_harness()
+    h.tick(2)
+    h.vision.cannot_measure = lambda body, end, axis: (
+        f"body {body} would leave camera cam0's field there" if end[2] > 2.8e-3 else None
+    )
+    reply = h.command(SetGoal((0.0, 1e-3, 2.9e-3)))
+    assert reply == {
+        "ok": False,
+        "error": "GoalOutOfViewError: goal refused: body b would leave camera cam0's field there",
+    }
+    assert h.loop.goal is None and h.loop.modes.mode == "idle"
+    assert h.command(SetGoal(GOAL))["ok"]
+
+
 def test_goal_before_any_measurement_is_refused() -> None:
     h = make_harness()
     h.cameras["cam0"].dead = True

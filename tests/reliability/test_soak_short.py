@@ -27,6 +27,7 @@ def test_short_soak_survives_every_fault_without_collision_or_leak(tmp_path) -> 
     assert len(report.faults) >= 4, f"too few faults injected to mean anything\n{text}"
     failed = [f"{f.kind} ({f.detail}): {f.note}" for f in report.faults if not f.survived]
     assert not failed, "\n".join(failed) + "\n" + text
+    assert not report.stuck_holds, text
     assert report.collisions == 0, text
     assert report.min_true_gap_m is not None and report.min_true_gap_m > 0.0, text
     m = report.memory

@@ -98,6 +98,9 @@ def format_report(r: SoakReport) -> str:
     if r.spontaneous_holds:
         lines.append(f"holds nobody injected: {len(r.spontaneous_holds)}")
         lines += [f"  {h}" for h in r.spontaneous_holds[:10]]
+    if r.stuck_holds:
+        lines.append(f"stuck in hold (no resume ended it within the recovery timeout): {len(r.stuck_holds)}")
+        lines += [f"  {h}" for h in r.stuck_holds[:10]]
     lines += [
         f"collisions: {r.collisions} cycles; min measured gap {um(r.min_measured_gap_m)}, "
         f"min true gap {um(r.min_true_gap_m)}",

@@ -113,6 +113,7 @@ class SoakReport:
     faults_by_kind: dict[str, list[int]]
     unprovoked: int
     spontaneous_holds: list[str]
+    stuck_holds: list[str]  # spontaneous holds no operator resume could end: the rig gave up
     collisions: int
     min_measured_gap_m: float | None
     min_true_gap_m: float | None
@@ -161,6 +162,7 @@ class Soak:
         self.faults: list[FaultRecord] = []
         self.unprovoked = 0
         self.spontaneous: list[str] = []
+        self.stuck: list[str] = []
         self.goal: tuple[float, float, float] | None = None
         self.goal_since = 0.0
         self.reached_at: float | None = None
@@ -456,9 +458,11 @@ class Soak:
         self._event_cursor = self.sink.event_seq
         if snap.mode == "idle":
             return
-        self.spontaneous.append(f"t={self.now():.1f} s {snap.mode}: " + (reasons[0] if reasons else "?"))
+        what = f"t={self.now():.1f} s {snap.mode}: " + (reasons[0] if reasons else "?")
+        self.spontaneous.append(what)
         if self.wait_for(lambda s: s.mode == "running", 2.0) is None:
-            self._operator_resume(self.o.recover_timeout_s)
+            if self._operator_resume(self.o.recover_timeout_s) is None:
+                self.stuck.append(what)
         self._event_cursor = self.sink.event_seq
 
     # --- the report ----------------------------------------------------------------------------
@@ -507,6 +511,7 @@ class Soak:
             faults_by_kind=by_kind,
             unprovoked=self.unprovoked,
             spontaneous_holds=self.spontaneous,
+            stuck_holds=self.stuck,
             collisions=self.sink.collisions,
             min_measured_gap_m=_finite(self.sink.min_distance),
             min_true_gap_m=_finite(self.min_true_gap),
@@ -529,6 +534,9 @@ class Soak:
             "memory flat": memory.slope_mb_per_h <= self.o.max_rss_slope_mb_per_h
             and memory.spread_mb <= self.o.max_rss_spread_mb,
             "every fault survived": all(f.survived for f in self.faults),
+            # A hold that neither the rig nor an operator's resume ends is a rig that gave up
+            # (an hour "passed" once with the rig stuck, blind, for 55 minutes of it).
+            "never stuck in hold": not self.stuck,
         }
         return r
 

@@ -44,3 +44,24 @@ def test_estimates_both_bodies_and_names_the_rejected_one() -> None:
     # A camera without a frame: nothing is measured.
     m3 = est.estimate({"i": _frames(cams, [a, b], rng, np.zeros(3))["i"]})
     assert m3.bodies == {} and "no frame from camera j" in m3.rejected[0]
+
+
+def test_says_where_a_part_could_not_be_measured_in_the_cameras_fields() -> None:
+    rng = np.random.default_rng(22)
+    cams = perturbed_cameras(rng)
+    b = Cylinder((0.0, 0.0, 0.15e-3), (0.0, 0.0, 1.0), math.inf, D)
+    est = VisionPoseEstimator(cams, [BodySpec("b", D, axis_up=True)])
+    assert est.cannot_measure("b", b.base, b.axis) is None  # no frame yet: cannot tell
+    frames = _frames(cams, [b], rng, np.zeros(3))  # 768 x 1024 px ROIs centred on the origin
+    assert set(est.estimate(frames).bodies) == {"b"}
+    assert est.cannot_measure("b", b.base, b.axis) is None
+    # 1.5 mm up, b's end is still in view but too little of the body beyond it (where the
+    # side calipers go) is: the pose is named as out of the field, and the vision indeed
+    # rejects it there.
+    up = b.base + np.array([0.0, 0.0, 1.5e-3])
+    why = est.cannot_measure("b", up, b.axis)
+    assert why is not None and why.startswith("body b would leave camera ")
+    assert est.cannot_measure("b", b.base + np.array([0.0, 0.0, -0.5e-3]), b.axis) is None
+    est.reset()  # found afresh there (not tracked from the centre)
+    m = est.estimate(_frames(cams, [Cylinder(up, b.axis, b.length, D)], rng, np.zeros(3)))
+    assert "b" not in m.bodies and m.rejected and m.rejected[0].startswith("body b: ")
