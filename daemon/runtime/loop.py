@@ -236,12 +236,15 @@ class ControlLoop:
 
         self._handle_commands(hazards)
         transition = self.modes.on_cycle(hazards)
+        # An event is due when a hazard appears or clears, not when only its figures change:
+        # a second camera going stale, or a fault beside a hold of the same kind, is news.
+        hazard_ids = frozenset(h.identity for h in hazards) if hazards else frozenset()
         if transition is not None:
             self._apply(transition, start)
-        elif self._hazard_set_changed(hazards):
+        elif hazard_ids != self._hazard_ids:
             reason = _join(hazards) if hazards else "faults cleared"
             self._emit(self.modes.mode, self.modes.mode, reason, start)
-        self._hazard_ids = frozenset(h.identity for h in hazards)
+        self._hazard_ids = hazard_ids
         if not hazards and self.modes.mode is not Mode.FAULT:
             self._logged.clear()
 
@@ -557,11 +560,6 @@ class ControlLoop:
         if key not in self._logged:
             self._logged.add(key)
             _logger.error("%s: %s", message, err, exc_info=err)
-
-    def _hazard_set_changed(self, hazards: Sequence[Hazard]) -> bool:
-        """An event is due when a hazard appears or clears (not when only its figures change):
-        a second camera going stale, or a fault injected beside a hold of the same kind, is news."""
-        return frozenset(h.identity for h in hazards) != self._hazard_ids
 
     def _account(self, compute: float, period: float, min_distance: float | None) -> None:
         s = self.stats
