@@ -440,7 +440,9 @@ def _rim_min(cr, dx, rx, cy, dy, ly, ry, nsamp, bound):
         if g_prev < 0.0 and g >= 0.0:
             lower = 0.5 * (math.sqrt(d2_prev) + math.sqrt(d2) - rx * h)
             if lower < bound and (lower <= 0.0 or lower * lower < best):
-                x0 = (k - 1) * h if d2_prev <= d2 else k * h
+                # Start Newton at the secant root of g over the bracket: far nearer the
+                # stationary point than either sample, so fewer (trig-costly) steps.
+                x0 = (k - 1) * h - g_prev * h / (g - g_prev)
                 r2, rp, rq, rf = _refine((k - 1) * h, k * h, g_prev, g, x0, cr, u, v, rx, cy, dy, ly, ry)
                 if r2 <= best:
                     best, bp, bq, bf = r2, rp, rq, rf
