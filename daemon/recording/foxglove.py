@@ -20,6 +20,8 @@ _COLORS = [
     {"r": 0.30, "g": 0.80, "b": 0.35, "a": 0.8},
     {"r": 0.75, "g": 0.35, "b": 0.85, "a": 0.8},
 ]
+#: Opacity of a carried body (hidden in some view, pose from its stages' travel): drawn faint.
+CARRIED_ALPHA = 0.3
 
 # Foxglove Log levels.
 INFO, WARNING, ERROR = 2, 3, 4
@@ -64,6 +66,8 @@ def scene_update(snapshot: CycleSnapshot) -> dict[str, Any]:
     entities = []
     for index, (name, body) in enumerate(sorted(snapshot.bodies.items())):
         color = _COLORS[index % len(_COLORS)]
+        if body.carried:
+            color = {**color, "a": CARRIED_ALPHA}
         cylinders = []
         for cyl in body.cylinders:
             length = cyl.length_m if math.isfinite(cyl.length_m) else INFINITE_DRAW_LENGTH_M
@@ -73,7 +77,10 @@ def scene_update(snapshot: CycleSnapshot) -> dict[str, Any]:
                 "size": {"x": cyl.diameter_m, "y": cyl.diameter_m, "z": length},
                 "bottom_scale": 1.0, "top_scale": 1.0, "color": color,
             })
-        meta = [{"key": "mode", "value": snapshot.mode}]
+        meta = [
+            {"key": "mode", "value": snapshot.mode},
+            {"key": "carried", "value": "true" if body.carried else "false"},
+        ]
         entities.append(_entity(ts, RIG_FRAME, f"body/{name}", cylinders, meta))
     # Bodies that left the view are deleted by replacing the whole scene each cycle.
     return {"deletions": [{"timestamp": ts, "type": 1, "id": ""}], "entities": entities}

@@ -275,7 +275,7 @@ class ControlLoop:
             cycle=self.stats.cycles,
             mode=self.modes.mode.value,
             goal=self.goal,
-            bodies={name: BodyPose.from_body(body) for name, body in bodies.items()},
+            bodies={name: BodyPose.from_body(body, name in self._carried) for name, body in bodies.items()},
             min_distance_m=min_distance,
             separations=pairs,
             u_a=forces[0],

@@ -85,26 +85,31 @@ class CylinderPose:
 @dataclass(frozen=True)
 class BodyPose:
     """A measured body: ``base_m`` / ``axis`` are those of its first (main) cylinder;
-    ``cylinders`` lists every enveloping cylinder (for 3-D views)."""
+    ``cylinders`` lists every enveloping cylinder (for 3-D views). ``carried``: the body was
+    hidden in some camera's view this cycle, so its pose is its last full measurement moved
+    by its arm's stage travel, checked only by the views that still see it (not measured
+    along their viewing direction)."""
 
     base_m: tuple[float, float, float]
     axis: tuple[float, float, float]
     cylinders: tuple[CylinderPose, ...] = ()
+    carried: bool = False
 
     @classmethod
-    def from_body(cls, body: Any) -> BodyPose:
+    def from_body(cls, body: Any, carried: bool = False) -> BodyPose:
         """From a :class:`daemon.geometry.types.Body` (its cylinders' base, axis, size)."""
         cyls = tuple(
             CylinderPose(tuple(c.base.tolist()), tuple(c.axis.tolist()), c.diameter, c.length)
             for c in body.cylinders
         )
-        return cls(cyls[0].base_m, cyls[0].axis, cyls)
+        return cls(cyls[0].base_m, cyls[0].axis, cyls, carried)
 
     def to_json_dict(self) -> dict[str, Any]:
         return {
             "base_m": list(self.base_m),
             "axis": list(self.axis),
             "cylinders": [c.to_json_dict() for c in self.cylinders],
+            "carried": self.carried,
         }
 
 

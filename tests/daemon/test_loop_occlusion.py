@@ -22,6 +22,25 @@ def test_a_still_body_hidden_in_a_view_is_carried_and_the_rig_keeps_running() ->
     assert h.loop.occlusion is not None and h.loop.occlusion.carried_cycles == 100
 
 
+def test_telemetry_and_the_scene_say_which_body_is_carried_and_when_it_is_measured_again() -> None:
+    from daemon.recording.foxglove import CARRIED_ALPHA, scene_update
+
+    h = running_harness(occlusion=True)
+    snap = h.tick()
+    assert {n: p["carried"] for n, p in snap.to_json_dict()["bodies"].items()} == {"a": False, "b": False}
+    h.vision.occlude = {"a"}
+    snap = h.tick()
+    assert {n: p["carried"] for n, p in snap.to_json_dict()["bodies"].items()} == {"a": True, "b": False}
+    entities = {e["id"]: e for e in scene_update(snap)["entities"]}
+    assert {"key": "carried", "value": "true"} in entities["body/a"]["metadata"]
+    assert entities["body/a"]["cylinders"][0]["color"]["a"] == CARRIED_ALPHA
+    assert {"key": "carried", "value": "false"} in entities["body/b"]["metadata"]
+    assert entities["body/b"]["cylinders"][0]["color"]["a"] != CARRIED_ALPHA
+    h.vision.occlude = set()
+    snap = h.tick()
+    assert not any(p["carried"] for p in snap.to_json_dict()["bodies"].values())
+
+
 def test_a_moving_body_hidden_in_a_view_follows_its_stages_to_the_goal() -> None:
     h = running_harness(occlusion=True)
     h.vision.occlude = {"b"}
