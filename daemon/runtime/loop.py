@@ -513,14 +513,26 @@ class ControlLoop:
         return error_reply(f"unknown command {type(command).__name__}")
 
     def _check_goal_in_view(self, goal: Goal) -> None:
-        """Refuse a goal where the cameras could not measure the controlled body (when the
-        vision can tell): the rig would hold there, blind, with no way back."""
+        """Refuse a goal that would take a body out of the cameras' measurable field, or further
+        out if it is at the field's edge already (when the vision can tell): the rig would hold
+        there, blind, with no way back. Every body the goal moves is judged where the goal would
+        leave it: b at the goal, the lower arm's bodies where a posture goal turns the platform."""
         cannot = getattr(self.estimator, "cannot_measure", None)
         if cannot is None:
             return
-        body = self._bodies[self.settings.controlled_body].cylinders[0]  # b's axis never turns
-        why = cannot(self.settings.controlled_body, goal.position_m, body.axis)
-        if why is not None:
+        margin = getattr(self.estimator, "field_margin_px", None)
+        for name, there in self.control.goal_poses(goal, self._bodies, self._positions).items():
+            end = there.cylinders[0]
+            now = self._bodies[name].cylinders[0]
+            if _same_pose(now, end):
+                continue  # the goal leaves it where it is measured now
+            why = cannot(name, end.base, end.axis)
+            if why is None:
+                continue
+            if margin is not None and name != self.settings.controlled_body:
+                before, after = margin(name, now.base, now.axis), margin(name, end.base, end.axis)
+                if before is not None and after is not None and after >= before:
+                    continue  # at the edge already, measured there, and taken no further out
             raise GoalOutOfViewError(f"goal refused: {why}")
 
     def status(self) -> dict[str, Any]:
@@ -667,6 +679,12 @@ def _try_realtime(priority: int | None) -> str:
 def _resolve(future: Future[dict[str, Any]], reply: dict[str, Any]) -> None:
     if not future.done():
         future.set_result(reply)
+
+
+def _same_pose(a: Any, b: Any) -> bool:
+    """Two cylinder poses equal to 1 nm and 1 nrad (a goal that does not move the body)."""
+    same_base = np.allclose(a.base, b.base, rtol=0.0, atol=1e-9)
+    return bool(same_base and np.allclose(a.axis, b.axis, rtol=0.0, atol=1e-9))
 
 
 #: Frames with fewer pixels than this (placeholders of the ground-truth sim cameras) carry no

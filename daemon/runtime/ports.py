@@ -94,6 +94,11 @@ class ControlLaw(Protocol):
     def check_goal(self, goal: Goal, bodies: Mapping[str, Body], axis_positions: Mapping[str, float]) -> None:
         """Raise (any ``ValueError``, e.g. ``GoalRejectedError``) for a goal to refuse."""
 
+    def goal_poses(
+        self, goal: Goal, bodies: Mapping[str, Body], axis_positions: Mapping[str, float]
+    ) -> Mapping[str, Body]:
+        """Where each of ``bodies`` (rig frame, m) would be once ``goal`` is reached."""
+
     def step(
         self,
         bodies: Mapping[str, Body],

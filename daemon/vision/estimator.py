@@ -91,34 +91,53 @@ class VisionPoseEstimator:
             for tracker in trackers.values():
                 tracker.reset()
 
+    def field_margin_px(self, body: str, end: Sequence[float], axis: Sequence[float]) -> float | None:
+        """How far inside the cameras' current fields (ROIs) ``body`` would be with its
+        end-disk centre at ``end`` (m, stage frame) and axis ``axis`` (px; negative: out):
+        the least, over every view and over the end and the body the side calipers need
+        (``REACH_HALF_WIDTHS`` half-widths along the axis), of the image point's distance
+        inside the ROI less a half-width plus ``FIELD_MARGIN_PX``. ``None`` before the first
+        frames or for a body the vision does not know."""
+        found = self._field_margin(body, end, axis)
+        return None if found is None else found[0]
+
     def cannot_measure(self, body: str, end: Sequence[float], axis: Sequence[float]) -> str | None:
         """Why ``body`` with its end-disk centre at ``end`` (m, stage frame) and axis ``axis``
-        could not be measured in the cameras' current fields (ROIs), or ``None`` when it
-        could: its end and the body the side calipers need (``REACH_HALF_WIDTHS`` half-widths
-        along the axis) must lie a half-width plus ``FIELD_MARGIN_PX`` inside every view (a
-        little stricter than the vision itself, never looser). A
-        goal that takes the part out of that field would leave the rig holding, unable to see
-        it and so unable to move it back. ``None`` too before the first frames."""
+        could not be measured in the cameras' current fields, or ``None`` when it could
+        (:meth:`field_margin_px` >= 0: a little stricter than the vision itself, never
+        looser). A goal that takes the part out of that field would leave the rig holding,
+        unable to see it and so unable to move it back. ``None`` too before the first frames."""
+        found = self._field_margin(body, end, axis)
+        if found is None or found[0] >= 0.0:
+            return None
+        _, cam, need_px, reach_m = found
+        return (
+            f"body {body} would leave camera {cam}'s field there (its end and the "
+            f"{reach_m * 1e3:.2f} mm of body beyond it must stay {need_px:.0f} px inside the ROI)"
+        )
+
+    def _field_margin(
+        self, body: str, end: Sequence[float], axis: Sequence[float]
+    ) -> tuple[float, str, float, float] | None:
+        """(margin px, the view where it is least, the px it needs there, reach m), or None."""
         spec = next((b for b in self.bodies if b.name == body), None)
         if spec is None:
             return None
         e, a = np.asarray(end, dtype=float), np.asarray(axis, dtype=float)
         r = 0.5 * spec.diameter
+        worst: tuple[float, str, float, float] | None = None
         for cam in self.cameras:
             field = self._fields.get(cam.name)
             if field is None:
                 return None
             x0, y0, x1, y1 = field
-            margin = r * cam.pixels_per_metre() + FIELD_MARGIN_PX
+            need = r * cam.pixels_per_metre() + FIELD_MARGIN_PX
             for t in np.linspace(0.0, REACH_HALF_WIDTHS * r, 5):
                 u, v = cam.project(e + t * a)
-                if not (x0 + margin <= u <= x1 - margin and y0 + margin <= v <= y1 - margin):
-                    return (
-                        f"body {body} would leave camera {cam.name}'s field there (its end and the "
-                        f"{REACH_HALF_WIDTHS * r * 1e3:.2f} mm of body beyond it must stay "
-                        f"{margin:.0f} px inside the ROI)"
-                    )
-        return None
+                inside = min(u - x0, x1 - u, v - y0, y1 - v) - need
+                if worst is None or inside < worst[0]:
+                    worst = (float(inside), cam.name, need, REACH_HALF_WIDTHS * r)
+        return worst
 
     def estimate(self, frames: Mapping[str, Any]) -> Measurement:
         missing = [c.name for c in self.cameras if c.name not in frames]

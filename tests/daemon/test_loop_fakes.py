@@ -227,6 +227,15 @@ class FakeControl:
         if np.linalg.norm(np.array(goal.position_m)) < D + self.margin:
             raise GoalTooCloseError("goal inside a's margin")
 
+    def goal_poses(
+        self, goal: Goal, bodies: Mapping[str, Body], axis_positions: Mapping[str, float]
+    ) -> dict[str, Body]:
+        """b translated to the goal; the fake never turns the platform."""
+        b = bodies["b"]
+        shift = np.array(goal.position_m) - b.cylinders[0].base
+        moved = tuple(Cylinder(c.base + shift, c.axis, c.length, c.diameter) for c in b.cylinders)
+        return {**bodies, "b": Body("b", moved)}
+
     def step(self, bodies, separations, goal, period_s, axis_positions) -> ControlStep:
         if self.fail:
             raise ZeroDivisionError("gain matrix singular")
