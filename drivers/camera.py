@@ -401,6 +401,10 @@ class Camera(ABC):
             last = self._slot.last_id
             if frame_id is not None and last is not None and frame_id <= last:
                 return
+            if frame_id is not None and last is not None:
+                # The ids between the last delivered frame and this lost one were lost too (an
+                # underrun: no buffer to fill): the gap a delivered frame would have counted.
+                count = max(count, frame_id - last)
             self._slot.dropped += count
             if frame_id is not None:
                 self._slot.last_id = frame_id

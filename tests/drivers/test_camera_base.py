@@ -197,6 +197,20 @@ def test_a_late_loss_report_of_a_gap_is_not_counted_twice():
         assert cam.dropped_frames == 2
 
 
+def test_ids_skipped_before_a_reported_loss_count_as_dropped():
+    # An underrun (no buffer to fill) loses frames silently; the next buffer may then arrive
+    # incomplete. Its loss report must count the silent ids too, as a delivered frame's gap
+    # would (the lossy fake GigE camera showed 126 of 327 ids counted nowhere).
+    cam = ScriptedCamera()
+    with cam:
+        cam.feed.put(frame(1))
+        cam.grab(2.0)
+        cam._report_lost(1, frame_id=5)  # 2, 3, 4 never came; 5 came incomplete
+        cam.feed.put(frame(6))
+        assert cam.grab(2.0).frame_id == 6
+        assert cam.dropped_frames == 4 and cam.frames_received == 2
+
+
 def test_acquisition_fault_is_raised_by_grab_after_pending_frames():
     cam = ScriptedCamera()
     with cam:
