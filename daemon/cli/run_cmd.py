@@ -275,7 +275,7 @@ def _summary(
     config: RigConfig, loop: ControlLoop, rig: Any, record: Path | None, goal_reply: Any, events: _Events
 ) -> dict[str, Any]:
     stats = loop.stats
-    compute = np.array(stats.compute_s) if stats.compute_s else np.zeros(1)
+    compute = np.array(stats.compute_s) if len(stats.compute_s) else np.zeros(1)
     periods = np.array(stats.period_s[1:]) if len(stats.period_s) > 1 else np.zeros(1)
     goal_error = None
     # The last measured pose of b (the final cycle may have been a hold without a measurement).

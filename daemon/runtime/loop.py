@@ -99,7 +99,9 @@ class LoopSettings:
 
 @dataclass
 class LoopStats:
-    """Running figures for the summary and ``status`` (SI)."""
+    """Running figures for the summary and ``status`` (SI). The first ``window`` cycles'
+    compute and period times (s) are kept for percentiles, in arrays allocated (and their
+    pages written) up front, so that the daemon's memory does not grow as they fill."""
 
     cycles: int = 0
     overruns: int = 0
@@ -108,8 +110,31 @@ class LoopStats:
     holds: int = 0
     events: int = 0
     thread_cpu_s: float = 0.0  # CPU time of the loop thread (s), set when the thread ends
-    compute_s: list[float] = field(default_factory=list)
-    period_s: list[float] = field(default_factory=list)
+    window: int = 60_000
+    _compute: np.ndarray = field(init=False, repr=False)
+    _period: np.ndarray = field(init=False, repr=False)
+    _kept: int = field(default=0, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._compute = np.full(self.window, np.nan)
+        self._period = np.full(self.window, np.nan)
+
+    def keep(self, compute_s: float, period_s: float) -> None:
+        """One cycle's compute and period time (s), while the window has room."""
+        if self._kept < self.window:
+            self._compute[self._kept] = compute_s
+            self._period[self._kept] = period_s
+            self._kept += 1
+
+    @property
+    def compute_s(self) -> np.ndarray:
+        """Compute time of each kept cycle (s), oldest first (a view: copy to keep)."""
+        return self._compute[: self._kept]
+
+    @property
+    def period_s(self) -> np.ndarray:
+        """Measured period of each kept cycle (s); the first is the nominal one."""
+        return self._period[: self._kept]
 
     def to_json_dict(self) -> dict[str, Any]:
         return {
@@ -150,7 +175,8 @@ class ControlLoop:
             SoftwareTrigger`), so each cycle measures the exposures its predecessor triggered:
             frames one period old, on the loop's own clock, with no phase drift between the
             cameras and the loop.
-        stats_window: how many compute/period samples to keep for percentiles (ring).
+        stats_window: how many compute/period samples to keep for percentiles (the first ones;
+            preallocated).
         occlusion: carries bodies hidden in some views on their stages' travel; without it
             such a body is a rejected measurement (hold).
     """
@@ -188,10 +214,9 @@ class ControlLoop:
         self._carried: frozenset[str] = frozenset()
         self.modes = ModeMachine(max(1, round(settings.auto_resume_s / settings.period_s)))
         self.goal: Goal | None = None
-        self.stats = LoopStats()
+        self.stats = LoopStats(window=stats_window)
         self.realtime = "not started"
         self.last_snapshot: CycleSnapshot | None = None
-        self._stats_window = stats_window
         self._t0: float | None = None
         self._last_start: float | None = None
         self._last_frame_key: dict[str, tuple[int, int]] = {}
@@ -579,9 +604,7 @@ class ControlLoop:
         s.max_compute_s = max(s.max_compute_s, compute)
         if min_distance is not None:
             s.min_distance_m = min(s.min_distance_m, min_distance)
-        if len(s.compute_s) < self._stats_window:
-            s.compute_s.append(compute)
-            s.period_s.append(period)
+        s.keep(compute, period)
 
     # --- the thread --------------------------------------------------------------------------
 

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.runtime.snapshot import ZERO5, CycleSnapshot, LoopTiming, ModeEvent, PairSeparation
-from tests.soak.recorder import SoakSink, Watch, float_list_bytes, memory_figures
+from tests.soak.recorder import SoakSink, Watch, memory_figures
 
 
 def make_snapshot(
@@ -115,12 +115,6 @@ def test_accounted_growth_is_judged_apart_but_a_leak_on_top_still_shows() -> Non
     assert m.raw_slope_mb_per_h == pytest.approx(60e6 / mb, rel=1e-6)
     assert m.slope_mb_per_h == pytest.approx(10e6 / mb, rel=1e-6)
     assert m.accounted_growth_mb == pytest.approx(50e6 * 538.0 / 3600.0 / mb, rel=1e-6)
-
-
-def test_float_list_bytes_counts_the_floats_and_the_list() -> None:
-    small, big = [0.5] * 10, [float(i) for i in range(10_000)]
-    assert float_list_bytes(big) - float_list_bytes(small) >= 24 * (10_000 - 10) + 8 * (10_000 - 10)
-    assert float_list_bytes(small, big) == float_list_bytes(small) + float_list_bytes(big)
 
 
 def test_memory_figures_refuse_a_run_too_short_for_them() -> None:

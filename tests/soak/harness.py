@@ -40,7 +40,6 @@ from tests.soak.recorder import (
     RssSampler,
     SoakSink,
     Watch,
-    float_list_bytes,
     memory_figures,
 )
 
@@ -156,7 +155,6 @@ class Soak:
             options.rss_interval_s,
             int(options.duration_s / options.rss_interval_s) + 100,
             time.monotonic,
-            accounted=self._loop_sample_bytes,
         )
         self.loop: Any = None
         self.faults: list[FaultRecord] = []
@@ -232,13 +230,6 @@ class Soak:
         self.sim.close()
 
     # --- the operator ------------------------------------------------------------------------
-
-    def _loop_sample_bytes(self) -> int:
-        # LoopStats keeps per-cycle compute/period floats up to its 60 000-sample window: growth
-        # by design (~11 MB/h until full, ~4 MB in all), judged apart from leaks.
-        if self.loop is None:
-            return 0
-        return float_list_bytes(self.loop.stats.compute_s, self.loop.stats.period_s)
 
     def now(self) -> float:
         return time.monotonic() - self.t0

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import threading
 from collections import deque
 from collections.abc import Callable
@@ -124,7 +123,8 @@ class SoakSink:
 class RssSampler:
     """RSS every ``interval_s`` into preallocated arrays (``capacity`` samples; later ones
     overwrite the oldest, so a long run keeps its most recent window), each with the bytes of
-    ``accounted()``: memory known to grow by design up to a bound (the loop's sample window),
+    ``accounted()``: memory known to grow by design up to a bound (none in the soak since the
+    loop's sample window is preallocated),
     which :func:`memory_figures` reports separately."""
 
     def __init__(
@@ -155,11 +155,6 @@ class RssSampler:
         k = min(self.n, len(self.t))
         order = np.argsort(self.t[:k])
         return self.t[:k][order], self.rss[:k][order], self.accounted[:k][order]
-
-
-def float_list_bytes(*lists: list[float]) -> int:
-    """Bytes held by lists of Python floats (the list and 24 B per float object)."""
-    return sum(sys.getsizeof(x) + 24 * len(x) for x in lists)
 
 
 @dataclass(frozen=True)
