@@ -79,24 +79,20 @@ class PaperControl:
         posture takes it. The goal is held in the platform frame, so a posture change moves b's
         rig-frame end too. Without posture control the platform does not turn."""
         q = _full(axis_positions)
-        b, _ = self._split(bodies, q)
-        target = self._goal_state_for(goal, b, q)
+        b_rig = bodies[self.controlled]
+        target = self._goal_state_for(goal, self.kinematics.to_platform(b_rig, q), q)
         q_goal = dict(q)
         if goal.posture_rad is not None and self.control_posture:
             tilt = self.kinematics.axis_positions_for(target, rotation={"arz": q["arz"]}, az=q["az"])
             q_goal.update(arx=tilt["arx"], ary=tilt["ary"])
         R = self.kinematics.platform_rotation(q_goal)
-        b_rig = bodies[self.controlled]
         shift = self.kinematics.platform_origin(q_goal) + R @ target[:3] - b_rig.cylinders[0].base
         out = {
             name: self.kinematics.arm_travel("lower", q, q_goal, body)
             for name, body in bodies.items()
             if name != self.controlled
         }
-        out[self.controlled] = Body(
-            b_rig.name,
-            tuple(Cylinder(c.base + shift, c.axis, c.length, c.diameter) for c in b_rig.cylinders),
-        )
+        out[self.controlled] = Body(b_rig.name, tuple(c.moved(base=c.base + shift) for c in b_rig.cylinders))
         return out
 
     def step(

@@ -61,7 +61,7 @@ _logger = logging.getLogger(__name__)
 
 
 class GoalOutOfViewError(ValueError):
-    """A goal where the cameras could not measure the controlled body."""
+    """A goal that would leave a body where the cameras could not measure it."""
 
 
 #: Hazards read from the stage controllers (re-read after an operator's acknowledgement).

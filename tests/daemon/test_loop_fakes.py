@@ -233,8 +233,7 @@ class FakeControl:
         """b translated to the goal; the fake never turns the platform."""
         b = bodies["b"]
         shift = np.array(goal.position_m) - b.cylinders[0].base
-        moved = tuple(Cylinder(c.base + shift, c.axis, c.length, c.diameter) for c in b.cylinders)
-        return {**bodies, "b": Body("b", moved)}
+        return {**bodies, "b": Body("b", tuple(c.moved(base=c.base + shift) for c in b.cylinders))}
 
     def step(self, bodies, separations, goal, period_s, axis_positions) -> ControlStep:
         if self.fail:
