@@ -36,7 +36,7 @@ import numpy as np
 from daemon.geometry.types import Body
 from daemon.runtime.actuation import RigAxes
 from daemon.runtime.modes import Hazard, Mode, ModeError, ModeMachine, Transition
-from daemon.runtime.occlusion import OcclusionBridge
+from daemon.runtime.occlusion import ODOMETRY_HORIZON_S, OcclusionBridge
 from daemon.runtime.ports import ControlLaw, FrameSource, Measurement, PoseEstimator, SeparationsFn
 from daemon.runtime.snapshot import (
     ZERO5,
@@ -393,9 +393,11 @@ class ControlLoop:
         see them agree (:mod:`daemon.runtime.occlusion`), else a rejected measurement. The
         stages are taken at the frames' time, so a full measurement and its anchor agree."""
         positions: Mapping[str, float] = {}
+        before: Mapping[str, float] = {}
         if self.occlusion is not None:
             positions = self.axes.positions_at(m.timestamp)
-            self.occlusion.measured(m.bodies, positions)
+            before = self.axes.positions_at(m.timestamp - ODOMETRY_HORIZON_S)
+            self.occlusion.measured(m.bodies, positions, before)
         if not m.occluded:
             self._carried = frozenset()
             return m
@@ -404,7 +406,7 @@ class ControlLoop:
             if self.occlusion is None:
                 hazards.append(Hazard("rejected", f"rejected measurement: {occ.detail}"))
                 continue
-            carried, why = self.occlusion.carry(name, occ, positions)
+            carried, why = self.occlusion.carry(name, occ, positions, before)
             if carried is None:
                 hazards.append(Hazard("rejected", f"rejected measurement: {occ.detail}; {why}"))
             else:

@@ -38,14 +38,18 @@ class OccludedBody:
     Attributes:
         last: the body as last measured in every view (stage frame, m).
         detail: which views lost it and why.
-        disagreement: ``disagreement(candidate)`` is ``None`` when a candidate pose of the body
-            (stage frame) agrees with every view that still sees it, else a line saying which
-            view disagrees and by how much.
+        disagreement: ``disagreement(candidate, slack_m)`` is ``None`` when a candidate pose of
+            the body (stage frame) agrees with every view that still sees it (within the
+            vision's limit plus ``slack_m``, m: how far the candidate may itself be off), else a
+            line saying which view disagrees and by how much.
+        fused: ``fused(candidate)``: the candidate moved onto what the views that still see the
+            body measure (its depth along those views, which they cannot see, kept).
     """
 
     last: Body
     detail: str
-    disagreement: Callable[[Body], str | None]
+    disagreement: Callable[[Body, float], str | None]
+    fused: Callable[[Body], Body]
 
 
 @dataclass(frozen=True)

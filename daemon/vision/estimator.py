@@ -178,12 +178,19 @@ def _body(spec: BodySpec, end: np.ndarray, axis: np.ndarray) -> Body:
 
 
 def _occluded(spec: BodySpec, tracker: StereoTracker, err: HiddenInViewsError) -> OccludedBody:
-    """What the loop needs to carry a body hidden in some views: its last full pose and a check
-    of a candidate pose against the views that still see it."""
+    """What the loop needs to carry a body hidden in some views: its last full pose, a check of
+    a candidate pose against the views that still see it, and the candidate moved onto them."""
     seen = list(err.seen)
 
-    def disagreement(candidate: Body) -> str | None:
+    def disagreement(candidate: Body, slack_m: float = 0.0) -> str | None:
         c = candidate.cylinders[0]
-        return tracker.disagreement(seen, c.base, c.axis)
+        return tracker.disagreement(seen, c.base, c.axis, slack_m)
 
-    return OccludedBody(_body(spec, err.last.end, err.last.axis), f"body {spec.name}: {err}", disagreement)
+    def fused(candidate: Body) -> Body:
+        c = candidate.cylinders[0]
+        shift = tracker.fused_end(seen, c.base, c.axis) - c.base
+        return Body(candidate.name, tuple(k.moved(base=k.base + shift) for k in candidate.cylinders))
+
+    return OccludedBody(
+        _body(spec, err.last.end, err.last.axis), f"body {spec.name}: {err}", disagreement, fused
+    )

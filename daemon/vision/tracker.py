@@ -340,25 +340,53 @@ class StereoTracker:
         raise HiddenInViewsError(self.last, hidden, seen)
 
     def disagreement(
-        self, seen: Sequence[tuple[CameraModel, CylinderObservation]], end: np.ndarray, axis: np.ndarray
+        self,
+        seen: Sequence[tuple[CameraModel, CylinderObservation]],
+        end: np.ndarray,
+        axis: np.ndarray,
+        slack_m: float = 0.0,
     ) -> str | None:
         """``None`` when a candidate pose (end-disk centre, m; unit axis; stage frame) projects
-        onto what every view in ``seen`` observes within ``CONFIRM_OFFSET_M`` and
-        ``CONFIRM_TURN``, else which view disagrees and by how much."""
+        onto what every view in ``seen`` observes within ``CONFIRM_OFFSET_M + slack_m`` and
+        ``CONFIRM_TURN``, else which view disagrees and by how much. ``slack_m`` (m, >= 0): how
+        far the candidate itself may be off (e.g. stage odometry between two readings)."""
+        limit = CONFIRM_OFFSET_M + max(0.0, float(slack_m))
         for cam, obs in seen:
-            ref = refit_end(obs, cap_px(cam, axis, self.radius))
-            e = cam.project(end)
-            u = cam.project_direction(axis)
-            offset_m = math.hypot(float(e[0]) - float(ref.end_px[0]), float(e[1]) - float(ref.end_px[1]))
-            offset_m /= cam.pixels_per_metre()
-            turn = _angle_diff(math.atan2(float(u[1]), float(u[0])), ref.angle)
-            if offset_m > CONFIRM_OFFSET_M or turn > CONFIRM_TURN:
+            residual, turn = self._view_residual(cam, obs, end, axis)
+            offset_m = math.hypot(float(residual[0]), float(residual[1])) / cam.pixels_per_metre()
+            if offset_m > limit or turn > CONFIRM_TURN:
                 return (
                     f"camera {cam.name} sees it {offset_m * 1e6:.1f} um and {math.degrees(turn):.2f} deg "
-                    f"from there (limits {CONFIRM_OFFSET_M * 1e6:.0f} um, "
+                    f"from there (limits {limit * 1e6:.0f} um, "
                     f"{math.degrees(CONFIRM_TURN):.2f} deg)"
                 )
         return None
+
+    def fused_end(
+        self, seen: Sequence[tuple[CameraModel, CylinderObservation]], end: np.ndarray, axis: np.ndarray
+    ) -> np.ndarray:
+        """A candidate end-disk centre (m, stage frame) moved onto what the views in ``seen``
+        measure: the least 3-D shift that puts its projection on each view's measured end. With
+        one view that shift lies in the view's image plane, so the candidate's depth along
+        that view (which the view cannot see) is kept."""
+        rows, residuals = [], []
+        for cam, obs in seen:
+            residual, _ = self._view_residual(cam, obs, end, axis)
+            rows.append(cam.J)
+            residuals.append(residual)
+        J = np.vstack(rows)
+        shift = np.linalg.lstsq(J, np.concatenate(residuals), rcond=None)[0]  # minimum norm
+        return np.asarray(end, dtype=float) + shift
+
+    def _view_residual(
+        self, cam: CameraModel, obs: CylinderObservation, end: np.ndarray, axis: np.ndarray
+    ) -> tuple[np.ndarray, float]:
+        """(measured minus projected end-disk centre, px; image axis angle difference, rad)."""
+        ref = refit_end(obs, cap_px(cam, axis, self.radius))
+        e = cam.project(end)
+        u = cam.project_direction(axis)
+        residual = np.array([float(ref.end_px[0]) - float(e[0]), float(ref.end_px[1]) - float(e[1])])
+        return residual, _angle_diff(math.atan2(float(u[1]), float(u[0])), ref.angle)
 
     def _prior_for(self, cam: CameraModel, pose: CylinderPose3D) -> Prior:
         e = cam.project(pose.end)

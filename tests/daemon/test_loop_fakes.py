@@ -179,11 +179,14 @@ class FakeVision:
         """The views that still see it measure its true base (plus ``slip``) to 1 um."""
         seen = true.cylinders[0].base + self.slip
 
-        def disagreement(candidate: Body) -> str | None:
+        def disagreement(candidate: Body, slack_m: float = 0.0) -> str | None:
             off = float(np.linalg.norm(candidate.cylinders[0].base - seen))
-            return None if off < 1e-6 else f"camera cam0 sees it {off * 1e6:.1f} um from there"
+            return None if off < 1e-6 + slack_m else f"camera cam0 sees it {off * 1e6:.1f} um from there"
 
-        return OccludedBody(true, f"body {true.name}: occluded: lost in 1 of 2 views", disagreement)
+        def fused(candidate: Body) -> Body:
+            return Body(candidate.name, (candidate.cylinders[0].moved(base=seen),))
+
+        return OccludedBody(true, f"body {true.name}: occluded: lost in 1 of 2 views", disagreement, fused)
 
 
 @dataclass

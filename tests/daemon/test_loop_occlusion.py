@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from daemon.runtime.occlusion import MAX_ODOMETRY_SLACK_M
 from daemon.runtime.snapshot import SetGoal
 from tests.daemon.test_loop import GOAL, assert_held_at_once, running_harness
 from tests.daemon.test_loop_fakes import make_harness
@@ -75,6 +76,44 @@ def test_a_hidden_body_that_moved_on_its_own_holds_at_once() -> None:
     h.vision.occlude = {"a"}
     h.tick(10)
     h.vision.slip = np.array([0.0, 0.0, 20e-6])  # a slipped in its holder: no stage moved
+    assert_held_at_once(h, "body a: occluded: lost in 1 of 2 views; not where its stages put it: camera cam0")
+
+
+def _speed(h) -> float:
+    return float(np.linalg.norm([h.stage.velocity.get(n, 0.0) for n in ("bx", "by", "bz")]))
+
+
+def test_a_moving_hidden_body_may_be_off_by_its_stages_odometry_and_is_put_where_the_views_see_it() -> None:
+    # Between two readings the stages' position is extrapolated (an increment servo moves in
+    # bursts), so a moving arm's estimate may be off by its travel over ODOMETRY_HORIZON_S:
+    # the views' limit widens by that much, and the pose is the one the views measure.
+    h = running_harness(occlusion=True)
+    h.tick(10)
+    assert _speed(h) > 0.3e-3  # m/s: 15 um per horizon
+    h.vision.occlude = {"b"}
+    h.vision.slip = np.array([6e-6, 0.0, -4e-6])  # what the views see, beyond the stages' travel
+    for _ in range(10):
+        snap = h.tick()
+        assert snap.mode == "running", snap.faults
+        assert np.allclose(snap.bodies["b"].base_m, h.vision.b_position() + h.vision.slip, atol=1e-9)
+    assert _speed(h) > 0.3e-3
+
+
+def test_a_moving_hidden_body_further_off_than_its_odometry_allows_holds_at_once() -> None:
+    h = running_harness(occlusion=True)
+    h.tick(10)
+    h.vision.occlude = {"b"}
+    h.tick()
+    assert _speed(h) > 0.3e-3
+    h.vision.slip = np.array([0.0, 0.0, MAX_ODOMETRY_SLACK_M + 5e-6])  # knocked while moving
+    assert_held_at_once(h, "body b: occluded: lost in 1 of 2 views; not where its stages put it: camera cam0")
+
+
+def test_a_hidden_body_at_rest_gets_no_odometry_slack() -> None:
+    h = running_harness(occlusion=True)
+    h.vision.occlude = {"a"}  # a's arm does not move
+    h.tick(10)
+    h.vision.slip = np.array([3e-6, 0.0, 0.0])  # well within a moving arm's slack
     assert_held_at_once(h, "body a: occluded: lost in 1 of 2 views; not where its stages put it: camera cam0")
 
 

@@ -84,6 +84,18 @@ def test_parts_hidden_in_one_view_are_occluded_not_measured_and_come_back(rig) -
             for delta in ((2 * CONFIRM_OFFSET_M, 0.0, 0.0), (0.0, 0.0, 2 * CONFIRM_OFFSET_M)):
                 why = occ.disagreement(_shifted(true, delta))
                 assert why is not None and why.startswith("camera i sees it"), where
+                # The stages' odometry slack widens the limit by exactly that much.
+                assert occ.disagreement(_shifted(true, delta), 1.5 * CONFIRM_OFFSET_M) is None, where
+                assert occ.disagreement(_shifted(true, delta), 0.5 * CONFIRM_OFFSET_M) is not None, where
+            # Fused onto camera i: x and z come back to what it measures (the truth, to the
+            # vision's accuracy); y, along its view, stays where the candidate had it.
+            off = np.array([1.5 * CONFIRM_OFFSET_M, 2.5 * CONFIRM_OFFSET_M, -1.0 * CONFIRM_OFFSET_M])
+            fused = occ.fused(_shifted(true, off)).cylinders[0]
+            error = fused.base - true.cylinders[0].base
+            assert abs(error[0]) < 1.5e-6 and abs(error[2]) < 1.5e-6, (where, error)
+            assert abs(error[1] - off[1]) < 1.5e-6, (where, error)
+            assert np.allclose(fused.axis, true.cylinders[0].axis)
+            assert fused.length == true.cylinders[0].length
     # a: seen at first, hidden while b covers its end in camera j, seen again once b moved off;
     # b (hidden too, briefly, where a covers its end) is found again once it is clear.
     a = states["a"]
