@@ -34,7 +34,6 @@ import numpy as np
 from daemon.geometry.types import Cylinder
 from daemon.vision.binning import binned_camera
 from daemon.vision.camera_model import CameraModel
-from drivers.frame_pool import FramePool
 from sim_backends.render import RenderParams
 
 
@@ -113,7 +112,6 @@ class ProcessRenderer:
         self._process: subprocess.Popen[bytes] | None = None
         self._buffer: mmap.mmap | None = None
         self._buffer_path: str | None = None
-        self._pool = FramePool()  # frames out of the shared buffer, reused once released
 
     def start(self) -> None:
         with self._lock:
@@ -172,7 +170,7 @@ class ProcessRenderer:
             shape, dtype = reply
             assert self._buffer is not None
             # A copy: the buffer is the worker's again with the next request.
-            return self._pool.copy(np.ndarray(shape, np.dtype(dtype), buffer=self._buffer))
+            return np.ndarray(shape, np.dtype(dtype), buffer=self._buffer).copy()
 
     def close(self) -> None:
         with self._lock:
