@@ -142,3 +142,8 @@ class Body:
         if not cylinders:
             raise ValueError(f"body {self.name!r}: needs at least one cylinder")
         object.__setattr__(self, "cylinders", cylinders)
+
+    def translated(self, shift: object) -> Body:
+        """The same body moved by ``shift`` (m, 3-vector, the frame of its cylinders)."""
+        delta = _vector3(shift, f"body {self.name!r}: shift")
+        return Body(self.name, tuple(c.moved(base=c.base + delta) for c in self.cylinders))

@@ -92,7 +92,7 @@ class PaperControl:
             for name, body in bodies.items()
             if name != self.controlled
         }
-        out[self.controlled] = Body(b_rig.name, tuple(c.moved(base=c.base + shift) for c in b_rig.cylinders))
+        out[self.controlled] = b_rig.translated(shift)
         return out
 
     def step(

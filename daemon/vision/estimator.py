@@ -188,8 +188,7 @@ def _occluded(spec: BodySpec, tracker: StereoTracker, err: HiddenInViewsError) -
 
     def fused(candidate: Body) -> Body:
         c = candidate.cylinders[0]
-        shift = tracker.fused_end(seen, c.base, c.axis) - c.base
-        return Body(candidate.name, tuple(k.moved(base=k.base + shift) for k in candidate.cylinders))
+        return candidate.translated(tracker.fused_end(seen, c.base, c.axis) - c.base)
 
     return OccludedBody(
         _body(spec, err.last.end, err.last.axis), f"body {spec.name}: {err}", disagreement, fused

@@ -236,7 +236,7 @@ class FakeControl:
         """b translated to the goal; the fake never turns the platform."""
         b = bodies["b"]
         shift = np.array(goal.position_m) - b.cylinders[0].base
-        return {**bodies, "b": Body("b", tuple(c.moved(base=c.base + shift) for c in b.cylinders))}
+        return {**bodies, "b": b.translated(shift)}
 
     def step(self, bodies, separations, goal, period_s, axis_positions) -> ControlStep:
         if self.fail:
