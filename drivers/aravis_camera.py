@@ -58,6 +58,7 @@ from drivers.errors import (
     ProtocolError,
     WrongDeviceError,
 )
+from drivers.frame_pool import FramePool
 
 log = logging.getLogger(__name__)
 
@@ -222,6 +223,7 @@ class AravisCamera(Camera):
         self._control_lost = threading.Event()
         self._signal_id: int | None = None
         self._final_stats: dict[str, int] = {}
+        self._pool = FramePool()  # frames copied out of Aravis's buffers, reused once released
 
     @property
     def device_label(self) -> str:
@@ -471,7 +473,7 @@ class AravisCamera(Camera):
             image = np.frombuffer(data, dtype=layout.dtype, count=width * height).reshape(height, width)
             bh, bv = layout.binning
             return Frame(
-                image=image.astype(layout.dtype.newbyteorder("="), copy=True),
+                image=self._pool.copy(image),
                 frame_id=frame_id,
                 device_timestamp_ns=int(buffer.get_timestamp()),
                 host_timestamp=time.monotonic(),

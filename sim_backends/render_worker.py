@@ -34,6 +34,7 @@ import numpy as np
 from daemon.geometry.types import Cylinder
 from daemon.vision.binning import binned_camera
 from daemon.vision.camera_model import CameraModel
+from drivers.frame_pool import FramePool
 from sim_backends.render import RenderParams
 
 
@@ -112,6 +113,7 @@ class ProcessRenderer:
         self._process: subprocess.Popen[bytes] | None = None
         self._buffer: mmap.mmap | None = None
         self._buffer_path: str | None = None
+        self._pool = FramePool()  # frames out of the shared buffer, reused once released
 
     def start(self) -> None:
         with self._lock:
@@ -170,7 +172,7 @@ class ProcessRenderer:
             shape, dtype = reply
             assert self._buffer is not None
             # A copy: the buffer is the worker's again with the next request.
-            return np.ndarray(shape, np.dtype(dtype), buffer=self._buffer).copy()
+            return self._pool.copy(np.ndarray(shape, np.dtype(dtype), buffer=self._buffer))
 
     def close(self) -> None:
         with self._lock:

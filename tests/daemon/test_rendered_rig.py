@@ -98,6 +98,10 @@ def test_render_worker_is_another_process_and_renders_binned_natively() -> None:
     try:
         image = renderer([*a.cylinders, *b.cylinders], truth, (424, 100, 1600, 1400), None, binning=(2, 2))
         assert renderer._process is not None and renderer._process.pid != os.getpid()
+        # Frames come in pooled buffers: a held frame keeps its pixels, released ones are reused.
+        for _ in range(10):
+            renderer([*a.cylinders, *b.cylinders], truth, (424, 100, 1600, 1400), None, binning=(2, 2))
+        assert renderer._pool.allocated == 2
     finally:
         renderer.close()
     assert image.shape == (700, 800) and image.dtype == np.uint8
