@@ -45,6 +45,43 @@ def _box_axis(
     return (centre, d1, l1, l2) if first else (centre, d2, l2, l1)
 
 
+def grey_histogram(image: np.ndarray) -> np.ndarray:
+    """Pixel count of each grey level 0..255 of a uint8 image (float64, length 256).
+
+    One pass with no full-size temporary: ``np.std`` and ``np.percentile`` of the image each
+    allocate one (~4 MB in float64 on a binned frame). Freed, such a block raises glibc's
+    dynamic mmap and trim thresholds for the rest of the process, after which every malloc
+    arena keeps up to twice that much free memory resident (README, "Memory")."""
+    return cv2.calcHist([image], [0], None, [256], [0, 256]).ravel().astype(np.float64)
+
+
+def histogram_std(hist: np.ndarray) -> float:
+    """Population standard deviation (grey levels) of the pixels counted in ``hist``."""
+    n = float(hist.sum())
+    levels = np.arange(len(hist), dtype=np.float64)
+    mean = float(hist @ levels) / n
+    return math.sqrt(max(float(hist @ (levels - mean) ** 2) / n, 0.0))
+
+
+def histogram_percentiles(hist: np.ndarray, qs: tuple[float, ...]) -> tuple[float, ...]:
+    """The ``qs`` percentiles (0..100) of the pixels counted in ``hist``, interpolated between
+    order statistics exactly as ``np.percentile``'s default (linear) method does."""
+    cumulative = np.cumsum(hist)
+    n = int(cumulative[-1])
+
+    def order_statistic(k: int) -> float:  # the k-th smallest pixel, from 0
+        return float(np.searchsorted(cumulative, k, side="right"))
+
+    out = []
+    for q in qs:
+        rank = q / 100.0 * (n - 1)
+        lo = math.floor(rank)
+        below = order_statistic(lo)
+        above = order_statistic(min(lo + 1, n - 1))
+        out.append(below + (rank - lo) * (above - below))
+    return tuple(out)
+
+
 def _angle_diff(a: float, b: float) -> float:
     return abs((a - b + math.pi) % (2 * math.pi) - math.pi)
 
@@ -88,12 +125,13 @@ def _search(
         small = np.clip((small.astype(np.float32) - lo) * (255.0 / max(hi - lo, 1.0)), 0, 255).astype(
             np.uint8
         )
-    if float(np.std(small)) < 4.0:
+    hist = grey_histogram(small)
+    if histogram_std(hist) < 4.0:
         return []  # a flat field: Otsu would split the noise
     otsu, _ = cv2.threshold(small, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
     # Below Otsu's level (35 % of the part-to-field step), so that a thin bright gap between
     # two facing ends still separates them.
-    dark, bright = np.percentile(small, [2.0, 98.0])
+    dark, bright = histogram_percentiles(hist, (2.0, 98.0))
     level = min(float(otsu), float(dark + 0.35 * (bright - dark)))
     _, mask = cv2.threshold(small, level, 255, cv2.THRESH_BINARY_INV)
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
