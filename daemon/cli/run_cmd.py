@@ -29,6 +29,7 @@ from daemon import units
 from daemon.cli.main import CliError
 from daemon.config import ConfigError, load_config
 from daemon.config_schema import RigConfig
+from daemon.runtime.allocator import largest_frame_bytes, pin_malloc_thresholds
 from daemon.runtime.assemble import RigStartError, build_loop, loop_settings
 from daemon.runtime.loop import ControlLoop, LoopSettings
 from daemon.runtime.sdnotify import SdNotifier
@@ -114,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
         previous = _install_signals(loop)
         try:
             loop.warm_up()
+            _pin_malloc(rig)
             loop.start()
             goal_reply = _submit_goal(loop, inbox, goal, settings) if goal is not None else None
             loop.run_until_stopped(args.duration)
@@ -127,6 +129,16 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_summary(summary)
     return 0
+
+
+def _pin_malloc(rig: Any) -> None:
+    """Fix glibc's malloc thresholds to the frames' size before the loop runs, so that RSS stays
+    flat over days (see :mod:`daemon.runtime.allocator`)."""
+    pin = pin_malloc_thresholds(largest_frame_bytes(rig.cameras.values()))
+    if pin.pinned:
+        _logger.info("malloc mmap/trim thresholds pinned at %d bytes", pin.mmap_threshold_b)
+    else:
+        _logger.info("malloc thresholds: %s", pin.reason)
 
 
 def _progress(message: str) -> None:
