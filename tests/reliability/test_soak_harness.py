@@ -106,17 +106,6 @@ def test_memory_slope_and_spread_are_recovered_from_samples(slope_mb_per_h: floa
     assert m.samples == len(t[t >= 60.0])
 
 
-def test_accounted_growth_is_judged_apart_but_a_leak_on_top_still_shows() -> None:
-    t = np.arange(0.0, 600.0, 2.0)
-    window = 50e6 * t / 3600.0  # a bounded-by-design buffer growing 50 MB/h
-    leak = 10e6 * t / 3600.0  # and a leak of 10 MB/h
-    m = memory_figures(t, (100e6 + window + leak), t0=0.0, warmup_s=60.0, accounted=window)
-    mb = 2**20
-    assert m.raw_slope_mb_per_h == pytest.approx(60e6 / mb, rel=1e-6)
-    assert m.slope_mb_per_h == pytest.approx(10e6 / mb, rel=1e-6)
-    assert m.accounted_growth_mb == pytest.approx(50e6 * 538.0 / 3600.0 / mb, rel=1e-6)
-
-
 def test_memory_figures_refuse_a_run_too_short_for_them() -> None:
     with pytest.raises(ValueError, match="warm-up"):
         memory_figures(np.array([0.0, 1.0]), np.array([1.0, 1.0]), t0=0.0, warmup_s=5.0)

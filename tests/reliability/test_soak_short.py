@@ -30,6 +30,7 @@ def test_short_soak_survives_every_fault_without_collision_or_leak(tmp_path) -> 
     assert not report.stuck_holds, text
     assert report.collisions == 0, text
     assert report.min_true_gap_m is not None and report.min_true_gap_m > 0.0, text
+    assert report.malloc.startswith("malloc mmap/trim thresholds pinned at"), text  # as the daemon
     m = report.memory
     assert m.spread_mb <= MAX_RSS_SPREAD_MB, text
     assert m.end_mb - m.start_mb <= MAX_RSS_SPREAD_MB, text

@@ -105,10 +105,8 @@ def format_report(r: SoakReport) -> str:
         f"collisions: {r.collisions} cycles; min measured gap {um(r.min_measured_gap_m)}, "
         f"min true gap {um(r.min_true_gap_m)}",
         f"memory (after {m.warmup_s:g} s warm-up, {m.samples} samples): "
-        f"RSS {m.start_mb:.1f} -> {m.end_mb:.1f} MB; raw slope {m.raw_slope_mb_per_h:+.2f} MB/h, "
-        f"max-min {m.raw_spread_mb:.2f} MB",
-        f"  less memory bounded by design (+{m.accounted_growth_mb:.2f} MB here): "
-        f"slope {m.slope_mb_per_h:+.2f} MB/h, max-min {m.spread_mb:.2f} MB",
+        f"RSS {m.start_mb:.1f} -> {m.end_mb:.1f} MB; slope {m.slope_mb_per_h:+.2f} MB/h, "
+        f"max-min {m.spread_mb:.2f} MB; {r.malloc}",
     ]
     if r.emulator_lines_trimmed:
         lines.append(

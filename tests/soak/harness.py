@@ -29,6 +29,7 @@ import numpy as np
 
 from daemon.config import load_config
 from daemon.geometry import body_separations
+from daemon.runtime.allocator import MallocPin, largest_frame_bytes, pin_malloc_thresholds
 from daemon.runtime.assemble import build_loop
 from daemon.runtime.sinks import SinkDispatcher
 from daemon.runtime.snapshot import CommandInbox, Resume, SetGoal
@@ -122,6 +123,7 @@ class SoakReport:
     gc_pauses: dict[str, float]  # the cyclic collector's pauses > 5 ms: count, max (ms), gen 2 count
     telemetry_published: int | None
     emulator_lines_trimmed: int
+    malloc: str  # the malloc thresholds pinned (daemon.runtime.allocator), or why none were
     goals: dict[str, bool] = field(default_factory=dict)
 
     @property
@@ -157,6 +159,7 @@ class Soak:
             time.monotonic,
         )
         self.loop: Any = None
+        self.malloc_pin: MallocPin | None = None
         self.faults: list[FaultRecord] = []
         self.unprovoked = 0
         self.spontaneous: list[str] = []
@@ -213,6 +216,8 @@ class Soak:
         )
         self.dispatcher.start()
         self.loop.warm_up()
+        # As `microrig run` does: thresholds fitted to the frames the cameras deliver.
+        self.malloc_pin = pin_malloc_thresholds(largest_frame_bytes(self.sim.cameras.values()))
         self.t0 = time.monotonic()
         self.loop.start()
 
@@ -463,8 +468,8 @@ class Soak:
         nominal = self.config.loop.period_s
         if len(compute) == 0:
             raise SoakError("no cycle ran")
-        t, rss, accounted = self.rss.samples()
-        memory = memory_figures(t, rss, self.t0, self.o.warmup, accounted)
+        t, rss = self.rss.samples()
+        memory = memory_figures(t, rss, self.t0, self.o.warmup)
         by_kind: dict[str, list[int]] = {}
         for f in self.faults:
             k = by_kind.setdefault(f.kind, [0, 0])
@@ -516,6 +521,7 @@ class Soak:
             },
             telemetry_published=None if self.dispatcher is None else self.dispatcher.published,
             emulator_lines_trimmed=self.emulator_lines_trimmed,
+            malloc=_describe_pin(self.malloc_pin),
         )
         collided = r.collisions > 0 or (r.min_true_gap_m is not None and r.min_true_gap_m < 0.0)
         r.goals = {
@@ -566,6 +572,14 @@ def _with_cameras(config: Any, cameras: str) -> Any:
     if cameras not in ("rendered", "truth"):
         raise ValueError(f"cameras: expected 'rendered' or 'truth', got {cameras!r}")
     return dataclasses.replace(config, sim=dataclasses.replace(config.sim, cameras=cameras))
+
+
+def _describe_pin(pin: MallocPin | None) -> str:
+    if pin is None:
+        return "malloc thresholds not set (the soak never started)"
+    if not pin.pinned:
+        return pin.reason
+    return f"malloc mmap/trim thresholds pinned at {pin.mmap_threshold_b / 2**20:g} MiB"
 
 
 def _finite(x: float) -> float | None:

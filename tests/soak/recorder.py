@@ -11,7 +11,6 @@ import math
 import os
 import threading
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -122,21 +121,14 @@ class SoakSink:
 
 class RssSampler:
     """RSS every ``interval_s`` into preallocated arrays (``capacity`` samples; later ones
-    overwrite the oldest, so a long run keeps its most recent window), each with the bytes of
-    ``accounted()``: memory known to grow by design up to a bound (none in the soak since the
-    loop's sample window is preallocated),
-    which :func:`memory_figures` reports separately."""
+    overwrite the oldest, so a long run keeps its most recent window)."""
 
-    def __init__(
-        self, interval_s: float, capacity: int, clock: Any, accounted: Callable[[], int] = lambda: 0
-    ) -> None:
+    def __init__(self, interval_s: float, capacity: int, clock: Any) -> None:
         self.interval_s = interval_s
         self.t = np.full(capacity, 0.0)
         self.rss = np.full(capacity, 0.0)
-        self.accounted = np.full(capacity, 0.0)
         self.n = 0
         self.clock = clock
-        self._accounted = accounted
         self._next = 0.0
 
     def maybe_sample(self) -> None:
@@ -147,20 +139,19 @@ class RssSampler:
         i = self.n % len(self.t)
         self.t[i] = now
         self.rss[i] = rss_bytes()
-        self.accounted[i] = self._accounted()
         self.n += 1
 
-    def samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(t, rss, accounted) in time order (s, bytes, bytes)."""
+    def samples(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t, rss) in time order (s, bytes)."""
         k = min(self.n, len(self.t))
         order = np.argsort(self.t[:k])
-        return self.t[:k][order], self.rss[:k][order], self.accounted[:k][order]
+        return self.t[:k][order], self.rss[:k][order]
 
 
 @dataclass(frozen=True)
 class MemoryFigures:
-    """RSS after the warm-up (MB, MB/h). ``slope``/``spread``: of RSS minus the accounted,
-    bounded-by-design memory (what the goal judges); ``raw_*``: of RSS itself."""
+    """RSS after the warm-up: first and last sample (MB), least-squares slope (MB/h) and
+    max-min spread (MB)."""
 
     samples: int
     warmup_s: float
@@ -168,32 +159,17 @@ class MemoryFigures:
     end_mb: float
     slope_mb_per_h: float
     spread_mb: float
-    raw_slope_mb_per_h: float
-    raw_spread_mb: float
-    accounted_growth_mb: float
 
 
-def memory_figures(
-    t: np.ndarray, rss: np.ndarray, t0: float, warmup_s: float, accounted: np.ndarray | None = None
-) -> MemoryFigures:
+def memory_figures(t: np.ndarray, rss: np.ndarray, t0: float, warmup_s: float) -> MemoryFigures:
     keep = t >= t0 + warmup_s
-    tt, raw = t[keep], rss[keep] / 2**20
-    acc = np.zeros_like(raw) if accounted is None else accounted[keep] / 2**20
+    tt, mb = t[keep], rss[keep] / 2**20
     if len(tt) < 3:
         raise ValueError(f"only {len(tt)} RSS samples after a {warmup_s:g} s warm-up: run longer")
-    net = raw - acc
 
     def slope(y: np.ndarray) -> float:
         return float(np.polyfit(tt - tt[0], y, 1)[0]) * 3600.0
 
     return MemoryFigures(
-        len(tt),
-        warmup_s,
-        float(raw[0]),
-        float(raw[-1]),
-        slope(net),
-        float(net.max() - net.min()),
-        slope(raw),
-        float(raw.max() - raw.min()),
-        float(acc[-1] - acc[0]),
+        len(tt), warmup_s, float(mb[0]), float(mb[-1]), slope(mb), float(mb.max() - mb.min())
     )
