@@ -51,7 +51,7 @@ def grey_histogram(image: np.ndarray) -> np.ndarray:
     One pass with no full-size temporary: ``np.std`` and ``np.percentile`` of the image each
     allocate one (~4 MB in float64 on a binned frame). Freed, such a block raises glibc's
     dynamic mmap and trim thresholds for the rest of the process, after which every malloc
-    arena keeps up to twice that much free memory resident (README, "Memory")."""
+    arena keeps up to twice that much free memory resident (README, "Memory over days")."""
     return cv2.calcHist([image], [0], None, [256], [0, 256]).ravel().astype(np.float64)
 
 
