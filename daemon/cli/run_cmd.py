@@ -135,8 +135,8 @@ def _pin_malloc(rig: Any) -> None:
     """Fix glibc's malloc thresholds to the frames' size before the loop runs, so that RSS stays
     flat over days (see :mod:`daemon.runtime.allocator`). Not with replayed cameras: with the
     pin, tests/daemon/test_run_hardware.py saw only frozen frames (no measurement in 3 s) in 5
-    runs of 15, without it in 1 of 32. The cause is not yet found, so replayed runs keep
-    glibc's own thresholds."""
+    runs of 21 (7 of 12 with larger thresholds), without it in 2 of 40. The cause is not yet
+    found, so replayed runs keep glibc's own thresholds."""
     if any(_protocol(cam) == "replay" for cam in rig.cameras.values()):
         _logger.info("malloc thresholds left to glibc: replayed cameras")
         return
