@@ -29,7 +29,7 @@ from daemon import units
 from daemon.cli.main import CliError
 from daemon.config import ConfigError, load_config
 from daemon.config_schema import RigConfig
-from daemon.runtime.allocator import largest_frame_bytes, pin_malloc_thresholds
+from daemon.runtime.allocator import pin_for_cameras
 from daemon.runtime.assemble import RigStartError, build_loop, loop_settings
 from daemon.runtime.loop import ControlLoop, LoopSettings
 from daemon.runtime.sdnotify import SdNotifier
@@ -133,25 +133,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _pin_malloc(rig: Any) -> None:
     """Fix glibc's malloc thresholds to the frames' size before the loop runs, so that RSS stays
-    flat over days (see :mod:`daemon.runtime.allocator`). Not with replayed cameras: with the
-    pin, tests/daemon/test_run_hardware.py saw only frozen frames (no measurement in 3 s) in 5
-    runs of 21 (7 of 12 with larger thresholds), without it in 2 of 40. The cause is not yet
-    found, so replayed runs keep glibc's own thresholds."""
-    if any(_protocol(cam) == "replay" for cam in rig.cameras.values()):
-        _logger.info("malloc thresholds left to glibc: replayed cameras")
-        return
-    pin = pin_malloc_thresholds(largest_frame_bytes(rig.cameras.values()))
-    if pin.pinned:
-        _logger.info("malloc mmap/trim thresholds pinned at %d bytes", pin.mmap_threshold_b)
-    else:
-        _logger.info("malloc thresholds: %s", pin.reason)
-
-
-def _protocol(camera: Any) -> str:
-    try:
-        return str(camera.info.protocol)
-    except Exception:  # not configured, or a source without device info: not a replay
-        return ""
+    flat over days (see :mod:`daemon.runtime.allocator`)."""
+    _logger.info("%s", pin_for_cameras(rig.cameras.values()).describe())
 
 
 def _progress(message: str) -> None:

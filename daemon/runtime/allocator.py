@@ -46,6 +46,11 @@ class MallocPin:
     def pinned(self) -> bool:
         return not self.reason
 
+    def describe(self) -> str:
+        if not self.pinned:
+            return self.reason
+        return f"malloc mmap/trim thresholds pinned at {self.mmap_threshold_b / 2**20:g} MiB"
+
 
 def threshold_for(largest_block_b: int) -> int:
     """Both thresholds (bytes) for a workload whose largest recurring block is
@@ -79,6 +84,25 @@ def pin_malloc_thresholds(largest_block_b: int, libc: Any | None = None) -> Mall
             _logger.warning("mallopt(%s, %d) refused", name, threshold)
             return MallocPin(0, 0, f"mallopt({name}, {threshold}) refused")
     return MallocPin(threshold, threshold)
+
+
+def pin_for_cameras(cameras: Iterable[Any]) -> MallocPin:
+    """:func:`pin_malloc_thresholds` for the largest latest frame of ``cameras``, once they
+    deliver; not with a replayed camera among them (``info.protocol == "replay"``). With the pin,
+    tests/daemon/test_run_hardware.py saw only frozen frames (no measurement in 3 s) in 5 runs
+    of 21 (7 of 12 with larger thresholds), without it in 2 of 40. The cause is not yet found,
+    so replayed runs keep glibc's own thresholds."""
+    cameras = list(cameras)
+    if any(_protocol(cam) == "replay" for cam in cameras):
+        return MallocPin(0, 0, "malloc thresholds left to glibc: replayed cameras")
+    return pin_malloc_thresholds(largest_frame_bytes(cameras))
+
+
+def _protocol(camera: Any) -> str:
+    try:
+        return str(camera.info.protocol)
+    except Exception:  # not configured, or a source without device info: not a replay
+        return ""
 
 
 def _process_libc() -> Any | None:

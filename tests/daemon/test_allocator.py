@@ -16,6 +16,7 @@ from daemon.runtime.allocator import (
     MAX_THRESHOLD_BYTES,
     MIN_THRESHOLD_BYTES,
     largest_frame_bytes,
+    pin_for_cameras,
     pin_malloc_thresholds,
     threshold_for,
 )
@@ -143,3 +144,11 @@ def test_a_large_transient_no_longer_raises_what_an_arena_keeps() -> None:
     # and a 2 MiB block comes from the arena. This is the behaviour the pin exists to stop.
     assert dynamic["kept"] >= 3 * MIB and not dynamic["mmapped_2mib"]
     assert pinned["kept"] < MIB and pinned["mmapped_2mib"]
+
+
+def test_replayed_cameras_keep_glibcs_thresholds() -> None:
+    class _Replay(_Camera):
+        info = type("Info", (), {"protocol": "replay"})()
+
+    pin = pin_for_cameras([_Camera(_Frame(np.zeros((10, 10), np.uint8))), _Replay(None)])
+    assert not pin.pinned and "replayed cameras" in pin.describe()

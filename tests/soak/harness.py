@@ -29,7 +29,7 @@ import numpy as np
 
 from daemon.config import load_config
 from daemon.geometry import body_separations
-from daemon.runtime.allocator import MallocPin, largest_frame_bytes, pin_malloc_thresholds
+from daemon.runtime.allocator import MallocPin, pin_for_cameras
 from daemon.runtime.assemble import build_loop
 from daemon.runtime.sinks import SinkDispatcher
 from daemon.runtime.snapshot import CommandInbox, Resume, SetGoal
@@ -217,7 +217,7 @@ class Soak:
         self.dispatcher.start()
         self.loop.warm_up()
         # As `microrig run` does: thresholds fitted to the frames the cameras deliver.
-        self.malloc_pin = pin_malloc_thresholds(largest_frame_bytes(self.sim.cameras.values()))
+        self.malloc_pin = pin_for_cameras(self.sim.cameras.values())
         self.t0 = time.monotonic()
         self.loop.start()
 
@@ -521,7 +521,9 @@ class Soak:
             },
             telemetry_published=None if self.dispatcher is None else self.dispatcher.published,
             emulator_lines_trimmed=self.emulator_lines_trimmed,
-            malloc=_describe_pin(self.malloc_pin),
+            malloc="malloc thresholds not set (the soak never started)"
+            if self.malloc_pin is None
+            else self.malloc_pin.describe(),
         )
         collided = r.collisions > 0 or (r.min_true_gap_m is not None and r.min_true_gap_m < 0.0)
         r.goals = {
@@ -572,14 +574,6 @@ def _with_cameras(config: Any, cameras: str) -> Any:
     if cameras not in ("rendered", "truth"):
         raise ValueError(f"cameras: expected 'rendered' or 'truth', got {cameras!r}")
     return dataclasses.replace(config, sim=dataclasses.replace(config.sim, cameras=cameras))
-
-
-def _describe_pin(pin: MallocPin | None) -> str:
-    if pin is None:
-        return "malloc thresholds not set (the soak never started)"
-    if not pin.pinned:
-        return pin.reason
-    return f"malloc mmap/trim thresholds pinned at {pin.mmap_threshold_b / 2**20:g} MiB"
 
 
 def _finite(x: float) -> float | None:
