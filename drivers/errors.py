@@ -23,6 +23,11 @@ class ProtocolError(DeviceError):
     """A reply that does not parse: garbled, truncated, unexpected, or an ``NG``/error code."""
 
 
+class GarbledReplyError(ProtocolError):
+    """A reply with bytes no ASCII controller sends (noise): what a wrong baud rate or a bad
+    cable gives, not another device."""
+
+
 class LimitError(DeviceError):
     """A move would leave the soft limits, or a hardware limit switch was hit."""
 
@@ -37,3 +42,12 @@ class WrongDeviceError(DeviceError):
 
 class DisconnectedError(DeviceError):
     """The port, bus or camera went away (unplugged, closed, link down)."""
+
+
+class StuckAxisError(DeviceError):
+    """An axis stopped short of where it was commanded (stalled, jammed, slipping motor).
+    ``axis`` is the controller's axis name. Readings at rest cannot show it freed again."""
+
+    def __init__(self, device: str, axis: str, message: str) -> None:
+        super().__init__(device, message)
+        self.axis = axis

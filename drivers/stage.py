@@ -49,6 +49,7 @@ from drivers.errors import (
     DisconnectedError,
     LimitError,
     NotConfiguredError,
+    StuckAxisError,
 )
 
 _logger = logging.getLogger(__name__)
@@ -129,13 +130,22 @@ class AxisState:
 
 @dataclass(frozen=True)
 class ControllerState:
-    """Snapshot published by the I/O worker. ``fault`` stays latched until ``clear_fault()``."""
+    """Snapshot published by the I/O worker. ``fault`` stays latched until ``clear_fault()``.
+
+    ``last_error`` is the newest error the worker hit (latched or not: ``fault`` keeps the
+    first), at ``last_error_at`` (``time.monotonic()``); ``probed_at`` is when the newest
+    command probe (``_do_probe``) was acknowledged. With the axes' timestamps they tell a
+    caller whether the controller is healthy *now*, not only since the fault was cleared.
+    """
 
     axes: Mapping[str, AxisState]
     fault: DeviceError | None = None
     connected: bool = True
     reconnects: int = 0
     identity: str = ""
+    last_error: DeviceError | None = None
+    last_error_at: float | None = None
+    probed_at: float | None = None
 
 
 @dataclass(frozen=True)
@@ -245,6 +255,7 @@ class StageController(abc.ABC):
         self._backoff = reconnect_interval
         self._rr = 0
         self._last_probe = 0.0
+        self._probe_requested = False
         self._refresh = 0.0  # recent longest time between two readings of one axis (s)
         #: SCHED_FIFO priority asked for the I/O worker thread when it starts (None: normal
         #: priority). A worker starved by other work on the host sends servo moves late and
@@ -255,6 +266,9 @@ class StageController(abc.ABC):
         # Shared (under _state_lock).
         self._readings: dict[str, AxisState] = {}
         self._fault: DeviceError | None = None
+        self._last_error: DeviceError | None = None
+        self._last_error_at: float | None = None
+        self._probed_at: float | None = None
         self._reconnects = 0
         self._command_time: dict[str, float] = dict.fromkeys(self.axes, -math.inf)
         self._target_steps: dict[str, int | None] = dict.fromkeys(self.axes)  # worker: sent
@@ -354,11 +368,31 @@ class StageController(abc.ABC):
             raise NotConfiguredError(self.device, "state() before configure()")
         return self._state
 
-    def clear_fault(self) -> None:
-        """Acknowledge the latched fault (the next error latches again)."""
+    @property
+    def probes_commands(self) -> bool:
+        """Whether the worker probes an idle controller with an acknowledged no-op (see
+        ``command_probe_interval``): then only a probe shows that it accepts commands."""
+        return self.command_probe_interval is not None
+
+    def clear_fault(self, before: float | None = None) -> bool:
+        """Acknowledge the latched fault (the next error latches again). With ``before`` (a
+        ``time.monotonic()`` time), only when no error came at or after it: an acknowledgement
+        of what was seen never erases a fault newer than the look. Returns whether the fault
+        is clear now."""
         with self._state_lock:
+            if before is not None and self._last_error_at is not None and self._last_error_at >= before:
+                return self._fault is None
             self._fault = None
             self._publish_locked()
+            return True
+
+    def request_health_check(self) -> None:
+        """Ask the worker for fresh evidence without waiting (non-blocking): a command probe
+        at its next idle turn, whatever ``command_probe_interval`` says (drivers that probe),
+        and its usual polls. ``state().probed_at`` and the axes' timestamps show the answer."""
+        with self._state_lock:
+            self._probe_requested = True
+            self._changed.notify_all()
 
     # ----------------------------------------------------------------- commands
 
@@ -668,8 +702,9 @@ class StageController(abc.ABC):
             elif not moving and target is not None:
                 if abs(reading.position_steps - target) > self.arrival_tolerance_steps and limit is None:
                     self._latch(
-                        DeviceError(
+                        StuckAxisError(
                             self.device,
+                            name,
                             f"axis {name} does not follow its commands: stopped at "
                             f"{reading.position_steps} steps, commanded {target} (stuck axis?)",
                         )
@@ -679,7 +714,9 @@ class StageController(abc.ABC):
                     self._planned[name] = None  # settled: later relative moves start from here
 
     def _latch(self, err: DeviceError) -> None:
-        """Keep the first fault (usually the cause) until cleared; a lost link overrides it."""
+        """Keep the first fault (usually the cause) until cleared; a lost link overrides it.
+        Every error is remembered as the newest (``last_error``), latched or not."""
+        self._last_error, self._last_error_at = err, time.monotonic()
         if self._fault is None or (
             isinstance(err, DisconnectedError) and not isinstance(self._fault, DisconnectedError)
         ):
@@ -697,6 +734,9 @@ class StageController(abc.ABC):
             connected=self._connected,
             reconnects=self._reconnects,
             identity=self._identity,
+            last_error=self._last_error,
+            last_error_at=self._last_error_at,
+            probed_at=self._probed_at,
         )
         self._changed.notify_all()
 
@@ -877,15 +917,19 @@ class StageController(abc.ABC):
         if interval is None or self._velocity_pending():
             return
         now = time.monotonic()
-        if now - self._last_probe < interval:
+        if now - self._last_probe < interval and not self._probe_requested:
             return
         with self._state_lock:
             if self._queue or any(t is not None for t in self._target_steps.values()):
                 return
             if any(r.moving for r in self._readings.values()):
                 return
+            self._probe_requested = False
         self._last_probe = now
-        self._do_probe()
+        self._do_probe()  # a refusal raises: the worker latches it (last_error_at > now)
+        with self._state_lock:
+            self._probed_at = now
+            self._publish_locked()
 
     def _poll_next(self) -> None:
         sampled = time.monotonic()

@@ -13,23 +13,68 @@ import bisect
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Protocol
 
 from daemon.runtime.modes import Hazard
 from daemon.runtime.snapshot import AxisSample
+from drivers.errors import StuckAxisError
+
+
+class AxisStateLike(Protocol):
+    """One axis of :class:`drivers.stage.ControllerState` (SI; ``timestamp``: monotonic s)."""
+
+    @property
+    def position(self) -> float: ...
+
+    @property
+    def at_limit(self) -> str | None: ...
+
+    @property
+    def timestamp(self) -> float: ...
+
+
+class StateLike(Protocol):
+    """What the loop reads of :class:`drivers.stage.ControllerState`."""
+
+    @property
+    def axes(self) -> Mapping[str, AxisStateLike]: ...
+
+    @property
+    def fault(self) -> Exception | None: ...
+
+    @property
+    def connected(self) -> bool: ...
+
+    @property
+    def last_error(self) -> Exception | None: ...
+
+    @property
+    def last_error_at(self) -> float | None: ...
+
+    @property
+    def probed_at(self) -> float | None: ...
 
 
 class StageLike(Protocol):
-    """The part of :class:`drivers.stage.StageController` the loop uses (all non-blocking;
-    ``clear_fault()`` is used too when present)."""
+    """The part of :class:`drivers.stage.StageController` the loop uses (all non-blocking)."""
 
-    def state(self) -> Any: ...
+    @property
+    def following_lag_s(self) -> float: ...
+
+    @property
+    def probes_commands(self) -> bool: ...
+
+    def state(self) -> StateLike: ...
 
     def command_velocity(self, velocities: Mapping[str, float]) -> None: ...
 
     def stop(self) -> None: ...
 
     def emergency_stop(self) -> None: ...
+
+    def clear_fault(self, before: float | None = None) -> bool: ...
+
+    def request_health_check(self) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -130,8 +175,6 @@ class RigAxes:
             ``remaining distance / approach_time_s``, so the axis creeps up to the limit and
             never crosses it between two cycles.
         follow_window_s: shortest window of the following check (s; see ``_check_following``).
-        default_lag_s: servo lag (s) of a controller that does not state its own
-            ``following_lag_s``.
     """
 
     def __init__(
@@ -141,7 +184,6 @@ class RigAxes:
         stale_after_s: float = 0.5,
         approach_time_s: float = 0.1,
         follow_window_s: float = 0.5,
-        default_lag_s: float = 0.1,
     ) -> None:
         for b in bindings.values():
             if b.controller not in controllers:
@@ -157,10 +199,11 @@ class RigAxes:
         self._stamps: dict[str, float] = {}  # when each position was read (controller's time)
         self.limited_commands = 0
         self.follow_window_s = follow_window_s
-        self.default_lag_s = default_lag_s
         self._follow: dict[str, _Follow] = {}
         self._commanded: dict[str, float] = {}
         self._traces: dict[str, _CommandTrace] = {b: _CommandTrace() for b in self.bindings}
+        #: axes found not following their commands -> their position then (m, rad)
+        self.stuck_at: dict[str, float] = {}
         self._now = -math.inf  # loop time of the latest read(): when this cycle's commands go out
 
     def read(self, now: float) -> AxesReadout:
@@ -172,15 +215,18 @@ class RigAxes:
         for name, bound in self._by_controller.items():
             controller = self.controllers[name]
             state = controller.state()
-            fault = getattr(state, "fault", None)
+            fault = state.fault
             if fault is not None:
                 hazards.append(Hazard("device_fault", f"device fault on {name}: {fault}", latched=True))
-            elif not getattr(state, "connected", True):
+            elif not state.connected:
                 hazards.append(
                     Hazard("device_fault", f"device fault on {name}: link down (reconnecting)", True)
                 )
+            stalled = state.fault.axis if isinstance(state.fault, StuckAxisError) else None
             for b in bound:
                 axis = state.axes.get(b.controller_axis)
+                if axis is not None and b.controller_axis == stalled:
+                    self.stuck_at.setdefault(b.name, float(axis.position))  # the driver saw it stall
                 if axis is None:
                     hazards.append(
                         Hazard("device_fault", f"{name} reports no axis {b.controller_axis!r}", True)
@@ -188,10 +234,11 @@ class RigAxes:
                     continue
                 positions[b.name] = float(axis.position)
                 self._stamps[b.name] = float(axis.timestamp)
-                lag = float(getattr(controller, "following_lag_s", self.default_lag_s))
+                lag = float(controller.following_lag_s)
                 stuck = self._check_following(b, positions[b.name], float(axis.timestamp), lag)
                 if stuck is not None:
                     hazards.append(Hazard("stuck_axis", stuck, latched=True))
+                    self.stuck_at[b.name] = positions[b.name]
                 age = now - float(axis.timestamp)
                 if age > self.stale_after_s:
                     hazards.append(
@@ -304,17 +351,38 @@ class RigAxes:
             )
         return None
 
+    @property
+    def positions(self) -> Mapping[str, float]:
+        """Every axis's latest reading (m, rad), as of the last :meth:`read`."""
+        return self._positions
+
+    def controller_states(self) -> dict[str, StateLike]:
+        """Each controller's latest published state (non-blocking)."""
+        return {name: c.state() for name, c in self.controllers.items()}
+
+    def bound_axes(self, controller: str) -> list[AxisBinding]:
+        return list(self._by_controller.get(controller, ()))
+
     def idle_samples(self) -> dict[str, AxisSample]:
         return {n: AxisSample(self._positions.get(n), 0.0) for n in self.bindings}
 
-    def acknowledge_faults(self) -> None:
-        """The operator's acknowledgement (on resume): clear every controller's latched fault, so
-        that only a fault that is still there (it latches again) keeps the rig in hold."""
+    def confirm_health(self, requested_at: float, settings: HealthSettings | None = None) -> HealthCheck:
+        """Start confirming, for a resume asked at ``requested_at`` (loop time, s), that every
+        controller is healthy now: asks each for fresh evidence (non-blocking) and returns the
+        check to feed with :meth:`HealthCheck.update` once per cycle."""
         for c in self.controllers.values():
-            clear = getattr(c, "clear_fault", None)
-            if clear is not None and getattr(c.state(), "fault", None) is not None:
-                clear()
-        self._follow.clear()
+            c.request_health_check()
+        return HealthCheck(requested_at, self, settings)
+
+    def acknowledge_faults(self, before: float) -> list[str]:
+        """The operator's acknowledgement of a granted resume: clear every controller's latched
+        fault that came before ``before`` (monotonic s). Returns the controllers that hit an
+        error since (their fault stays), an empty list when every fault is cleared."""
+        kept = [name for name, c in self.controllers.items() if not c.clear_fault(before)]
+        if not kept:
+            self._follow.clear()
+            self.stuck_at.clear()
+        return kept
 
     def stop(self) -> None:
         """Decelerate every axis (each controller's stop is non-blocking)."""
@@ -331,3 +399,84 @@ class RigAxes:
         self._commanded.clear()
         for trace in self._traces.values():
             trace.set(self._now, 0.0)
+
+
+#: How far (m or rad) an axis found stuck must have moved since (an operator's jog) before a
+#: resume can be granted: a few steps of the finest stage.
+STUCK_FREED_M = 1e-6
+
+
+@dataclass(frozen=True)
+class HealthSettings:
+    """What a resume must see of every stage controller before it is granted (s).
+
+    Attributes:
+        readings: fresh readings of every bound axis, each sampled after the request.
+        window_s: the least time between the request and the grant.
+        timeout_s: without that evidence by then, the resume is refused.
+    """
+
+    readings: int = 2
+    window_s: float = 0.1
+    timeout_s: float = 1.5
+
+    def __post_init__(self) -> None:
+        if self.readings < 1 or not (0.0 <= self.window_s < self.timeout_s):
+            raise ValueError(f"HealthSettings: need readings >= 1 and 0 <= window_s < timeout_s: {self}")
+
+
+class HealthCheck:
+    """Evidence, gathered cycle by cycle, that every controller is healthy *after* a resume
+    was asked for: ``settings.readings`` fresh readings of each bound axis (sampled after the
+    request, none at a limit switch), an acknowledged command probe from each controller that
+    probes, the link up, and no error at or after the request. The driver's latched faults
+    are not touched meanwhile: a refused resume changes nothing."""
+
+    def __init__(self, requested_at: float, axes: RigAxes, settings: HealthSettings | None = None) -> None:
+        self.requested_at = requested_at
+        self.settings = settings or HealthSettings()
+        self._axes = axes
+        self._seen: dict[str, set[float]] = {name: set() for name in axes.bindings}
+
+    def update(self, now: float) -> tuple[bool | None, str]:
+        """``(None, what is missing)`` while the evidence is incomplete, ``(True, "")`` once it
+        is complete and the window has passed, ``(False, why)`` on any sign of a fault or at
+        the timeout."""
+        missing: list[str] = []
+        for name, stuck in self._axes.stuck_at.items():
+            # Readings of a stuck axis at rest look healthy: only motion proves it free again.
+            now_at = self._axes.positions.get(name, stuck)
+            if abs(now_at - stuck) < STUCK_FREED_M:
+                return False, (
+                    f"axis {name} was found stuck and has not moved since: free it and jog it "
+                    "(microrig devices move) before resuming"
+                )
+        for name, state in self._axes.controller_states().items():
+            if state.last_error_at is not None and state.last_error_at >= self.requested_at:
+                return False, f"device fault on {name} persists: {state.last_error}"
+            if not state.connected:
+                return False, f"device fault on {name}: link down (reconnecting)"
+            if self._axes.controllers[name].probes_commands and (
+                state.probed_at is None or state.probed_at <= self.requested_at
+            ):
+                missing.append(f"{name}: no command acknowledged yet")
+            for b in self._axes.bound_axes(name):
+                axis = state.axes.get(b.controller_axis)
+                if axis is None:
+                    return False, f"{name} reports no axis {b.controller_axis!r}"
+                if float(axis.timestamp) <= self.requested_at:
+                    missing.append(f"axis {b.name}: no reading since the request")
+                    continue
+                if axis.at_limit is not None:
+                    return False, f"axis {b.name} is at its {axis.at_limit} limit switch"
+                seen = self._seen[b.name]
+                seen.add(float(axis.timestamp))
+                if len(seen) < self.settings.readings:
+                    missing.append(f"axis {b.name}: {len(seen)} of {self.settings.readings} fresh readings")
+        elapsed = now - self.requested_at
+        if not missing and elapsed >= self.settings.window_s:
+            return True, ""
+        if elapsed >= self.settings.timeout_s:
+            detail = "; ".join(missing) if missing else "window not over"
+            return False, f"no fresh healthy readings within {self.settings.timeout_s:g} s ({detail})"
+        return None, "; ".join(missing)

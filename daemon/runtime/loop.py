@@ -34,7 +34,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from daemon.geometry.types import Body
-from daemon.runtime.actuation import RigAxes
+from daemon.runtime.actuation import HealthCheck, HealthSettings, RigAxes
 from daemon.runtime.modes import Hazard, Mode, ModeError, ModeMachine, Transition
 from daemon.runtime.occlusion import ODOMETRY_HORIZON_S, OcclusionBridge
 from daemon.runtime.ports import ControlLaw, FrameSource, Measurement, PoseEstimator, SeparationsFn
@@ -82,6 +82,8 @@ class LoopSettings:
             rig has been healthy for this long.
         realtime_priority: SCHED_FIFO priority asked for the loop thread; ``None``: don't ask.
         controlled_body: the body the controller moves (b, on the upper arm).
+        resume_health: the evidence a resume waits for before it is granted (see
+            :class:`~daemon.runtime.actuation.HealthCheck`).
     """
 
     period_s: float = 0.02
@@ -91,6 +93,7 @@ class LoopSettings:
     auto_resume_s: float = 0.5
     realtime_priority: int | None = 40
     controlled_body: str = "b"
+    resume_health: HealthSettings = field(default_factory=HealthSettings)
 
     @property
     def stale_limit_s(self) -> float:
@@ -144,6 +147,15 @@ class LoopStats:
             "max_compute_s": self.max_compute_s,
             "holds": self.holds,
         }
+
+
+@dataclass
+class _PendingResume:
+    """A resume being confirmed: the replies it owes and the mode it would leave."""
+
+    check: HealthCheck
+    futures: list[Future[dict[str, Any]]]
+    leaving: Mode
 
 
 class LoopSink(Protocol):
@@ -232,6 +244,7 @@ class ControlLoop:
         self._thread: threading.Thread | None = None
         self._exit_error: BaseException | None = None
         self._logged: set[str] = set()
+        self._resume: _PendingResume | None = None
 
     @property
     def last_measured_bodies(self) -> Mapping[str, Body]:
@@ -499,29 +512,83 @@ class ControlLoop:
     def _handle_commands(self, hazards: list[Hazard]) -> None:
         for command, future in self.inbox.drain():
             try:
-                reply = self._execute(command, hazards)
+                if isinstance(command, Resume):
+                    reply = self._ask_resume(future, hazards)
+                else:
+                    reply = self._execute(command, hazards)
             except ModeError as err:
                 reply = error_reply(str(err))
             except Exception as err:  # a refused goal (GoalRejectedError, ValueError) or a bug
                 reply = error_reply(f"{type(err).__name__}: {err}")
-            _resolve(future, reply)
+            if reply is not None:
+                _resolve(future, reply)
+        if self._resume is not None:
+            self._confirm_resume(hazards)
+
+    def _ask_resume(self, future: Future[dict[str, Any]], hazards: list[Hazard]) -> dict[str, Any] | None:
+        """A resume: refused at once while anything but a device hazard persists; else
+        confirmed over the next cycles (``None``: the reply comes then). Nothing is cleared
+        until it is granted, so a refused resume changes nothing."""
+        if self.modes.mode in (Mode.IDLE, Mode.RUNNING):
+            return ok_reply(mode=self.modes.mode.value)
+        others = [h for h in hazards if h.kind not in _DEVICE_HAZARDS]
+        if others:
+            raise ModeError("cannot resume: " + _join(others))
+        if self._resume is not None:
+            self._resume.futures.append(future)  # one confirmation answers both
+            return None
+        check = self.axes.confirm_health(self.clock(), self.settings.resume_health)
+        self._resume = _PendingResume(check, [future], self.modes.mode)
+        return None
+
+    def _confirm_resume(self, hazards: list[Hazard]) -> None:
+        """Grant the pending resume once every controller gave fresh, healthy readings newer
+        than the request (then, and only then, the faults latched before it are cleared);
+        refuse it on any sign of a fault, a change of mode or the timeout."""
+        pending = self._resume
+        assert pending is not None
+        now = self.clock()
+        if self.modes.mode is Mode.RUNNING:  # a transient hold that ended by itself meanwhile
+            self._end_resume(ok_reply(mode=self.modes.mode.value))
+            return
+        if self.modes.mode is not pending.leaving:
+            self._end_resume(error_reply(f"resume cancelled: the rig went to {self.modes.mode}"))
+            return
+        verdict, why = pending.check.update(now)
+        if verdict is None:
+            return
+        if not verdict:
+            self._end_resume(error_reply("cannot resume: " + why))
+            return
+        others = [h for h in hazards if h.kind not in _DEVICE_HAZARDS]
+        if others:
+            self._end_resume(error_reply("cannot resume: " + _join(others)))
+            return
+        kept = self.axes.acknowledge_faults(before=pending.check.requested_at)
+        if kept:
+            self._end_resume(error_reply("cannot resume: device fault on " + ", ".join(kept) + " persists"))
+            return
+        # The device hazards of this cycle are the faults just acknowledged (all older than the
+        # request: the check saw none since).
+        hazards[:] = others
+        self._apply(self.modes.on_resume(()), now)
+        self._end_resume(ok_reply(mode=self.modes.mode.value))
+
+    def _end_resume(self, reply: dict[str, Any]) -> None:
+        pending, self._resume = self._resume, None
+        if pending is not None:
+            for future in pending.futures:
+                _resolve(future, reply)
 
     def _execute(self, command: object, hazards: list[Hazard]) -> dict[str, Any]:
         now = self.clock()
         if isinstance(command, EStop):
             self._apply(self.modes.on_estop(), now)
+            self._end_resume(error_reply("resume cancelled by an e-stop"))
             return ok_reply(mode=self.modes.mode.value)
         if isinstance(command, Stop):
             self._apply(self.modes.on_stop(), now)
-            return ok_reply(mode=self.modes.mode.value)
-        if isinstance(command, Resume):
-            # The operator acknowledges device faults; only those that persist still count.
-            self.axes.acknowledge_faults()
-            fresh = self.axes.read(now).hazards
-            hazards[:] = [
-                h for h in hazards if h.kind not in _DEVICE_HAZARDS
-            ] + fresh  # this cycle's view too
-            self._apply(self.modes.on_resume(hazards), now)
+            self._end_resume(error_reply("resume cancelled by a stop"))
             return ok_reply(mode=self.modes.mode.value)
         if isinstance(command, SetGoal):
             goal = command.goal()
@@ -677,6 +744,7 @@ class ControlLoop:
             _logger.exception("loop thread died")
         finally:
             self.axes.stop()
+            self._end_resume(error_reply("daemon is stopping"))
             self.inbox.close("daemon is stopping")
             self.stats.thread_cpu_s = time.thread_time() - cpu0
 

@@ -11,8 +11,10 @@ Modes:
 
 A hazard is *transient* (a measurement problem: the hold ends by itself once the rig has been
 healthy for ``auto_resume_cycles`` cycles) or *latched* (a device fault, a separation below
-the hard minimum, an operator stop: only a resume, or a new goal, ends the hold). A resume is
-refused while any hazard persists.
+the hard minimum, an operator stop: only a granted resume ends the hold; a new goal is kept,
+and waits for that resume). A resume is refused while any hazard persists; the loop grants
+one only after fresh, healthy readings of every stage controller (see
+:class:`daemon.runtime.actuation.HealthCheck`).
 """
 
 from __future__ import annotations
@@ -82,6 +84,11 @@ class ModeMachine:
     def moving_allowed(self) -> bool:
         return self.mode is Mode.RUNNING
 
+    @property
+    def latched(self) -> bool:
+        """Whether the current hold waits for an operator's resume."""
+        return self._latched
+
     def _go(self, new: Mode, reason: str) -> Transition | None:
         if new is self.mode:
             return None
@@ -94,6 +101,8 @@ class ModeMachine:
         if self.mode in (Mode.ESTOP, Mode.FAULT):
             raise ModeError(f"rig is in {self.mode}: resume first")
         self.has_goal = True
+        if self.mode is Mode.HOLD and self._latched:
+            return None  # a goal never lifts a latched hold: only a granted resume does
         if hazards:
             self._latched = any(h.latched for h in hazards)
             return self._go(Mode.HOLD, "goal set but " + _join(hazards))

@@ -32,12 +32,17 @@ class _State:
     axes: dict
     fault: Exception | None = None
     connected: bool = True
+    last_error: Exception | None = None
+    last_error_at: float | None = None
+    probed_at: float | None = None
 
 
 class FollowingStage:
     """One axis "x" whose true position is the commanded travel ``C(t - lag(t))`` (a servo
     that follows with a bounded, time-varying delay), read every ``refresh`` s (the reading
     keeps the time it was taken). ``stuck``: the axis stays where it is."""
+
+    probes_commands = False
 
     def __init__(self, lag: Callable[[float], float], following_lag_s: float, refresh: float = 0.0) -> None:
         self.lag = lag
@@ -78,6 +83,12 @@ class FollowingStage:
 
     def emergency_stop(self) -> None:
         self.stop()
+
+    def clear_fault(self, before: float | None = None) -> bool:
+        return True
+
+    def request_health_check(self) -> None:
+        pass
 
 
 def run(stage: FollowingStage, velocity: Callable[[float], float], seconds: float, axes=None):

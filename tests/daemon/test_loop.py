@@ -383,3 +383,108 @@ def test_following_check_gives_a_starting_axis_a_full_window(idle_cycles: int) -
     h.stage.velocity.update(h.stage.commanded)
     for _ in range(50):
         assert h.tick().mode == "running", h.sink.events[-1].reason
+
+
+# --- resume: granted only on fresh, healthy evidence; a refusal changes nothing ----------
+
+
+def test_a_refused_resume_then_a_goal_stays_in_hold() -> None:
+    # The probe's sequence: resume while a limit switch is pressed (refused), jog off the
+    # switch, then a plain goal. Only a granted resume may restart motion.
+    h = running_harness()
+    h.stage.at_limit["bz"] = "max"
+    assert_held_at_once(h, "axis bz hit its max limit switch")
+    refused = h.command(Resume())
+    assert refused["ok"] is False and "bz is at its max limit switch" in refused["error"]
+    h.stage.at_limit["bz"] = None  # jogged off the switch
+    h.tick(30)
+    calls = len(h.stage.calls)
+    reply = h.command(SetGoal(GOAL))
+    assert reply["ok"] and reply["mode"] == "hold"
+    h.tick(50)
+    assert h.loop.modes.mode == "hold"
+    assert "velocity" not in h.stage.calls[calls:]
+    assert h.command(Resume()) == {"ok": True, "mode": "running"}
+
+
+def test_a_persistent_device_fault_refuses_every_resume_and_nothing_moves() -> None:
+    h = running_harness()
+    h.stage.fault = TimeoutError("sigma-shot /dev/pts/4: NG")
+    assert_held_at_once(h, "device fault on upper")
+    calls = len(h.stage.calls)
+    for _ in range(5):
+        reply = h.command(Resume())
+        assert reply["ok"] is False and "device fault on upper persists" in reply["error"]
+        h.tick(5)
+    assert h.loop.modes.mode == "hold"
+    assert "velocity" not in h.stage.calls[calls:]
+    assert all(v == 0.0 for v in h.stage.velocity.values())
+
+
+def test_a_resume_waits_for_a_probe_newer_than_the_request() -> None:
+    # An idle controller that refuses commands shows it only to a probe: the old fault is
+    # acknowledged only once a probe sent after the request was acknowledged.
+    h = running_harness()
+    h.stage.probes_commands = True
+    h.stage.refuse_probe = True
+    h.stage.fault = RuntimeError("micos-corvus /dev/pts/5: command refused")
+    assert_held_at_once(h, "device fault on upper")
+    h.stage.fault = None  # the latched fault is gone from the state, the refusal is not
+    refused = h.command(Resume())
+    assert refused["ok"] is False and "persists" in refused["error"]
+    assert h.stage.cleared == []  # a refused resume clears nothing
+    h.stage.refuse_probe = False
+    h.tick(2)
+    assert h.command(Resume()) == {"ok": True, "mode": "running"}
+    assert h.stage.probe_requests == 2
+
+
+def test_a_resume_needs_fresh_readings_and_clears_only_faults_older_than_the_request() -> None:
+    h = running_harness(auto_resume_s=0.1)
+    h.stage.fault = RuntimeError("suruga-ds102 /dev/pts/3: ?")
+    assert_held_at_once(h, "device fault on upper")
+    h.stage.fault = None
+    h.stage.frozen_state = True  # readings stop coming: nothing proves the controller healthy
+    refused = h.command(Resume())
+    assert refused["ok"] is False and "no fresh healthy readings within 1.5 s" in refused["error"]
+    assert h.stage.cleared == []
+    h.stage.frozen_state = False
+    h.tick(30)
+    submitted = h.clock.t
+    assert h.command(Resume()) == {"ok": True, "mode": "running"}
+    assert h.clock.t - submitted >= 0.1  # the confirmation window
+    (before,) = h.stage.cleared
+    assert before is not None and submitted < before <= submitted + 0.02
+
+
+def test_a_stuck_axis_must_be_seen_to_move_before_a_resume() -> None:
+    h = make_harness()
+    h.tick(2)
+    assert h.command(SetGoal((0.0, 5e-3, 3e-3)))["ok"]
+    h.stage.velocity_ignored = True
+    h.stage.velocity = dict.fromkeys(h.stage.velocity, 0.0)
+    for _ in range(60):
+        if h.tick().mode == "hold":
+            break
+    assert "axis by does not follow its commands" in h.sink.events[-1].reason
+    h.stage.velocity_ignored = False
+    for _ in range(3):
+        refused = h.command(Resume())
+        assert refused["ok"] is False and "axis by was found stuck" in refused["error"]
+    h.stage.position["by"] += 20e-6  # the operator frees it and jogs it
+    h.tick(3)
+    assert h.command(Resume()) == {"ok": True, "mode": "running"}
+
+
+def test_an_estop_cancels_a_resume_being_confirmed() -> None:
+    h = running_harness()
+    h.stage.fault = RuntimeError("suruga-ds102 /dev/pts/3: ?")
+    assert_held_at_once(h, "device fault on upper")
+    h.stage.fault = None
+    h.tick(5)
+    pending = h.inbox.submit(Resume())
+    h.tick()
+    assert not pending.done()
+    assert h.command(EStop()) == {"ok": True, "mode": "estop"}
+    assert pending.result(timeout=0) == {"ok": False, "error": "resume cancelled by an e-stop"}
+    assert h.loop.modes.mode == "estop"

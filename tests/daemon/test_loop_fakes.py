@@ -74,10 +74,18 @@ class FakeAxisState:
 class FakeState:
     axes: Mapping[str, FakeAxisState]
     fault: Exception | None = None
+    connected: bool = True
+    last_error: Exception | None = None
+    last_error_at: float | None = None
+    probed_at: float | None = None
 
 
 class FakeStage:
-    """Axes that integrate the commanded velocity on the fake clock."""
+    """Axes that integrate the commanded velocity on the fake clock. ``fault``: a fault that
+    is there (the controller errs on every poll while it is set); ``probes``: the controller
+    is probed with a no-op command, acknowledged unless ``refuse_probe``."""
+
+    following_lag_s = 0.1
 
     def __init__(self, clock: FakeClock, axes: Sequence[str]) -> None:
         self.clock = clock
@@ -93,6 +101,19 @@ class FakeStage:
         self._state_time = clock.t
         self._history: list[tuple[float, dict[str, float]]] = [(clock.t, dict(self.position))]
         self.calls: list[str] = []
+        self.probes_commands = False
+        self.refuse_probe = False
+        self.probe_requests = 0
+        self.cleared: list[float | None] = []
+        self._probed_at: float | None = None
+        self._last_error_at: float | None = None
+
+    def clear_fault(self, before: float | None = None) -> bool:
+        self.cleared.append(before)
+        return self.fault is None
+
+    def request_health_check(self) -> None:
+        self.probe_requests += 1
 
     def _advance(self) -> None:
         dt = self.clock.t - self._t
@@ -119,7 +140,16 @@ class FakeStage:
             a: FakeAxisState(p, round(p / 1e-7), self.velocity[a] != 0.0, self.at_limit[a], self._state_time)
             for a, p in position.items()
         }
-        return FakeState(axes, self.fault)
+        if self.fault is not None:
+            self._last_error_at = self.clock.t
+        if self.probes_commands and self.probe_requests:
+            if self.refuse_probe:
+                self._last_error_at = self.clock.t
+            else:
+                self._probed_at = self.clock.t
+        return FakeState(
+            axes, self.fault, True, self.fault, self._last_error_at, self._probed_at
+        )
 
     def command_velocity(self, velocities: Mapping[str, float]) -> None:
         self._advance()
@@ -282,10 +312,15 @@ class Harness:
         assert snap is not None
         return snap
 
-    def command(self, cmd) -> dict:
+    def command(self, cmd, max_cycles: int = 200) -> dict:
+        """Submit ``cmd`` and run cycles until it is answered (a resume is confirmed over
+        several cycles)."""
         future = self.inbox.submit(cmd)
-        self.tick()
-        return future.result(timeout=0)
+        for _ in range(max_cycles):
+            self.tick()
+            if future.done():
+                return future.result(timeout=0)
+        raise AssertionError(f"{cmd!r} not answered within {max_cycles} cycles")
 
 
 def make_harness(b_start=(0.0, 0.0, 3e-3), occlusion: bool = False, **settings) -> Harness:

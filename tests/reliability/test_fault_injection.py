@@ -223,7 +223,91 @@ def test_fault_stuck_axis(rig: Rig) -> None:
     rig.sim.axes["by"].stuck = True
     assert_safe_hold(rig, "does not follow its commands")
     rig.sim.axes["by"].stuck = False
+    refused = rig.command(Resume())  # nothing at rest shows that it is free again
+    assert refused["ok"] is False and "axis by was found stuck" in refused["error"]
+    rig.sim.controllers["upper"].move_by({"by": -20e-6})  # the operator's jog proves it free
     resume_when_clear(rig)
+    moves_on(rig)
+
+
+# --- resume while the fault is still there: never granted, nothing moves ------------------
+
+
+def _axis_positions(rig: Rig) -> dict[str, float]:
+    return {name: axis.position for name, axis in rig.sim.axes.items()}
+
+
+def assert_resumes_refused(rig: Rig, needle: str, tries: int = 5) -> None:
+    """Held for a fault that is kept present: ``tries`` resumes are all refused, and no axis
+    moves from where the hold left it."""
+    first = assert_safe_hold(rig, needle, timeout=15.0)
+    wait_at_rest(rig, first)
+    before = _axis_positions(rig)
+    for _ in range(tries):
+        reply = rig.inbox.submit(Resume()).result(timeout=10)
+        assert reply["ok"] is False, reply
+        assert rig.loop.modes.mode == "hold"
+    time.sleep(0.2)
+    after = _axis_positions(rig)
+    moved = {n: abs(after[n] - before[n]) for n in before}
+    assert max(moved.values()) == 0.0, moved
+    assert not any(e.new_mode == "running" for e in rig.capture.events if e.t > first.t)
+
+
+@pytest.mark.parametrize(
+    ("stage", "knob"),
+    [
+        ("upper", "no_reply"),  # DS102 (b's arm)
+        ("lift", "garble"),  # Corvus
+        ("tilt", "truncate"),  # DS102 goniometers
+        ("yaw", "reject"),  # SHOT: refuses commands, polls still answered
+        ("lift", "reject"),  # Corvus: the same
+        ("upper", "reject"),  # DS102 answers '?' to its polls
+        ("yaw", "disconnected"),
+    ],
+)
+def test_resume_is_refused_while_a_device_fault_persists(rig: Rig, stage: str, knob: str) -> None:
+    rig.start_moving()
+    setattr(rig.sim.emulators[stage].faults, knob, True)
+    assert_resumes_refused(rig, f"device fault on {stage}")
+
+
+def test_resume_is_refused_while_replies_come_after_the_timeout(rig: Rig) -> None:
+    rig.start_moving()
+    rig.sim.emulators["tilt"].faults.latency = 0.9  # the drivers' reply timeout is 0.5 s
+    assert_resumes_refused(rig, "device fault on tilt")
+
+
+def test_resume_is_refused_while_an_axis_stays_stuck(rig: Rig) -> None:
+    rig.start_moving()
+    rig.sim.axes["by"].stuck = True
+    assert_resumes_refused(rig, "does not follow its commands")
+
+
+def test_resume_is_refused_while_a_limit_switch_stays_pressed(rig: Rig) -> None:
+    rig.start_moving()
+    bz = rig.sim.axes["bz"]
+    bz.limits = dataclasses.replace(bz.limits, hard_min=bz.position - 30e-6)
+    assert_resumes_refused(rig, "axis bz hit its min limit switch")
+
+
+def test_a_refused_resume_then_a_goal_after_jogging_off_the_switch_stays_in_hold(rig: Rig) -> None:
+    rig.start_moving()
+    bz = rig.sim.axes["bz"]
+    original = bz.limits
+    bz.limits = dataclasses.replace(original, hard_min=bz.position - 30e-6)
+    first = assert_safe_hold(rig, "axis bz hit its min limit switch")
+    assert rig.command(Resume())["ok"] is False  # refused while the switch is pressed
+    bz.limits = original
+    rig.sim.controllers["upper"].move_by({"bz": 60e-6})  # jog off the switch
+    rig.wait("off the switch", lambda s: s.cycle > first.cycle + 50 and not bz.moving)
+    reply = rig.command(SetGoal(GOAL))
+    assert reply["ok"] and reply["mode"] == "hold"
+    at_goal = _axis_positions(rig)
+    time.sleep(1.0)
+    assert rig.loop.modes.mode == "hold"
+    assert _axis_positions(rig) == at_goal  # nothing moved
+    resume_when_clear(rig)  # only a granted resume restarts motion
     moves_on(rig)
 
 

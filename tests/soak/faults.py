@@ -167,13 +167,21 @@ def _stuck_axis(sim: Any, rng: random.Random, snap: Any) -> Injection | None:
         return None
     axis = sim.axes[name]
     axis.stuck = True
+    controller = sim.controllers[sim.config.axes[name].stage]
+    back = -math.copysign(20e-6, snap.axes[name].velocity_command)
+
+    def clear() -> None:
+        # The operator's remedy: free the axis and jog it (a resume needs to see it move).
+        axis.stuck = False
+        controller.move_by({name: back})
+
     return Injection(
         "stuck axis",
         f"axis {name} stuck at {speeds[name] * 1e6:.0f} um/s commanded",
         f"axis {name} does not follow its commands",
         HOLD_LATCHED,
         rng.uniform(0.3, 1.0),
-        lambda: setattr(axis, "stuck", False),
+        clear,
     )
 
 
