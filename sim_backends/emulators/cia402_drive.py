@@ -33,6 +33,7 @@ Fault knobs: :meth:`inject_fault` (drive FAULT with an error code, e.g. 0x2310 o
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 from collections.abc import Callable
@@ -72,6 +73,8 @@ _TYPES = {
     "<i": datatypes.INTEGER32,
     "<b": datatypes.INTEGER8,
 }
+#: SDO downloads kept in ``Cia402Drive.writes`` (the latest ones).
+WRITES_LOG_SIZE = 1000
 _READ_ONLY = {0x1000, 0x1018, 0x603F, 0x6041, 0x6061, 0x6064, 0x606C, 0x60FD, 0x6502}
 
 
@@ -136,7 +139,8 @@ class Cia402Drive:
         self._homing_attained = False
         self._homing_error = False
         self._offset = 0  # counts subtracted from the axis's counts (set by homing)
-        self.writes: list[tuple[int, int, int]] = []  # every SDO download, for tests
+        #: the last ``WRITES_LOG_SIZE`` SDO downloads (index, subindex, value), for tests
+        self.writes: collections.deque[tuple[int, int, int]] = collections.deque(maxlen=WRITES_LOG_SIZE)
         self.node = canopen.LocalNode(node_id, build_object_dictionary())
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)

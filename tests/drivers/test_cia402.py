@@ -206,7 +206,9 @@ def test_stop_and_deactivate_after_emergency_stop_do_not_re_enable(rig):
     assert rig.drives[5].state is DriveState.QUICK_STOP_ACTIVE
     rig.ctl.deactivate()
     # Quick stop has no shutdown transition: disable voltage powers the drive off.
-    assert [v for i, _, v in rig.drives[5].writes[sent:] if i == 0x6040] == [CW_DISABLE_VOLTAGE]
+    writes = list(rig.drives[5].writes)
+    assert len(writes) < rig.drives[5].writes.maxlen  # not wrapped: [sent:] is what came since
+    assert [v for i, _, v in writes[sent:] if i == 0x6040] == [CW_DISABLE_VOLTAGE]
     assert rig.drives[5].state is DriveState.SWITCH_ON_DISABLED
 
 
@@ -249,7 +251,9 @@ def test_following_error_is_latched_and_needs_an_explicit_reset(rig):
     queued = time.monotonic()
     # Several polls later the command has been handled (commands go before polls).
     wait_for(lambda: rig.ctl.state().axes["ax5"].timestamp > queued + 0.05)
-    assert not [w for w in rig.drives[5].writes[sent:] if w[0] in (0x607A, 0x6040)]
+    writes = list(rig.drives[5].writes)
+    assert len(writes) < rig.drives[5].writes.maxlen  # not wrapped: [sent:] is what came since
+    assert not [w for w in writes[sent:] if w[0] in (0x607A, 0x6040)]
     assert "FAULT" in str(rig.ctl.state().fault)
     assert rig.drives[5].state is DriveState.FAULT  # never reset behind the operator's back
     rig.ctl.deactivate()
@@ -398,3 +402,17 @@ def test_without_the_heartbeat_a_cut_bus_lets_the_velocity_run_on():
         wait_for(lambda: r.axes[5].at_limit == "max", timeout=2.0)  # ran on to the end switch
     finally:
         r.close()
+
+
+def test_the_drives_log_of_writes_is_bounded():
+    # Kept for tests and debugging: a drive emulated for days must not grow with it.
+    from sim_backends.emulators.cia402_drive import WRITES_LOG_SIZE
+
+    drive = Cia402Drive(channel(), 5, SimAxis("ax5", DYN), COUNTS)
+    try:
+        for i in range(3 * WRITES_LOG_SIZE):  # what the SDO server hands the write callback
+            drive._on_write(0x607A, 0, None, i.to_bytes(4, "little", signed=True))
+        assert len(drive.writes) == WRITES_LOG_SIZE
+        assert drive.writes[-1] == (0x607A, 0, 3 * WRITES_LOG_SIZE - 1)  # the latest are kept
+    finally:
+        drive.close()
