@@ -31,7 +31,7 @@ import math
 import re
 from collections.abc import Iterable, Mapping
 
-from drivers.errors import DeviceError, LimitError, ProtocolError, WrongDeviceError
+from drivers.errors import DeviceError, GarbledReplyError, LimitError, ProtocolError, WrongDeviceError
 from drivers.serial_link import SerialLink
 from drivers.serial_stage import SerialStageController
 from drivers.stage import AxisConfig, AxisReading, ServoIncrements
@@ -159,7 +159,9 @@ class MicosCorvus(SerialStageController):
         self.link.send("0 mode")  # host mode: space-terminated commands, no prompt
         try:
             identity = parse_identity(self.link.query("identify"), self.device)
-        except ProtocolError as err:  # garbled / wrongly framed: another device or baud rate
+        except GarbledReplyError:
+            raise  # noise: the baud rate or the cable, not another device
+        except ProtocolError as err:  # wrongly framed text: another device
             raise WrongDeviceError(self.device, f"no Corvus identity: {err.cause}") from err
         self.dim = self._query_int("getdim")
         if not 1 <= self.dim <= 3:

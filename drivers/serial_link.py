@@ -9,7 +9,11 @@ validation are the reply parsers' job.
 
 Errors: port missing / I/O failure -> ``DisconnectedError``; no byte within ``timeout`` ->
 ``DeviceTimeoutError``; bytes but no terminator (a truncated reply) -> ``ProtocolError`` naming
-the bytes.
+the bytes; a reply with bytes no ASCII controller sends (outside printable ASCII, tab, CR,
+LF), which is what a wrong baud rate or a bad cable gives -> ``GarbledReplyError``, at once.
+
+``clear_partial_command()`` sends a bare line ending and drops what it provokes, so bytes of a
+command a previous client left without its line ending are not glued to the next request.
 """
 
 from __future__ import annotations
@@ -21,7 +25,15 @@ from collections.abc import Iterator
 
 import serial
 
-from drivers.errors import DeviceTimeoutError, DisconnectedError, ProtocolError
+from drivers.errors import DeviceTimeoutError, DisconnectedError, GarbledReplyError, ProtocolError
+
+#: the bytes of a text reply; any other byte in a reply is noise.
+_TEXT = bytes(range(0x20, 0x7F)) + b"\t\r\n"
+
+
+def is_noise(raw: bytes) -> bool:
+    """``raw`` holds a byte outside printable ASCII, tab, CR and LF."""
+    return bool(raw.translate(None, _TEXT))
 
 
 class SerialLink:
@@ -131,6 +143,32 @@ class SerialLink:
         with self._lock:
             return self._read_line(self._require_open(), command)
 
+    def clear_partial_command(self, quiet: float = 0.05) -> None:
+        """Send a bare line ending, then drop every byte received until ``quiet`` s pass without
+        one (at most ``timeout`` s): a half-written command left in the controller's input by a
+        previous client is ended on its own, and its reply (an error, usually) answers nothing."""
+        with self._lock:
+            ser = self._require_open()
+            try:
+                self._rxbuf.clear()
+                ser.reset_input_buffer()
+                ser.write(self.tx_terminator)
+                ser.flush()
+                deadline = time.monotonic() + self.timeout
+                last = time.monotonic()
+                while True:
+                    now = time.monotonic()
+                    if now - last >= quiet or now >= deadline:
+                        break
+                    if ser.read(max(1, ser.in_waiting)):
+                        last = time.monotonic()
+            except serial.SerialTimeoutException as err:
+                raise DeviceTimeoutError(self.device, f"write of a bare line ending blocked: {err}") from err
+            except (serial.SerialException, OSError) as err:
+                self.close()
+                raise DisconnectedError(self.device, f"write of a bare line ending failed: {err}") from err
+            self._rxbuf.clear()
+
     def _require_open(self) -> serial.SerialBase:
         if self._serial is None or not self._serial.is_open:
             raise DisconnectedError(self.device, f"port {self.port} is not open")
@@ -167,7 +205,10 @@ class SerialLink:
                     self._rxbuf += chunk
                     if len(self._rxbuf) > 4096:
                         head = bytes(self._rxbuf[:64])
+                        noise = is_noise(self._rxbuf)
                         self._rxbuf.clear()
+                        if noise:
+                            raise self._garbled(command, head + b"...")
                         msg = f"reply to {command!r} exceeds 4096 bytes: {head!r}..."
                         raise ProtocolError(self.device, msg)
         except (serial.SerialException, OSError) as err:
@@ -177,11 +218,23 @@ class SerialLink:
         if index >= 0:
             line = bytes(self._rxbuf[:index])
             del self._rxbuf[: index + len(term)]
+            if is_noise(line):
+                raise self._garbled(command, line)
             return line
         if self._rxbuf:
             partial = bytes(self._rxbuf)
             self._rxbuf.clear()
+            if is_noise(partial):
+                raise self._garbled(command, partial)
             raise ProtocolError(
                 self.device, f"truncated reply to {command!r}: {partial!r} without terminator {term!r}"
             )
         raise DeviceTimeoutError(self.device, f"no reply to {command!r} within {self.timeout:g} s")
+
+    def _garbled(self, command: str, raw: bytes) -> GarbledReplyError:
+        self._rxbuf.clear()  # the rest of a noisy burst would answer the next request
+        msg = (
+            f"reply to {command!r} is noise at {self.baudrate} baud"
+            f" (check the baud rate and cable): {raw!r}"
+        )
+        return GarbledReplyError(self.device, msg)

@@ -9,7 +9,8 @@ Busy (ACK3) is controller-wide, so every axis reports it.
 
 Identity: the SHOT set has no model query, so ``configure`` checks that ``?:V`` answers a
 version (``V…``) and ``Q:`` parses for the configured ``axis_count``; anything else (a DS102
-on the port, silence, garbage) is refused as a wrong device. (Inferred from the sources, not
+on the port, wrongly framed text) is refused as a wrong device; noise, which a wrong baud rate
+gives, is a ``GarbledReplyError`` (raised by the link). (Inferred from the sources, not
 checked on hardware.)
 
 Limit switches: ACK2 names the axis but not the side; the side is taken from the axis's
@@ -39,7 +40,7 @@ import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
-from drivers.errors import ProtocolError, WrongDeviceError
+from drivers.errors import GarbledReplyError, ProtocolError, WrongDeviceError
 from drivers.serial_link import SerialLink
 from drivers.serial_stage import SerialStageController
 from drivers.stage import AxisConfig, AxisReading, ServoIncrements
@@ -190,6 +191,10 @@ class SigmaShot(SerialStageController):
         self.accel_ms = accel_ms
         self.min_speed = min_speed
         self._last_dir: dict[str, int] = dict.fromkeys(self.axes, 0)
+        # ACK1 flags the last command's error; until this link sent one, that command was
+        # someone else's (a previous client's, or the half-written one the link's bare line
+        # ending closed), not a fault of ours.
+        self._commanded = False
         self.link = SerialLink(
             self.device,
             port,
@@ -201,6 +206,7 @@ class SigmaShot(SerialStageController):
         )
 
     def _cmd(self, command: str) -> None:
+        self._commanded = True
         parse_ack(command, self.link.query(command), self.device)
 
     def _status(self) -> ShotStatus:
@@ -208,11 +214,14 @@ class SigmaShot(SerialStageController):
 
     # hooks ----------------------------------------------------------------
     def _do_identify(self) -> str:
-        # A reply that is not SHOT's (garbled, wrongly framed, unparsable) means another device
-        # (or a wrong baud rate); a timeout stays a timeout.
+        # A text reply that is not SHOT's (wrongly framed, unparsable) means another device;
+        # noise (a wrong baud rate) stays a GarbledReplyError, a timeout a timeout.
+        self._commanded = False
         try:
             version = parse_version(self.link.query("?:V"), self.device)
             parse_status(self.link.query("Q:"), self.axis_count, self.device)
+        except GarbledReplyError:
+            raise
         except ProtocolError as err:
             msg = f"not a SHOT controller with {self.axis_count} axes: {err.cause}"
             raise WrongDeviceError(self.device, msg) from err
@@ -233,7 +242,7 @@ class SigmaShot(SerialStageController):
             side = self._last_dir[axis] or (1 if pos >= 0 else -1)
             limit = "max" if side > 0 else "min"
         error = None
-        if status.command_error:
+        if status.command_error and self._commanded:
             error = ProtocolError(self.device, "Q: ACK1 = X: the controller flagged a command error")
         return AxisReading(status.positions[cfg.channel - 1], status.busy, limit, error)
 

@@ -33,7 +33,13 @@ from __future__ import annotations
 import re
 from collections.abc import Iterable, Mapping
 
-from drivers.errors import DeviceError, NotConfiguredError, ProtocolError, WrongDeviceError
+from drivers.errors import (
+    DeviceError,
+    GarbledReplyError,
+    NotConfiguredError,
+    ProtocolError,
+    WrongDeviceError,
+)
 from drivers.serial_link import SerialLink
 from drivers.serial_stage import SerialStageController
 from drivers.stage import AxisConfig, AxisReading, ServoIncrements
@@ -153,7 +159,9 @@ class SurugaDs102(SerialStageController):
     def _do_identify(self) -> str:
         try:
             identity = parse_identity(self.link.query("*IDN?"), self.device)
-        except ProtocolError as err:  # garbled / wrongly framed: another device or baud rate
+        except GarbledReplyError:
+            raise  # noise: the baud rate or the cable, not another device
+        except ProtocolError as err:  # wrongly framed text: another device
             raise WrongDeviceError(self.device, f"no DS1xx identity: {err.cause}") from err
         for name, cfg in self.axes.items():
             ch = cfg.channel

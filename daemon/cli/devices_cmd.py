@@ -7,7 +7,9 @@
 
 Axes are named by their controller channel (``"1"``, ``"2"``, …) and counted in native steps
 (DS102 / SHOT: pulses; Corvus: nm; CiA 402: encoder increments). Every failure prints one line
-naming the cause and exits non-zero; the JSON results go to stdout.
+naming the cause and exits non-zero; the JSON results go to stdout. ``probe`` and ``move`` act
+on a reading the I/O worker took after ``configure()`` (a controller that identifies and then
+fails is an error at once), and any fault latched while they run ends them at once.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import json
 import logging
 import signal
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -26,18 +29,20 @@ from drivers.errors import (
     DeviceError,
     DeviceTimeoutError,
     DisconnectedError,
+    GarbledReplyError,
     LimitError,
     NotConfiguredError,
     ProtocolError,
     WrongDeviceError,
 )
-from drivers.stage import AxisConfig, StageController
+from drivers.stage import AxisConfig, ControllerState, StageController
 
 DRIVERS = ("suruga-ds102", "sigma-shot", "micos-corvus", "cia402")
 SERIAL_DRIVERS = DRIVERS[:3]
 FAULTS = ("garble", "truncate", "no-reply", "reject")
 
 _CAUSE = (
+    (GarbledReplyError, "garbled reply"),
     (WrongDeviceError, "wrong device"),
     (DeviceTimeoutError, "timeout"),
     (LimitError, "limit"),
@@ -115,6 +120,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     emulate.add_argument("--channels", type=_channels, default=(1, 2), help="emulated axes (default 1,2)")
     emulate.add_argument("--fault", action="append", choices=FAULTS, default=[], help="inject a fault")
     emulate.add_argument("--latency", type=float, default=0.0, help="seconds before each reply")
+    emulate.add_argument(
+        "--garble-after",
+        type=int,
+        metavar="N",
+        help="garble every reply after the first N (identifies, then fails)",
+    )
     emulate.add_argument("--identity", help="answer the identity query with this text (a wrong device)")
     emulate.add_argument("--duration", type=float, help="exit after this many seconds")
     emulate.set_defaults(func=_emulate)
@@ -164,19 +175,53 @@ def _controller(args: argparse.Namespace) -> Iterator[StageController]:
         controller.close()
 
 
-def _axes_json(controller: StageController) -> dict[str, dict[str, Any]]:
-    return {
-        name: {"position_steps": s.position_steps, "moving": s.moving}
-        for name, s in controller.state().axes.items()
-    }
+def _axes_json(state: ControllerState) -> dict[str, dict[str, Any]]:
+    return {name: {"position_steps": s.position_steps, "moving": s.moving} for name, s in state.axes.items()}
+
+
+def _fresh_state(controller: StageController, timeout: float) -> ControllerState:
+    """The first published state whose every axis the I/O worker read after this call began
+    (configure()'s own reading proves nothing about the replies that follow it); a fault
+    latched meanwhile is raised at once."""
+    since = time.monotonic()
+    deadline = since + timeout
+    while True:
+        state = controller.state()
+        if state.fault is not None:
+            raise CliError(_cause(state.fault))
+        if state.axes and min(a.timestamp for a in state.axes.values()) > since:
+            return state
+        if time.monotonic() >= deadline:
+            raise CliError(f"timeout: {controller.device}: no fresh reading within {timeout:g} s")
+        time.sleep(0.01)
+
+
+def _fresh_timeout(args: argparse.Namespace, controller: StageController) -> float:
+    # A round-robin worker reads one axis per turn, a few queries each.
+    return 1.0 + 4 * args.timeout * len(controller.axes)
+
+
+def _wait_idle(controller: StageController, timeout: float) -> ControllerState:
+    """``wait_until_idle`` in short slices, ending at once on any latched fault (it only raises
+    a fault that is new when it starts, so one latched just before would wait out the timeout)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        fault = controller.state().fault
+        if fault is not None:
+            raise CliError(_cause(fault))
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise CliError(f"timeout: {controller.device}: axes still moving after {timeout:g} s")
+        try:
+            return controller.wait_until_idle(min(0.1, remaining))
+        except DeviceTimeoutError:
+            continue  # a slice ended, or a timeout latched: the top of the loop tells which
 
 
 def _probe(args: argparse.Namespace) -> int:
     with _controller(args) as controller:
-        state = controller.state()
-        if state.fault is not None:
-            raise CliError(_cause(state.fault))
-        print(json.dumps({"identity": state.identity, "axes": _axes_json(controller)}))
+        state = _fresh_state(controller, _fresh_timeout(args, controller))
+        print(json.dumps({"identity": state.identity, "axes": _axes_json(state)}))
     return 0
 
 
@@ -184,13 +229,11 @@ def _move(args: argparse.Namespace) -> int:
     with _controller(args) as controller:
         if args.axis not in controller.axes:
             raise CliError(f"no axis {args.axis!r} on {controller.device}; have {', '.join(controller.axes)}")
-        start = controller.state()
-        if start.fault is not None:
-            raise CliError(_cause(start.fault))
+        start = _fresh_state(controller, _fresh_timeout(args, controller))
         origin = start.axes[args.axis].position_steps
         controller.activate()
         controller.move_by({args.axis: float(args.steps)})
-        state = controller.wait_until_idle(args.move_timeout)
+        state = _wait_idle(controller, args.move_timeout)
         if state.fault is not None:
             raise CliError(_cause(state.fault))
         final = state.axes[args.axis]
@@ -238,6 +281,7 @@ def _emulate(args: argparse.Namespace) -> int:
         truncate="truncate" in args.fault,
         no_reply="no-reply" in args.fault,
         reject="reject" in args.fault,
+        garble_after=args.garble_after,
         identity=args.identity,
     )
     try:

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import abc
+import collections
 import random
 import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 from sim_backends.motion import SimAxis
+
+#: commands kept in ``LineEmulator.received`` (the latest ones; ~70 kB per emulator).
+RECEIVED_LOG_SIZE = 1000
 
 
 @dataclass
@@ -18,7 +22,10 @@ class EmulatorFaults:
     Attributes:
         latency: seconds added before every reply is delivered.
         no_reply: swallow every reply (the host times out).
-        garble: replace reply bytes by noise (terminator kept, so the line "arrives").
+        garble: replace reply bytes by noise (terminator kept, so the line "arrives"), with at
+            least one byte that is not printable ASCII, as a wrong baud rate gives.
+        garble_after: if set, garble every reply after the first ``garble_after`` replies
+            (a controller that identifies, then garbles).
         truncate: deliver only the first half of each reply, without terminator.
         reject: the controller refuses commands (``NG`` / error code / ``?``, per protocol).
         disconnected: the link is down (URL transport: I/O errors and open fails;
@@ -29,6 +36,7 @@ class EmulatorFaults:
     latency: float = 0.0
     no_reply: bool = False
     garble: bool = False
+    garble_after: int | None = None
     truncate: bool = False
     reject: bool = False
     disconnected: bool = False
@@ -43,6 +51,9 @@ class LineEmulator(abc.ABC):
         axes: controller channel (1-based) -> ``SimAxis``; one pulse is one ``SimAxis`` step.
         faults: fault knobs (a fresh ``EmulatorFaults`` if omitted).
         seed: seeds the garbling noise (deterministic tests).
+
+    ``received`` holds the last ``RECEIVED_LOG_SIZE`` commands (terminator stripped), oldest
+    first.
     """
 
     driver_name: str = ""
@@ -57,10 +68,13 @@ class LineEmulator(abc.ABC):
             raise ValueError(f"{type(self).__name__}: needs at least one axis")
         self.axes: dict[int, SimAxis] = dict(sorted(axes.items()))
         self.faults = faults if faults is not None else EmulatorFaults()
-        self.received: list[str] = []  # every command seen, for tests and debugging
+        # The latest commands seen, for tests and debugging; bounded, so that an emulator
+        # serving a daemon for days does not grow with it.
+        self.received: collections.deque[str] = collections.deque(maxlen=RECEIVED_LOG_SIZE)
         self.lock = threading.RLock()
         self._rng = random.Random(seed)
         self._inbuf = bytearray()
+        self._replies = 0  # reply lines produced (for ``faults.garble_after``)
 
     def feed(self, data: bytes) -> list[bytes]:
         """Bytes from the host -> reply frames to send back (faults applied)."""
@@ -95,10 +109,12 @@ class LineEmulator(abc.ABC):
         f = self.faults
         if f.no_reply or f.disconnected:
             return b""
-        if f.garble:
+        self._replies += 1
+        if f.garble or (f.garble_after is not None and self._replies > f.garble_after):
             size = max(1, len(frame) - len(self.tx_terminator))
-            body = bytes(self._rng.choice(b"#%&*@^~\x00\xff\x7f") for _ in range(size))
-            frame = body + self.tx_terminator
+            body = bytearray(self._rng.choice(b"#%&*@^~\x00\xff\x7f") for _ in range(size))
+            body[self._rng.randrange(size)] = self._rng.choice(b"\x00\x7f\x80\xe0\xf8\xfe\xff")
+            frame = bytes(body) + self.tx_terminator
         if f.truncate:
             frame = frame[: max(1, (len(frame) - len(self.tx_terminator)) // 2)]
         return frame

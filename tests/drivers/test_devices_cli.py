@@ -143,7 +143,7 @@ def test_wrong_device_bad_axis_and_options(capsys):
     [
         ("sigma-shot", "reject", ("protocol error", "NG")),
         ("suruga-ds102", "no_reply", ("timeout", "no reply to '*IDN?'")),
-        ("micos-corvus", "garble", ("wrong device", "identify")),
+        ("micos-corvus", "garble", ("garbled reply", "identify", "check the baud rate and cable")),
         ("sigma-shot", "truncate", ("wrong device", "truncated")),
         ("micos-corvus", "reject", ("protocol error", "1001")),
     ],

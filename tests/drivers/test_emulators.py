@@ -102,3 +102,16 @@ def test_corvus_wire(clock: Clock):
     emu.feed(b"2000 2 nmove ")
     emu.force_abort()  # Ctrl-C
     assert emu.feed(b"st ") == [b"0\r\n"]
+
+
+def test_command_log_is_bounded(clock: Clock):
+    # The log of received commands is for tests and debugging: a daemon running the emulators
+    # for days must not grow with it (it added ~20-200 MB/h to the simulated rig's RSS).
+    from sim_backends.emulators.base import RECEIVED_LOG_SIZE
+
+    emu = ShotEmulator(axes(clock))
+    for i in range(3 * RECEIVED_LOG_SIZE):
+        emu.feed(f"M:1+P{i}\r\n".encode())
+    assert len(emu.received) == RECEIVED_LOG_SIZE
+    assert emu.received[-1] == f"M:1+P{3 * RECEIVED_LOG_SIZE - 1}"  # the latest are kept
+    assert emu.received[0] == f"M:1+P{2 * RECEIVED_LOG_SIZE}"

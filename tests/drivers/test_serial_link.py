@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from drivers.errors import DeviceTimeoutError, DisconnectedError, ProtocolError
-from drivers.serial_link import SerialLink
+from drivers.errors import DeviceTimeoutError, DisconnectedError, GarbledReplyError, ProtocolError
+from drivers.serial_link import SerialLink, is_noise
 from sim_backends.emulators import EmulatorFaults, LineEmulator, PtyServer, register_url, unregister_url
 from sim_backends.motion import AxisDynamics, SimAxis
 
@@ -61,10 +61,33 @@ def test_timeout_truncation_and_garble(echo):
     with pytest.raises(ProtocolError, match=r"truncated reply to 'abcdef': b'abc' without terminator"):
         link.query("abcdef")
     emu.faults.truncate = False
-    emu.faults.garble = True
-    assert link.query("abc") != b"abc!"  # noise, for the parsers to refuse
+    emu.faults.garble = True  # noise, as a wrong baud rate gives: named so, at once
+    noise = r"reply to 'abc' is noise at 9600 baud \(check the baud rate"
+    with pytest.raises(GarbledReplyError, match=noise):
+        link.query("abc")
     emu.faults.garble = False
     assert link.query("ok") == b"ok!"
+
+
+def test_text_is_not_noise():
+    assert not is_noise(b"SURUGA,DS102,0,VER4.00") and not is_noise(b"+   1000,K,K,R\t\r\n")
+    assert is_noise(b"V1.1\xff") and is_noise(b"\x00") and is_noise(b"OK\x7f") and is_noise(b"\x1b[0m")
+
+
+def test_bare_line_ending_ends_a_half_written_command_and_drops_its_reply(echo):
+    emu, link = echo
+    emu.feed(b"half")  # a previous client's command without its terminator
+    link.clear_partial_command()
+    assert emu.received[-1] == "half"  # ended on its own, not glued to the next request
+    assert link.query("next") == b"next!"  # and "half!" answered nothing
+
+
+def test_bare_line_ending_drops_a_late_reply(echo):
+    emu, link = echo
+    emu.faults.latency = 0.03  # the stray command's reply comes after the line ending went out
+    emu.feed(b"half")
+    link.clear_partial_command()
+    assert link.query("next") == b"next!"
 
 
 def test_disconnect_and_missing_port(echo):

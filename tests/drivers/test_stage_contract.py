@@ -203,7 +203,9 @@ class StageContract(TransportContract):
         with pytest.raises(LimitError):
             ctl.move_by({"b": -4.1 * MM})
         time.sleep(0.05)
-        motion = [c for c in active.emulator.received[n:] if any(w in c for w in ("GO", "A:", "M:", "move"))]
+        received = list(active.emulator.received)
+        assert len(received) < active.emulator.received.maxlen  # not wrapped: [n:] is what came since
+        motion = [c for c in received[n:] if any(w in c for w in ("GO", "A:", "M:", "move"))]
         assert motion == []
         assert not active.sim[1].moving and not active.sim[2].moving
 
