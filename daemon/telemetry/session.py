@@ -7,20 +7,40 @@ else. A *security file* is a zenoh JSON5 config holding the ``transport/auth`` (
 dictionary) or ``transport/link/tls`` (mTLS) keys and an ``access_control`` section (see
 ``deploy/zenoh/``). Listening off loopback without one is refused: off loopback, commands
 must be authenticated and authorised.
+
+The daemon's session also gets the connection limits of :data:`ACCEPT_LIMITS` wherever the
+security file leaves zenoh's own defaults (the shipped files set the same values, with the
+reasons, in ``deploy/zenoh/daemon.json5``).
 """
 
 from __future__ import annotations
 
 import ipaddress
 import json
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+# transport/unicast key -> (zenoh 1.10's default, the daemon's value). accept_timeout (ms) and
+# accept_pending bound how long and how many idle, never-handshaking TCP connections can keep
+# new sessions out; max_sessions / max_links bound what open sessions cost the daemon.
+ACCEPT_LIMITS: dict[str, tuple[int, int]] = {
+    "accept_timeout": (10000, 2000),
+    "accept_pending": (100, 100),
+    "max_sessions": (1000, 32),
+    "max_links": (1, 1),
+}
+
+UNAUTHENTICATED_NOTICE = (
+    "microrig run: no [telemetry] security_file: commands are unauthenticated for local users "
+    "(any local account can send goals and e-stops; see deploy/microrig.toml)"
+)
 
 
 class TelemetryConfigError(ValueError):
@@ -104,11 +124,38 @@ def daemon_config(listen: Sequence[str], security_file: Path | None = None) -> z
             "user/password or mTLS authentication and an access_control list (default deny); "
             "see deploy/zenoh/"
         )
+    _apply_accept_limits(conf)
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("connect/endpoints", "[]")
     conf.insert_json5("scouting/multicast/enabled", "false")
     return conf
+
+
+def _apply_accept_limits(conf: zenoh.Config) -> None:
+    """Our limits where ``conf`` still has zenoh's default (a file's own values are kept)."""
+    for key, (zenoh_default, ours) in ACCEPT_LIMITS.items():
+        if _get(conf, f"transport/unicast/{key}") == zenoh_default:
+            conf.insert_json5(f"transport/unicast/{key}", json.dumps(ours))
+
+
+def unauthenticated_notice(security_file: Path | None, telemetry_on: bool = True) -> str | None:
+    """The line ``microrig run`` prints once at start when commands need no authentication
+    (telemetry on, no security file: loopback only, but open to every local account), else
+    ``None``."""
+    if not telemetry_on or security_file is not None:
+        return None
+    return UNAUTHENTICATED_NOTICE
+
+
+def print_unauthenticated_notice(security_file: Path | None, telemetry_on: bool = True,
+                                 stream: TextIO | None = None) -> bool:
+    """Print :func:`unauthenticated_notice`'s line to ``stream`` (stderr) if it applies; called
+    once, at the start of ``microrig run``. True when printed."""
+    line = unauthenticated_notice(security_file, telemetry_on)
+    if line is not None:
+        print(line, file=sys.stderr if stream is None else stream, flush=True)
+    return line is not None
 
 
 def client_config(

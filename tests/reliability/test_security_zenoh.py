@@ -3,11 +3,13 @@ user/password authentication and the viewer/operator ACL, and where the daemon l
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -17,7 +19,14 @@ from daemon.runtime.snapshot import CommandInbox, SetGoal
 from daemon.telemetry.client import ClientError, RigClient
 from daemon.telemetry.netinspect import BoundSocket, bound_sockets
 from daemon.telemetry.server import TelemetryServer
-from daemon.telemetry.session import daemon_config, is_secured
+from daemon.telemetry.session import (
+    ACCEPT_LIMITS,
+    daemon_config,
+    is_secured,
+    parse_endpoint,
+    print_unauthenticated_notice,
+    unauthenticated_notice,
+)
 from tests.telemetry.fakes import AnsweringLoop, free_endpoint, make_snapshot
 
 REPO = Path(__file__).resolve().parents[2]
@@ -194,3 +203,47 @@ def test_clients_cannot_spoof_telemetry_or_answer_commands(secured_rig):
             s.close()
     assert [m["cycle"] for m in seen] == [5]
     assert len(replies) == 2 and not any("rogue" in r for r in replies)
+
+
+def test_service_config_authenticates_on_loopback_too():
+    """deploy/microrig.toml (issue 19 §6): its security file covers every endpoint it listens
+    on, loopback included, so a local account without credentials gets no session (the test
+    above shows the refusal on loopback), and `microrig run` has nothing to warn about."""
+    service = tomllib.loads((REPO / "deploy" / "microrig.toml").read_text())["telemetry"]
+    security = REPO / "deploy" / service["security_file"]
+    assert security == SECURITY
+    loopback = [e for e in service["listen"] if parse_endpoint(e).is_loopback]
+    assert loopback, "the service config should keep a loopback endpoint for local tools"
+    for endpoint in service["listen"]:
+        assert is_secured(daemon_config([endpoint], security))
+    assert unauthenticated_notice(security) is None
+
+
+def test_without_a_security_file_run_says_commands_are_unauthenticated():
+    line = unauthenticated_notice(None)
+    assert line is not None and "\n" not in line
+    assert "commands are unauthenticated for local users" in line
+    assert unauthenticated_notice(None, telemetry_on=False) is None  # no zenoh, no commands
+    out = io.StringIO()
+    assert print_unauthenticated_notice(None, stream=out) and out.getvalue() == line + "\n"
+    assert not print_unauthenticated_notice(SECURITY, stream=out) and out.getvalue() == line + "\n"
+
+
+@pytest.mark.parametrize("security", [None, SECURITY, SECURITY.with_name("daemon-mtls.json5")])
+def test_connection_limits_in_the_shipped_and_default_configs(security):
+    conf = daemon_config(["tcp/127.0.0.1:7447"], security)
+    unicast = json.loads(conf.get_json("transport/unicast"))
+    zenoh_defaults = json.loads(zenoh.Config().get_json("transport/unicast"))
+    for key, (zenoh_default, ours) in ACCEPT_LIMITS.items():
+        assert unicast[key] == ours, key
+        assert zenoh_defaults[key] == zenoh_default, f"zenoh's default {key} changed: update ACCEPT_LIMITS"
+    assert ACCEPT_LIMITS["accept_timeout"][1] < ACCEPT_LIMITS["accept_timeout"][0]
+    assert ACCEPT_LIMITS["max_sessions"][1] < ACCEPT_LIMITS["max_sessions"][0]
+
+
+def test_a_security_file_keeps_its_own_limits(tmp_path):
+    own = tmp_path / "own.json5"
+    own.write_text('{transport: {unicast: {accept_timeout: 500, max_sessions: 4}}}')
+    unicast = json.loads(daemon_config(["tcp/127.0.0.1:7447"], own).get_json("transport/unicast"))
+    assert unicast["accept_timeout"] == 500 and unicast["max_sessions"] == 4
+    assert unicast["accept_pending"] == ACCEPT_LIMITS["accept_pending"][1]
