@@ -5,6 +5,10 @@ Every command takes ``--connect ENDPOINT`` (default ``$MICRORIG_CONNECT`` or
 secured daemon, ``--user`` with ``--password-file`` (or ``$MICRORIG_ZENOH_USER`` /
 ``$MICRORIG_ZENOH_PASSWORD``; a password on the command line would show in ``ps``) and
 ``--zenoh-config`` (a zenoh JSON5 file, e.g. with TLS certificates).
+
+``microrig estop --local [--socket PATH]`` sends the e-stop through the daemon's Unix socket
+(:mod:`daemon.telemetry.local_estop`) instead: no zenoh session, so no network client can keep
+it out.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from typing import Any
 
 from daemon.cli.main import CliError
 from daemon.telemetry.client import ClientError, RigClient
+from daemon.telemetry.local_estop import client_socket_path, estop_reply_line
 from daemon.telemetry.session import DEFAULT_ENDPOINT
 from daemon.units import ANGLE, LENGTH, UnitError, parse_vector
 
@@ -86,6 +91,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         p = sub.add_parser(name, help=text)
         p.set_defaults(func=run_simple, command_name=name)
         _common(p)
+        if name == "estop":
+            _local_estop_options(p)
     status = sub.add_parser("status", help="mode, goal, faults and loop figures of the daemon")
     status.add_argument("--json", action="store_true", help="print the raw JSON reply")
     status.set_defaults(func=run_status)
@@ -98,6 +105,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     _common(goal)
     _common(status)
     _common(watch)
+
+
+def _local_estop_options(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("local e-stop (on the rig PC, without the network)")
+    g.add_argument(
+        "--local",
+        action="store_true",
+        help="send the e-stop through the daemon's Unix socket instead of zenoh: it works while the "
+        "network is flooded, for the service user and members of group microrig",
+    )
+    g.add_argument(
+        "--socket",
+        type=Path,
+        metavar="PATH",
+        help="the daemon's e-stop socket (default: $MICRORIG_ESTOP_SOCKET, else /run/microrig/estop.sock "
+        "when it exists, else the development path under $XDG_RUNTIME_DIR)",
+    )
 
 
 def _password(args: argparse.Namespace) -> str | None:
@@ -151,7 +175,19 @@ def run_goal(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_local_estop(args: argparse.Namespace) -> int:
+    code, line = estop_reply_line(args.socket or client_socket_path(), args.timeout)
+    if code != 0:
+        raise CliError(line, exit_code=code)
+    print(line)
+    return 0
+
+
 def run_simple(args: argparse.Namespace) -> int:
+    if getattr(args, "local", False):
+        return run_local_estop(args)
+    if getattr(args, "socket", None) is not None:
+        raise CliError("--socket needs --local", exit_code=2)
     reply = _send(args, args.command_name)
     print(f"{args.command_name}: ok; mode {reply.get('mode', '?')}")
     return 0

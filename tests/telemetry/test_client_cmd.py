@@ -12,6 +12,7 @@ import pytest
 from daemon.cli.client_cmd import format_state, goal_body
 from daemon.cli.main import CliError, main
 from daemon.runtime.snapshot import CommandInbox, EStop, Resume, SetGoal, Stop
+from daemon.telemetry.local_estop import LocalEstopServer, fast_estop_command
 from daemon.telemetry.server import TelemetryServer
 from daemon.telemetry.session import daemon_config
 from tests.telemetry.fakes import AnsweringLoop, free_endpoint, make_snapshot
@@ -104,3 +105,26 @@ def test_format_state_handles_missing_distance():
     state["min_distance_m"] = None
     text = format_state(state)
     assert "cycle 3" in text and "min distance -" in text and "a-b:    120.0 um" in text
+
+
+def test_estop_local_goes_through_the_socket_not_zenoh(tmp_path, capsys):
+    inbox = CommandInbox()
+    path = tmp_path / "estop.sock"
+    with AnsweringLoop(inbox) as loop, LocalEstopServer(path, inbox):
+        # --connect points at nothing: the local path never opens a zenoh session.
+        assert main(["estop", "--local", "--socket", str(path), "--connect", free_endpoint()]) == 0
+        assert f"estop (local, {path}): ok" in capsys.readouterr().out
+        assert fast_estop_command(["estop", "--local", "--socket", str(path), "--timeout", "2"]) == 0
+        assert "ok" in capsys.readouterr().out
+    assert [type(c) for c in loop.seen] == [EStop, EStop]
+    assert main(["estop", "--local", "--socket", str(path), "--timeout", "1"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("microrig estop: local e-stop socket ") and err.count("\n") == 1
+
+
+def test_socket_without_local_is_refused_and_fast_path_leaves_other_commands(tmp_path, capsys):
+    assert main(["estop", "--socket", str(tmp_path / "e.sock")]) == 2
+    assert "--socket needs --local" in capsys.readouterr().err
+    assert fast_estop_command(["estop"]) is None
+    assert fast_estop_command(["status", "--local"]) is None
+    assert fast_estop_command(["estop", "--local", "--connect", "tcp/127.0.0.1:1"]) is None
