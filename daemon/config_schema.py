@@ -16,14 +16,42 @@ ARMS: dict[str, tuple[str, ...]] = {"upper": ("bx", "by", "bz"), "lower": ("az",
 
 STAGE_DRIVERS: tuple[str, ...] = ("suruga-ds102", "sigma-shot", "micos-corvus", "cia402")
 CAMERA_DRIVERS: tuple[str, ...] = ("sim", "aravis", "replay")
+#: Stage drivers the simulated rig has a wire-level emulator for (``port = "sim"``); kept equal to
+#: ``sim_backends.emulators.catalog.EMULATORS`` by a test (daemon may not import sim_backends).
+SIM_STAGE_DRIVERS: tuple[str, ...] = ("suruga-ds102", "sigma-shot", "micos-corvus")
 TRIGGER_MODES: tuple[str, ...] = ("free-run", "software", "line0", "line1", "line2", "line3")
 
 GROUND_TRUTH = "ground-truth"
 
 
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong in a configuration file: ``source`` (the file), ``key`` (dotted path),
+    ``line`` (1-based; None when the text is not at hand) and ``message`` (what was expected).
+    ``str()``: ``"file:line: key: message"``, as compilers write it."""
+
+    source: str
+    key: str
+    message: str
+    line: int | None = None
+
+    def __str__(self) -> str:
+        where = self.source if self.line is None else f"{self.source}:{self.line}"
+        return f"{where}: {self.key}: {self.message}" if self.key else f"{where}: {self.message}"
+
+
 class ConfigError(ValueError):
-    """A configuration that cannot be used; the message names the file, the key and what was
-    expected."""
+    """A configuration that cannot be used. The message has one line per :class:`Problem`, each
+    naming the file, the line, the key and what was expected; ``problems`` holds them (empty for
+    an error of the file as a whole, such as unreadable text)."""
+
+    def __init__(self, message: str, problems: tuple[Problem, ...] = ()) -> None:
+        super().__init__(message)
+        self.problems = problems
+
+    @classmethod
+    def of(cls, problems: list[Problem] | tuple[Problem, ...]) -> ConfigError:
+        return cls("\n".join(str(p) for p in problems), tuple(problems))
 
 
 @dataclass(frozen=True)

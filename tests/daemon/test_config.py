@@ -52,7 +52,8 @@ def error_of(data: dict, tmp_path: Path) -> str:
     with pytest.raises(ConfigError) as info:
         load_config(path)
     message = str(info.value)
-    assert message.startswith(f"{path}: "), message  # every error names the file
+    for line in message.splitlines():  # every problem names the file and the line: "file:12: key: ..."
+        assert line.startswith(f"{path}:") and line.split(":")[1].isdigit(), message
     return message
 
 
@@ -73,11 +74,14 @@ def test_embedded_default_is_the_simulated_paper_rig() -> None:
 @pytest.mark.parametrize(
     ("changes", "needle"),
     [
-        ({"rig__nme": "x"}, "[rig]: unknown key 'nme'"),
+        ({"rig__nme": "x"}, "rig.nme: unknown key; did you mean 'name'?"),
         ({"rig__name": None}, "rig.name: missing (required)"),
         ({"loop__period": "20 parsecs"}, "loop.period: unknown time unit 'parsecs'"),
-        ({"loop__period": "20 s"}, "loop.period: expected 1 ms to 1 s"),
-        ({"bodies__a__diameter": "-1 mm"}, "bodies.a.diameter: expected > 0"),
+        ({"loop__period": "20 s"}, "loop.period: '20 s' is outside the plausible range 1 ms to 500 ms"),
+        (
+            {"bodies__a__diameter": "-1 mm"},
+            "bodies.a.diameter: '-1 mm' is outside the plausible range 1 um to 10 mm",
+        ),
         ({"bodies__a__arm": "middle"}, "bodies.a.arm: expected one of upper, lower, got 'middle'"),
         ({"stages__upper__axes__bx__soft_min": "7 mm"}, "stages.upper.axes.bx.soft_max: must be greater"),
         ({"stages__upper__axes__bx__max_velocity": "1 mm/parsec"}, "stages.upper.axes.bx.max_velocity"),
@@ -142,9 +146,9 @@ def test_calibration_must_load_and_cover_every_camera(tmp_path: Path) -> None:
 
 
 def test_rates_and_units_are_parsed_through_daemon_units() -> None:
-    data = edited(stages__upper__axes__bx__max_velocity="120 um/ms", limits__stale_after="60 ms")
+    data = edited(stages__upper__axes__bx__max_velocity="1.2 um/ms", limits__stale_after="60 ms")
     config = parse_config(data)
-    assert config.axes["bx"].max_velocity == pytest.approx(0.12)
+    assert config.axes["bx"].max_velocity == pytest.approx(1.2e-3)
     assert config.limits.stale_after_s == pytest.approx(0.06)
 
 
@@ -172,7 +176,7 @@ def test_rotary_axes_take_angles(tmp_path: Path) -> None:
 
 
 def test_bad_toml_is_a_config_error() -> None:
-    with pytest.raises(ConfigError, match=r"^x.toml: not valid TOML"):
+    with pytest.raises(ConfigError, match=r"^x.toml:1: not valid TOML"):
         parse_config_text("[rig\nname = ", "x.toml")
 
 
@@ -190,7 +194,7 @@ def test_config_check_cli(tmp_path: Path) -> None:
     )
     assert res.returncode == 1
     assert res.stderr.strip().splitlines() == [
-        f"microrig config: {bad}: [rig]: unknown key 'colour' (expected: calibration, name)"
+        f"microrig config: {bad}:4: rig.colour: unknown key ([rig] takes calibration, name)"
     ]
 
 
