@@ -30,8 +30,9 @@ from pathlib import Path
 import numpy as np
 
 from drivers.camera import Camera, CameraInfo, CameraSettings, Frame, Roi, TriggerMode
+from drivers.compressed_image import decode_image
 from drivers.errors import DisconnectedError, LimitError, ProtocolError
-from drivers.image_channel import ImageMessageError, decode_frame, topic_for
+from drivers.image_channel import ImageMessageError, topic_for
 
 
 class ReplayCamera(Camera):
@@ -79,9 +80,9 @@ class ReplayCamera(Camera):
         with open(self.path, "rb") as stream:
             try:
                 reader = make_reader(stream)
-                for _schema, _channel, message in reader.iter_messages(topics=[self.topic], reverse=reverse):
+                for schema, _channel, message in reader.iter_messages(topics=[self.topic], reverse=reverse):
                     try:
-                        yield decode_frame(message.data)
+                        yield decode_image(message.data, schema.name if schema is not None else None)
                     except ImageMessageError as err:
                         raise ProtocolError(
                             self.device_label, f"message at log time {message.log_time} ns: {err}"

@@ -5,14 +5,18 @@ base with its z axis along the body's axis."""
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
+
+import numpy as np
 
 from daemon.runtime.snapshot import CycleSnapshot, ModeEvent
 
 RIG_FRAME = "rig"
 #: Semi-infinite cylinders are drawn this long (m): long enough to read as "goes on".
 INFINITE_DRAW_LENGTH_M = 5e-3
+#: Length of the axis mark drawn from a detected end into the body on camera images (m).
+AXIS_MARK_LENGTH_M = 0.5e-3
 
 _COLORS = [
     {"r": 0.20, "g": 0.55, "b": 0.95, "a": 0.8},
@@ -23,6 +27,8 @@ _COLORS = [
 #: Opacity of a carried body (hidden in some view, pose from its stages' travel): drawn faint.
 CARRIED_ALPHA = 0.3
 
+# foxglove.PointsAnnotation types.
+POINTS, LINE_LIST = 1, 4
 # Foxglove Log levels.
 INFO, WARNING, ERROR = 2, 3, 4
 
@@ -114,3 +120,54 @@ def log_message(
 ) -> dict[str, Any]:
     return {"timestamp": stamp(wall_time_ns), "level": level, "message": message, "name": name,
             "file": "", "line": 0}
+
+
+def _xyzn(v: Sequence[float]) -> dict[str, float]:
+    x, y, z = (float(v[i]) if i < len(v) else 0.0 for i in range(3))
+    return {"x": x, "y": y, "z": z, "norm": math.sqrt(x * x + y * y + z * z)}
+
+
+def forces_message(snapshot: CycleSnapshot) -> dict[str, Any]:
+    """``microrig.Forces``: each force's translation part as x/y/z/norm (m/s), for Plot panels."""
+    return {
+        "timestamp": stamp(snapshot.wall_time_ns), "mode": snapshot.mode,
+        "u_a": _xyzn(snapshot.u_a), "u_r": _xyzn(snapshot.u_r), "u_s": _xyzn(snapshot.u_s),
+        "u_d": _xyzn(snapshot.u_d), "u": _xyzn(snapshot.u), "rates": [float(v) for v in snapshot.u[3:]],
+    }
+
+
+def distance_message(snapshot: CycleSnapshot, margin_m: float | None) -> dict[str, Any]:
+    """``microrig.Distance``: the closest distance and the repulsion margin r on one plot (m)."""
+    d = snapshot.min_distance_m
+    return {
+        "timestamp": stamp(snapshot.wall_time_ns),
+        "min_distance_m": float(d) if d is not None and math.isfinite(d) else None,
+        "margin_m": margin_m,
+        "pairs": [{"a": s.body_a, "b": s.body_b, "distance_m": s.distance_m, "penetration_m": s.penetration_m}
+                  for s in snapshot.separations],
+    }
+
+
+#: Projects rig-frame points (N, 3) in m to full-sensor pixels (N, 2) (``CameraModel.project``).
+Projector = Callable[[np.ndarray], np.ndarray]
+
+
+def image_annotations(
+    snapshot: CycleSnapshot, project: Projector, offset: Sequence[int], binning: Sequence[int]
+) -> dict[str, Any]:
+    """``foxglove.ImageAnnotations``: each body's end-disk centre (a point) and its axis (a line
+    from the end into the body) in the pixels of an image at ``offset`` (unbinned px) with
+    ``binning`` (as :class:`drivers.camera.Frame` gives them)."""
+    ts = stamp(snapshot.wall_time_ns)
+    points = []
+    for index, (_, body) in enumerate(sorted(snapshot.bodies.items())):
+        color = _COLORS[index % len(_COLORS)]
+        base = np.asarray(body.base_m, float)
+        ends = np.stack([base, base + np.asarray(body.axis, float) * AXIS_MARK_LENGTH_M])
+        # Full-sensor pixel centres -> image coordinates (Foxglove: pixel (0, 0) spans 0..1).
+        uv = (project(ends) - np.asarray(offset, float) + 0.5) / np.asarray(binning, float)
+        pts = [{"x": float(u), "y": float(v)} for u, v in uv]
+        common = {"timestamp": ts, "outline_colors": [], "fill_color": {**color, "a": 0.0}}
+        points.append({**common, "type": POINTS, "points": pts[:1], "outline_color": color, "thickness": 8.0})
+        points.append({**common, "type": LINE_LIST, "points": pts, "outline_color": color, "thickness": 2.0})
+    return {"circles": [], "points": points, "texts": []}

@@ -29,6 +29,7 @@ from daemon.recording.recovery import RecoveryReport, prepare_path
 from daemon.recording.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
 from daemon.runtime.snapshot import CycleSnapshot, ModeEvent
 from daemon.telemetry.images import FrameSources, FrameThrottle
+from drivers.compressed_image import ImageFormat, check_format, encode_compressed
 
 _logger = logging.getLogger(__name__)
 
@@ -37,24 +38,50 @@ EVENT_TOPIC = "/microrig/event"
 SCENE_TOPIC = "/scene"
 TF_TOPIC = "/tf"
 LOG_TOPIC = "/log"
+FORCES_TOPIC = "/microrig/forces"
+DISTANCE_TOPIC = "/microrig/distance"
+
+#: topic -> schema name of every channel besides camera images (the live view has the same).
+TOPIC_SCHEMAS: dict[str, str] = {
+    STATE_TOPIC: "microrig.CycleSnapshot", EVENT_TOPIC: "microrig.ModeEvent",
+    SCENE_TOPIC: "foxglove.SceneUpdate", TF_TOPIC: "foxglove.FrameTransform", LOG_TOPIC: "foxglove.Log",
+    FORCES_TOPIC: "microrig.Forces", DISTANCE_TOPIC: "microrig.Distance",
+}
+#: Frames older than this when the writer gets them are stamped with the writer's time instead.
+_MAX_FRAME_AGE_NS = 5_000_000_000
+
+
+def frame_wall_time_ns(host_timestamp: float) -> int:
+    """A frame's reception time (``time.monotonic()`` s) on the wall clock (ns), the time base
+    of every other message."""
+    now_ns, age_ns = time.time_ns(), int((time.monotonic() - host_timestamp) * 1e9)
+    return now_ns - age_ns if 0 <= age_ns <= _MAX_FRAME_AGE_NS else now_ns
 
 
 @dataclass(frozen=True)
 class RecorderOptions:
     """``flush_interval_s``: most data a kill can lose (s); ``image_period_s``: seconds between
     recorded frames of a camera (``None``: no images); ``max_queue``: snapshots waiting for the
-    disk before the oldest are dropped."""
+    disk before the oldest are dropped; ``image_format``: ``png`` (lossless, keeps 16 bits; the
+    default), ``jpeg`` (8-bit, lossy, ``jpeg_quality``) or ``raw`` (``foxglove.RawImage``, the
+    frame's bytes); ``margin_m``: the repulsion margin r drawn with the closest distance."""
 
     flush_interval_s: float = 1.0
     image_period_s: float | None = 0.2
     max_queue: int = 2000
     compression: str = "zstd"
+    image_format: ImageFormat = "png"
+    jpeg_quality: int = 75
+    margin_m: float | None = None
 
     def __post_init__(self) -> None:
         if not 0 < self.flush_interval_s <= 10:
             raise ValueError(f"flush_interval_s: expected 0 < s <= 10, got {self.flush_interval_s}")
         if self.compression not in ("zstd", "lz4", "none"):
             raise ValueError(f"compression: expected zstd, lz4 or none, got {self.compression!r}")
+        check_format(self.image_format, "recording image format")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ValueError(f"jpeg_quality: expected 1..100, got {self.jpeg_quality}")
 
 
 @dataclass
@@ -102,6 +129,7 @@ class McapRecorder:
         self._file: IO[bytes] | None = None
         self._writer: Writer | None = None
         self._channels: dict[str, int] = {}
+        self._schema_ids: dict[str, int] = {}
         self._last_cycle = -1
         self.recovery: RecoveryReport | None = None
 
@@ -117,23 +145,26 @@ class McapRecorder:
         self._file = open(self.path, "xb")  # noqa: SIM115  (closed in close())
         self._writer = Writer(self._file, compression=_COMPRESSION[self.options.compression])
         self._writer.start(profile="", library="microrig")
-        for topic, schema in ((STATE_TOPIC, "microrig.CycleSnapshot"), (EVENT_TOPIC, "microrig.ModeEvent"),
-                              (SCENE_TOPIC, "foxglove.SceneUpdate"), (TF_TOPIC, "foxglove.FrameTransform"),
-                              (LOG_TOPIC, "foxglove.Log")):
-            sid = self._writer.register_schema(schema, SCHEMA_ENCODING, schema_bytes(schema))
+        for topic, schema in TOPIC_SCHEMAS.items():
+            sid = self._schema(schema)
             self._channels[topic] = self._writer.register_channel(topic, MESSAGE_ENCODING, sid)
         if self._sources:
-            from drivers.image_channel import register_image_channel
+            from drivers import image_channel
 
-            for name in self._sources:
-                self._channels[f"camera:{name}"] = register_image_channel(self._writer, name)
+            if self.options.image_format == "raw":
+                sid = self._schema(image_channel.SCHEMA_NAME, image_channel.schema_bytes())
+            else:
+                sid = self._schema("foxglove.CompressedImage")
+            for name in self._sources:  # one schema for every camera
+                self._channels[f"camera:{name}"] = self._writer.register_channel(
+                    image_channel.topic_for(name), MESSAGE_ENCODING, sid)
         if self._metadata:
             self._writer.add_metadata("microrig", self._metadata)
         for name, values in self._records.items():  # e.g. the config's text (.provenance)
             self._writer.add_metadata(name, values)
         if self.recovery is not None:
-            self._write(LOG_TOPIC, time.time_ns(), 0,
-                        foxglove.log_message(time.time_ns(), foxglove.WARNING, self.recovery.summary()))
+            ns = time.time_ns()
+            self._write(LOG_TOPIC, ns, foxglove.log_message(ns, foxglove.WARNING, self.recovery.summary()))
         self._flush()
         self._thread = threading.Thread(target=self._run, name="microrig-recorder", daemon=True)
         self._thread.start()
@@ -213,28 +244,38 @@ class McapRecorder:
             if stopping:
                 return
 
-    def _write(
-        self, topic: str, log_time_ns: int, publish_time_ns: int, body: dict[str, Any] | bytes
-    ) -> None:
+    def _schema(self, name: str, data: bytes | None = None) -> int:
+        """The id of schema ``name``, registered on first use: each schema is stored once."""
+        assert self._writer is not None
+        if name not in self._schema_ids:
+            self._schema_ids[name] = self._writer.register_schema(
+                name, SCHEMA_ENCODING, data if data is not None else schema_bytes(name))
+        return self._schema_ids[name]
+
+    def _write(self, topic: str, wall_time_ns: int, body: dict[str, Any] | bytes) -> None:
+        """One time base: log_time = publish_time = the wall time (ns) of the cycle, event or
+        frame (the loop's monotonic ``t`` stays in the state message)."""
         assert self._writer is not None
         data = body if isinstance(body, bytes) else json.dumps(body, separators=(",", ":")).encode()
-        self._writer.add_message(self._channels[topic], log_time=max(0, log_time_ns), data=data,
-                                 publish_time=max(0, publish_time_ns))
+        ns = wall_time_ns if wall_time_ns > 0 else time.time_ns()
+        self._writer.add_message(self._channels[topic], log_time=ns, data=data, publish_time=ns)
 
     def _record_snapshot(self, snap: CycleSnapshot) -> None:
-        ns, mono = snap.wall_time_ns, int(snap.t * 1e9)
-        self._write(STATE_TOPIC, ns, mono, snap.to_json_dict())
+        ns = snap.wall_time_ns
+        self._write(STATE_TOPIC, ns, snap.to_json_dict())
+        self._write(FORCES_TOPIC, ns, foxglove.forces_message(snap))
+        self._write(DISTANCE_TOPIC, ns, foxglove.distance_message(snap, self.options.margin_m))
         if snap.bodies:
-            self._write(SCENE_TOPIC, ns, mono, foxglove.scene_update(snap))
+            self._write(SCENE_TOPIC, ns, foxglove.scene_update(snap))
             for tf in foxglove.frame_transforms(snap):
-                self._write(TF_TOPIC, ns, mono, tf)
+                self._write(TF_TOPIC, ns, tf)
         self.stats.snapshots += 1
         self._last_cycle = snap.cycle
 
     def _record_event(self, event: ModeEvent) -> None:
-        ns, mono = event.wall_time_ns, int(event.t * 1e9)
-        self._write(EVENT_TOPIC, ns, mono, event.to_json_dict())
-        self._write(LOG_TOPIC, ns, mono, foxglove.log_for_event(event))
+        ns = event.wall_time_ns
+        self._write(EVENT_TOPIC, ns, event.to_json_dict())
+        self._write(LOG_TOPIC, ns, foxglove.log_for_event(event))
         self.stats.events += 1
 
     def _record_images(self) -> None:
@@ -243,12 +284,17 @@ class McapRecorder:
         from drivers.image_channel import encode_frame
 
         now = self._clock()
-        for name, source in self._sources.items():
-            frame = self._throttle.take(name, source, now)
+        fmt = self.options.image_format
+        # Take every camera's frame before encoding any (encoding takes ms): the frames then
+        # come from one cycle, which replay needs to re-measure that cycle.
+        taken = [(name, self._throttle.take(name, source, now)) for name, source in self._sources.items()]
+        for name, frame in taken:
             if frame is None:
                 continue
-            ns = time.time_ns()
-            self._write(f"camera:{name}", ns, int(frame.host_timestamp * 1e9), encode_frame(frame, name, ns))
+            ns = frame_wall_time_ns(frame.host_timestamp)
+            data = (encode_frame(frame, name, ns) if fmt == "raw"
+                    else encode_compressed(frame, name, ns, fmt, self.options.jpeg_quality))
+            self._write(f"camera:{name}", ns, data)
             self.stats.images += 1
 
     def _flush(self) -> None:

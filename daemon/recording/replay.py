@@ -19,6 +19,9 @@ For every recorded state (``/microrig/state``), in order:
   frame set (a fresh coarse search and two-pass refinement, as after a rejection).
 
 Tolerances are absolute (m for distances and positions, rad for axes, m/s or rad/s for forces).
+Vision's depend on how the frames were stored: ``raw`` and ``png`` frames are the loop's pixels, so
+``pose_m`` / ``axis_rad`` (1 um, 0.01 deg) hold; a set with a ``jpeg`` frame is checked against
+``jpeg_pose_m`` / ``jpeg_axis_rad`` (1.5 um, 0.05 deg; measured: at most 0.28 um and 0.011 deg).
 """
 
 from __future__ import annotations
@@ -36,18 +39,29 @@ from daemon.geometry.types import Body, Cylinder
 from daemon.recording.reader import Message, ScanResult, iter_messages
 from daemon.recording.recorder import STATE_TOPIC
 from daemon.runtime.snapshot import Goal
+from drivers.compressed_image import COMPRESSED_SCHEMA_NAME, decode_compressed
 
 FORCES = ("u_a", "u_r", "u_s", "u_d", "u")
 MAX_FRAMES = 64  # recorded frames kept for matching (the recorder writes a frame near its cycle)
 MAX_WAITING = 500  # states waiting for their frames (most never get any: frames are throttled)
+# Vision re-measured from JPEG frames: on a 60 s simulated run at quality 75, 207 frame sets
+# differed from the loop's by at most 0.28 um (base) and 0.011 deg (axis); the limits leave ~5x.
+JPEG_POSE_M = 1.5e-6
+JPEG_AXIS_RAD = math.radians(0.05)
 
 
 @dataclass(frozen=True)
 class Tolerances:
+    """``pose_m`` / ``axis_rad`` hold for frames stored exactly (``raw`` RawImage or lossless
+    ``png``: the same pixels as the loop measured); ``jpeg_pose_m`` / ``jpeg_axis_rad`` for a frame
+    set with a JPEG frame (lossy: its edges move by a fraction of a pixel)."""
+
     distance_m: float = 1e-9
     force: float = 1e-12
     pose_m: float = 1e-6
     axis_rad: float = math.radians(0.01)
+    jpeg_pose_m: float = JPEG_POSE_M
+    jpeg_axis_rad: float = JPEG_AXIS_RAD
 
 
 @dataclass(frozen=True)
@@ -173,6 +187,7 @@ class Replayer:
         self._frames: OrderedDict[tuple[str, int], Any] = OrderedDict()
         self._waiting: deque[tuple[Mapping[str, Any], dict[str, Body]]] = deque(maxlen=MAX_WAITING)
         self._used: set[tuple[str, int]] = set()
+        self._lossy: set[tuple[str, int]] = set()  # frames stored as JPEG
         self._recorded_frames = 0
         self._states_with_frames = 0
 
@@ -304,13 +319,19 @@ class Replayer:
         if self.decode_frame is None:
             return
         camera = message.topic.split("/")[2]
-        frame = self.decode_frame(message.data)
+        lossy = False
+        if message.schema_name == COMPRESSED_SCHEMA_NAME:  # PNG / JPEG (the default recordings)
+            frame = decode_compressed(message.data)
+            lossy = b'"format":"jpeg"' in message.data
+        else:
+            frame = self.decode_frame(message.data)
         self._recorded_frames += 1
         key = (camera, int(frame.frame_id))
+        (self._lossy.add if lossy else self._lossy.discard)(key)
         self._frames[key] = frame
         self._frames.move_to_end(key)  # a looped camera may repeat ids: the newest wins
         while len(self._frames) > MAX_FRAMES:
-            self._frames.popitem(last=False)
+            self._lossy.discard(self._frames.popitem(last=False)[0])
         self._match()
 
     def _match(self) -> None:
@@ -320,16 +341,23 @@ class Replayer:
             keys = [(camera, int(fid)) for camera, fid in state["frames"].items()]
             if all(k in self._frames for k in keys):
                 self._used.update(keys)
-                self._check_vision(state, bodies, {k[0]: self._frames[k] for k in keys})
+                lossy = any(k in self._lossy for k in keys)
+                self._check_vision(state, bodies, {k[0]: self._frames[k] for k in keys}, lossy)
             else:
                 still.append((state, bodies))
         self._waiting.clear()
         self._waiting.extend(still)
 
     def _check_vision(
-        self, state: Mapping[str, Any], bodies: Mapping[str, Body], frames: Mapping[str, Any]
+        self,
+        state: Mapping[str, Any],
+        bodies: Mapping[str, Body],
+        frames: Mapping[str, Any],
+        lossy: bool = False,
     ) -> None:
         self.report.vision_sets += 1
+        pose_tol = self.tol.jpeg_pose_m if lossy else self.tol.pose_m
+        axis_tol = self.tol.jpeg_axis_rad if lossy else self.tol.axis_rad
         reset = getattr(self.estimator, "reset", None)
         if reset is not None:
             reset()
@@ -353,7 +381,7 @@ class Replayer:
                 _fmt(rec.base),
                 _fmt(rep.base),
                 err,
-                self.tol.pose_m,
+                pose_tol,
             )
             turn = math.acos(max(-1.0, min(1.0, float(rep.axis @ rec.axis))))
             self._differ(
@@ -363,7 +391,7 @@ class Replayer:
                 _fmt(rec.axis),
                 _fmt(rep.axis),
                 turn,
-                self.tol.axis_rad,
+                axis_tol,
             )
 
 

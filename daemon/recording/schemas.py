@@ -79,12 +79,53 @@ CYCLE_SNAPSHOT: dict[str, Any] = {
                  "separations", "forces", "loop"],
 }
 
+#: A camera frame compressed (PNG keeps 16 bits and is lossless; JPEG is 8-bit and lossy), plus the
+#: frame's ``microrig`` metadata that replay needs (see :mod:`drivers.compressed_image`).
+COMPRESSED_IMAGE = _obj(
+    "foxglove.CompressedImage",
+    timestamp=TIME, frame_id=STRING, data={"type": "string", "contentEncoding": "base64"},
+    format={"type": "string", "enum": ["png", "jpeg"]},
+    microrig=_obj(None, frame_id={"type": "integer", "minimum": 0}, device_timestamp_ns=INTEGER,
+                  host_timestamp=NUMBER, offset={"type": "array", "items": INTEGER},
+                  binning={"type": "array", "items": INTEGER},
+                  encoding={"type": "string", "enum": ["mono8", "mono16"]},
+                  shift={"type": "integer", "minimum": 0, "maximum": 8}),
+)
+
+POINT2 = _obj("foxglove.Point2", x=NUMBER, y=NUMBER)
+POINTS_ANNOTATION = _obj(
+    "foxglove.PointsAnnotation", timestamp=TIME, type={"type": "integer", "enum": [0, 1, 2, 3, 4]},
+    points={"type": "array", "items": POINT2}, outline_color=COLOR,
+    outline_colors={"type": "array", "items": COLOR}, fill_color=COLOR, thickness=NUMBER,
+)
+IMAGE_ANNOTATIONS = _obj(
+    "foxglove.ImageAnnotations",
+    circles=_UNUSED, points={"type": "array", "items": POINTS_ANNOTATION}, texts=_UNUSED,
+)
+
+_XYZN = _obj(None, x=NUMBER, y=NUMBER, z=NUMBER, norm=NUMBER)
+#: The control forces of one cycle, one plot-friendly object per force (m/s; ``rates`` the two
+#: axis-angle rates in rad/s when posture is controlled, else empty).
+FORCES = _obj(
+    "microrig.Forces", timestamp=TIME, mode=STRING,
+    u_a=_XYZN, u_r=_XYZN, u_s=_XYZN, u_d=_XYZN, u=_XYZN,
+    rates={"type": "array", "items": NUMBER},
+)
+#: The closest distance of the cycle with the repulsion margin r (both m) and each pair's.
+DISTANCE = _obj(
+    "microrig.Distance", timestamp=TIME,
+    min_distance_m={"type": ["number", "null"]}, margin_m={"type": ["number", "null"]},
+    pairs={"type": "array", "items": _obj(None, a=STRING, b=STRING, distance_m=NUMBER,
+                                          penetration_m=NUMBER)},
+)
+
 MODE_EVENT = _obj("microrig.ModeEvent", t=NUMBER, wall_time_ns=INTEGER, cycle=INTEGER,
                   old_mode=STRING, new_mode=STRING, reason=STRING)
 
 #: schema name -> schema, for every channel the recorder writes besides camera images.
 SCHEMAS: dict[str, dict[str, Any]] = {
-    s["title"]: s for s in (CYCLE_SNAPSHOT, MODE_EVENT, SCENE_UPDATE, FRAME_TRANSFORM, LOG)
+    s["title"]: s for s in (CYCLE_SNAPSHOT, MODE_EVENT, SCENE_UPDATE, FRAME_TRANSFORM, LOG, FORCES, DISTANCE,
+                            COMPRESSED_IMAGE, IMAGE_ANNOTATIONS)
 }
 
 

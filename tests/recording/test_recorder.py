@@ -16,7 +16,7 @@ from daemon.recording.reader import RecordingError, is_finished, iter_messages
 from daemon.recording.recorder import McapRecorder, RecorderOptions
 from daemon.recording.recovery import prepare_path
 from daemon.recording.schemas import SCHEMAS
-from drivers import image_channel
+from drivers.compressed_image import decode_image
 from tests.recording.schema_check import check
 from tests.telemetry.fakes import make_event, make_frame, make_snapshot
 
@@ -68,7 +68,8 @@ def test_recording_opens_with_an_index_and_valid_foxglove_messages(tmp_path):
         assert topics == {
             "/microrig/state": "microrig.CycleSnapshot", "/microrig/event": "microrig.ModeEvent",
             "/scene": "foxglove.SceneUpdate", "/tf": "foxglove.FrameTransform", "/log": "foxglove.Log",
-            "/camera/cam0/image": "foxglove.RawImage",
+            "/camera/cam0/image": "foxglove.CompressedImage",
+            "/microrig/forces": "microrig.Forces", "/microrig/distance": "microrig.Distance",
         }
         counts: dict[str, int] = {}
         for schema, channel, message in reader.iter_messages(log_time_order=False):
@@ -78,7 +79,7 @@ def test_recording_opens_with_an_index_and_valid_foxglove_messages(tmp_path):
             errors = check(body, json.loads(schema.data))
             assert not errors, (channel.topic, errors[:3])
             if channel.topic == "/camera/cam0/image":
-                assert image_channel.decode_frame(message.data).image.shape == (60, 80)
+                assert decode_image(message.data, schema.name).image.shape == (60, 80)
         assert counts["/microrig/state"] == 20 and counts["/scene"] == 20 and counts["/tf"] == 40
         assert counts["/log"] == 2
         assert dict(next(reader.iter_metadata()).metadata) == {"rig": "test"}
