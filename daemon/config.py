@@ -43,6 +43,7 @@ from daemon.config_schema import (
     CameraSettings,
     ConfigError,
     ControlSettings,
+    FoxgloveSettings,
     LimitSettings,
     LoopConfig,
     Problem,
@@ -66,6 +67,7 @@ __all__ = [
 SIM_PORT = "sim"
 #: ``[sim] cameras``: frames without pixels + ground-truth vision, or rendered + daemon.vision.
 SIM_CAMERAS = ("truth", "rendered")
+IMAGE_FORMATS = ("png", "jpeg", "raw")  # recorded camera images (drivers.compressed_image)
 #: Trigger modes a simulated camera has (it has no trigger lines).
 SIM_TRIGGERS = ("free-run", "software")
 
@@ -150,6 +152,7 @@ def parse_config(
             )
     telemetry = _telemetry(top.table("telemetry", required=False), base)
     recording = _recording(top.table("recording", required=False), base)
+    foxglove = _foxglove(top.table("foxglove", required=False))
     top.done()
 
     calibration = _calibration(rig_t, calibration_text, base, simulated, cameras)
@@ -157,6 +160,7 @@ def parse_config(
     assert rig_name is not None and period is not None and priority is not None
     assert sim is not None or not simulated
     assert control is not None and limits is not None and telemetry is not None and recording is not None
+    assert foxglove is not None
     assert calibration is not None
     return RigConfig(
         source=source,
@@ -172,6 +176,7 @@ def parse_config(
         telemetry=telemetry,
         recording=recording,
         sim=sim,
+        foxglove=foxglove,
     )
 
 
@@ -521,11 +526,39 @@ def _recording(t: Table, base: Path) -> RecordingSettings | None:
     text = t.string("path") if t.has("path") else None
     rate = t.quantity("image_rate", keys.RECORDING_IMAGE_RATE)
     flush = t.quantity("flush_interval", keys.FLUSH_INTERVAL)
+    image_format = t.string("image_format", "png", choices=IMAGE_FORMATS)
+    quality = t.integer("jpeg_quality", keys.JPEG_QUALITY)
     t.done()
     if t.report.since(mark) or t.dead:
         return None
-    assert rate is not None and flush is not None
-    return RecordingSettings(None if text is None else _path(base, text), rate, flush)
+    assert rate is not None and flush is not None and image_format is not None and quality is not None
+    return RecordingSettings(None if text is None else _path(base, text), rate, flush, image_format, quality)
+
+
+def _foxglove(t: Table) -> FoxgloveSettings | None:
+    from daemon.telemetry.foxglove_live import FoxgloveConfigError, is_loopback, parse_listen
+
+    mark = t.report.mark()
+    enabled = t.boolean("enabled", True)
+    listen = t.string("listen", FoxgloveSettings.listen)
+    allow_remote = t.boolean("allow_remote", False)
+    if listen is not None:
+        try:
+            host, _port = parse_listen(listen, "listen")
+        except FoxgloveConfigError as err:
+            t.error("listen", str(err).removeprefix("listen: "))
+        else:
+            if not is_loopback(host) and allow_remote is False:
+                t.error(
+                    "listen",
+                    f"{listen!r} is off loopback and the live view has no authentication: set"
+                    " allow_remote = true to serve it there, or reach it through an SSH tunnel",
+                )
+    t.done()
+    if t.report.since(mark) or t.dead:
+        return None
+    assert enabled is not None and listen is not None and allow_remote is not None
+    return FoxgloveSettings(enabled, listen, allow_remote)
 
 
 # -------------------------------------------------------------------------------------- sim

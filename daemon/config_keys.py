@@ -147,6 +147,7 @@ TELEMETRY_IMAGE_RATE = Quantity(
 )
 IMAGE_MAX_SIDE = Integer(16, 8192, 320, "published images are scaled to at most this many pixels a side")
 RECORDING_IMAGE_RATE = Quantity(units.FREQUENCY, "0 Hz", "100 Hz", "5 Hz", "camera images recorded (0: none)")
+JPEG_QUALITY = Integer(1, 100, 75, "JPEG quality of recorded images (image_format = \"jpeg\")")
 FLUSH_INTERVAL = Quantity(
     units.TIME, "10 ms", "10 s", "1 s", "recording flush interval: a crash loses at most this"
 )
@@ -200,6 +201,7 @@ REFERENCE: tuple[tuple[str, Spec], ...] = (
     ("telemetry.image_max_side", IMAGE_MAX_SIDE),
     ("recording.image_rate", RECORDING_IMAGE_RATE),
     ("recording.flush_interval", FLUSH_INTERVAL),
+    ("recording.jpeg_quality", JPEG_QUALITY),
     ("cameras.<name>.exposure", EXPOSURE),
     ("cameras.<name>.gain_db", GAIN_DB),
     ("cameras.<name>.frame_rate", FRAME_RATE),

@@ -170,6 +170,18 @@ class RecordingSettings:
     path: Path | None
     image_rate_hz: float
     flush_interval_s: float
+    image_format: str = "png"  # "png" (lossless), "jpeg" (lossy, ~30x smaller) or "raw"
+    jpeg_quality: int = 75
+
+
+@dataclass(frozen=True)
+class FoxgloveSettings:
+    """The live Foxglove WebSocket view: ``listen`` is ``HOST:PORT``; a host off loopback is
+    refused unless ``allow_remote`` (the server has no authentication: use an SSH tunnel)."""
+
+    enabled: bool = True
+    listen: str = "127.0.0.1:8765"
+    allow_remote: bool = False
 
 
 @dataclass(frozen=True)
@@ -201,6 +213,7 @@ class RigConfig:
     telemetry: TelemetrySettings
     recording: RecordingSettings
     sim: SimSettings | None = None
+    foxglove: FoxgloveSettings = FoxgloveSettings()
 
     @property
     def is_simulated(self) -> bool:

@@ -133,6 +133,17 @@ CASES = [
     ("rendered-binning", "binning = [2, 2]", "binning = [2, 1]", "cameras.i.binning", "bin squarely"),
     # issue 14: a misspelled key sent the user to the wrong line
     ("misspelled", 'margin = "700 um"', 'margn = "700 um"', "control.margn", "did you mean 'margin'?"),
+    # issue 18: the live view has no authentication; recorded image encodings
+    (
+        "foxglove-off-loopback",
+        'listen = "127.0.0.1:8765"',
+        'listen = "0.0.0.0:8765"',
+        "foxglove.listen",
+        "allow_remote = true",
+    ),
+    ("fox-port", 'listen = "127.0.0.1:8765"', 'listen = "127.0.0.1:http"', "foxglove.listen", "not a number"),
+    ("image-format", 'image_format = "jpeg"', 'image_format = "jpg"', "recording.image_format", "'jpeg'?"),
+    ("jpeg-quality", "jpeg_quality = 75", "jpeg_quality = 101", "recording.jpeg_quality", "1 to 100"),
 ]
 
 
@@ -289,3 +300,11 @@ def test_ground_truth_rois_are_checked_against_the_simulated_sensors(tmp_path, c
         "ROI 1520x1900+480+160 leaves the 2448x2050 sensor of the simulated camera "
         "(x + width <= 2448, y + height <= 2050)"
     ]
+
+
+def test_a_remote_live_view_needs_allow_remote() -> None:
+    text = edit('listen = "127.0.0.1:8765"', 'listen = "0.0.0.0:8765"')
+    base = default_config_path().parent
+    config = parse_config_text(edit("allow_remote = false", "allow_remote = true", text), "rig.toml", base)
+    assert (config.foxglove.listen, config.foxglove.allow_remote) == ("0.0.0.0:8765", True)
+    assert parse_config_text(DEFAULT_TEXT, "rig.toml", base).recording.image_format == "jpeg"
