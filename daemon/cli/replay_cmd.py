@@ -56,7 +56,6 @@ def recorded_metadata(path: Path) -> dict[str, dict[str, str]]:
 
 def _control(config: RigConfig):
     from daemon.runtime import assemble
-    from daemon.runtime.control_adapter import PaperControl
 
     if not config.is_simulated:
         raise CliError(
@@ -67,12 +66,7 @@ def _control(config: RigConfig):
     from sim_backends.sim_rig import SimRig  # its kinematics, as `microrig run` builds it
 
     rig = SimRig(config, with_cameras=False)
-    return PaperControl(
-        rig.kinematics,
-        assemble.gains(config),  # the same gains as `microrig run`
-        controlled=assemble.loop_settings(config).controlled_body,
-        control_posture=config.control.control_posture and {"arx", "ary"} <= set(config.axes),
-    )
+    return assemble.paper_control(config, rig.kinematics)  # as `microrig run` builds it
 
 
 def _vision(config: RigConfig):

@@ -26,3 +26,8 @@ class GoalRejectedError(ValueError):
         self.obstacle = obstacle
         self.clearance = clearance
         self.margin = margin
+
+
+class PostureRefusedError(ValueError):
+    """A goal posture the rig will not drive: posture control is off, or the goniometers would
+    have to leave their soft limits (or cannot reach it at all). The message says which."""

@@ -182,6 +182,23 @@ def gains(config: RigConfig) -> ControlGains:
     )
 
 
+def paper_control(config: RigConfig, kinematics: RigKinematics) -> PaperControl:
+    """The paper's controller as ``config`` sets it up (gains, body b, posture control and the
+    goniometers' soft limits): the one ``microrig run`` and ``microrig replay`` use."""
+    posture = config.control.control_posture and {"arx", "ary"} <= set(config.axes)
+    return PaperControl(
+        kinematics,
+        gains(config),
+        controlled=loop_settings(config).controlled_body,
+        control_posture=posture,
+        posture_limits={
+            name: (config.axes[name].soft_min, config.axes[name].soft_max)
+            for name in ("arx", "ary")
+            if name in config.axes
+        },
+    )
+
+
 def build_loop(
     config: RigConfig,
     cameras: Mapping[str, FrameSource],
@@ -199,12 +216,7 @@ def build_loop(
     settings = loop_settings(config)
     if not realtime:
         settings = replace(settings, realtime_priority=None)
-    control = PaperControl(
-        kinematics,
-        gains(config),
-        controlled=settings.controlled_body,
-        control_posture=config.control.control_posture and {"arx", "ary"} <= set(config.axes),
-    )
+    control = paper_control(config, kinematics)
     return ControlLoop(
         cameras,
         vision,

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from daemon.control import ControlGains, ControlMemory, Obstacle, angles_from_axis, check_goal, control_step
+from daemon.control.errors import PostureRefusedError
 from daemon.geometry.types import Body, Cylinder, Separation
 from daemon.kinematics import RIG_AXES, RigKinematics
 from daemon.runtime.ports import ControlStep
@@ -42,6 +43,8 @@ class PaperControl:
         controlled: name of body b (the one on the upper arm).
         control_posture: drive b's two axis angles too (needs the goniometers ``arx``/``ary``).
         rate_filter_s: time constant of the state-rate low-pass (s).
+        posture_limits: soft limits (rad) of the goniometers, axis name -> (min, max); a goal
+            posture that would take one outside is refused.
     """
 
     def __init__(
@@ -51,8 +54,10 @@ class PaperControl:
         controlled: str = "b",
         control_posture: bool = False,
         rate_filter_s: float = 0.05,
+        posture_limits: Mapping[str, tuple[float, float]] | None = None,
     ) -> None:
         self.kinematics = kinematics
+        self.posture_limits = dict(posture_limits or {})
         self.gains = gains
         self.controlled = controlled
         self.control_posture = control_posture
@@ -69,7 +74,34 @@ class PaperControl:
         q = _full(axis_positions)
         b, obstacles = self._split(bodies, q)
         target = self._goal_state_for(goal, b, q)
+        if goal.posture_rad is not None:
+            self._check_posture(target, q)
         check_goal(target, b, obstacles, self.gains.margin)
+
+    def _check_posture(self, target: np.ndarray, q: Mapping[str, float]) -> None:
+        """Refuse a posture that would be silently ignored, or that the goniometers cannot take."""
+        if not self.control_posture:
+            raise PostureRefusedError(
+                "goal refused: a posture was given but posture control is off"
+                " (control.control_posture = false, or the rig has no arx/ary goniometers)"
+            )
+        alpha, beta = (float(v) for v in target[3:5])
+        if not (-math.pi / 2 <= alpha <= math.pi / 2 and -math.pi < beta <= math.pi):
+            raise PostureRefusedError(
+                f"goal refused: posture ({math.degrees(alpha):.4g}, {math.degrees(beta):.4g}) deg is outside"
+                " the angles' range (alpha in -90..90 deg, beta in -180..180 deg)"
+            )
+        try:
+            tilt = self.kinematics.axis_positions_for(target, rotation={"arz": q["arz"]}, az=q["az"])
+        except ValueError as err:
+            raise PostureRefusedError(f"goal refused: {err}") from None
+        for axis in ("arx", "ary"):
+            low, high = self.posture_limits.get(axis, (-math.inf, math.inf))
+            if not low <= tilt[axis] <= high:
+                raise PostureRefusedError(
+                    f"goal refused: the posture needs {axis} at {math.degrees(tilt[axis]):.3g} deg,"
+                    f" outside its soft limits {math.degrees(low):.3g}..{math.degrees(high):.3g} deg"
+                )
 
     def goal_poses(
         self, goal: Goal, bodies: Mapping[str, Body], axis_positions: Mapping[str, float]
