@@ -178,6 +178,13 @@ def parse_vector(
         if m:
             text, unit = m.group(1), m.group(2) or ""
         parts = [p for p in re.split(r"[,\s]+", text) if p]
+        for i, part in enumerate(parts):
+            if not _NUMBER.match(part) or _NUMBER.match(part).group(2):
+                raise UnitError(f"{where}: element {i + 1} of {value!r}, {part!r}, is not a number")
+        if unit and len(parts) != length and not _is_unit(unit):
+            raise UnitError(
+                f"{where}: {unit!r} in {value!r} is neither a number nor a {kind} unit ({kind.units})"
+            )
         items: list[object] = [f"{p} {unit}".strip() for p in parts]
     elif isinstance(value, list | tuple):
         items = list(value)
@@ -188,6 +195,14 @@ def parse_vector(
     return tuple(
         parse_quantity(v, kind, f"{where}[{i}]", unit_required=unit_required) for i, v in enumerate(items)
     )
+
+
+def _is_unit(text: str) -> bool:
+    try:
+        _registry().parse_units(text)
+    except Exception:  # pint raises assorted types on text it cannot read
+        return False
+    return True
 
 
 def format_quantity(si_value: float, kind: Kind, unit: str | None = None) -> str:

@@ -24,10 +24,11 @@ from pathlib import Path
 from typing import Any
 
 from daemon.cli.main import CliError
+from daemon.cli.quantities import quantity
 from daemon.telemetry.client import ClientError, RigClient
 from daemon.telemetry.local_estop import client_socket_path, estop_reply_line
 from daemon.telemetry.session import DEFAULT_ENDPOINT
-from daemon.units import ANGLE, LENGTH, UnitError, parse_vector
+from daemon.units import ANGLE, FREQUENCY, LENGTH, TIME, UnitError, parse_vector
 
 
 def _common(parser: argparse.ArgumentParser) -> None:
@@ -60,10 +61,10 @@ def _common(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--timeout",
-        type=float,
+        type=quantity(TIME, positive=True),
         default=5.0,
-        metavar="S",
-        help="seconds to wait for the daemon (default: %(default)s)",
+        metavar="TIME",
+        help="how long to wait for the daemon, e.g. '500 ms' (bare number: s; default: 5 s)",
     )
 
 
@@ -82,6 +83,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="A B [UNIT]",
         help="the two axis angles of body b (bare numbers: radians), e.g. '0 5 deg'",
     )
+    goal.add_argument("--json", action="store_true", help="print the daemon's JSON reply on stdout")
     goal.set_defaults(func=run_goal)
     for name, text in (
         ("stop", "decelerate and hold (goal kept)"),
@@ -89,17 +91,28 @@ def register(sub: argparse._SubParsersAction) -> None:
         ("resume", "leave hold / estop / fault"),
     ):
         p = sub.add_parser(name, help=text)
+        p.add_argument("--json", action="store_true", help="print the daemon's JSON reply on stdout")
         p.set_defaults(func=run_simple, command_name=name)
         _common(p)
         if name == "estop":
             _local_estop_options(p)
     status = sub.add_parser("status", help="mode, goal, faults and loop figures of the daemon")
-    status.add_argument("--json", action="store_true", help="print the raw JSON reply")
+    status.add_argument("--json", action="store_true", help="print the daemon's JSON reply on stdout")
     status.set_defaults(func=run_status)
     watch = sub.add_parser("watch", help="live text view of mode, distances, forces and loop timing")
-    watch.add_argument("--rate", type=float, default=5.0, help="refreshes per second (default: %(default)s)")
+    watch.add_argument(
+        "--rate",
+        type=quantity(FREQUENCY, positive=True),
+        default=5.0,
+        help="refreshes per second, e.g. '2 Hz' (bare number: Hz; default: 5 Hz)",
+    )
     watch.add_argument(
         "--count", type=int, default=0, help="stop after this many refreshes (0: until Ctrl-C)"
+    )
+    watch.add_argument(
+        "--json",
+        action="store_true",
+        help="one JSON object per line on stdout: {\"state\": ...} or {\"event\": ...}",
     )
     watch.set_defaults(func=run_watch)
     _common(goal)
@@ -169,9 +182,16 @@ def goal_body(position: list[str], posture: list[str] | None) -> dict[str, Any]:
     return body
 
 
+def _print_json(value: Any) -> None:
+    print(json.dumps(value), flush=True)
+
+
 def run_goal(args: argparse.Namespace) -> int:
     reply = _send(args, "goal", goal_body(args.position, args.posture))
-    print(f"goal accepted; mode {reply.get('mode', '?')}")
+    if args.json:
+        _print_json(reply)
+    else:
+        print(f"goal accepted; mode {reply.get('mode', '?')}")
     return 0
 
 
@@ -179,7 +199,10 @@ def run_local_estop(args: argparse.Namespace) -> int:
     code, line = estop_reply_line(args.socket or client_socket_path(), args.timeout)
     if code != 0:
         raise CliError(line, exit_code=code)
-    print(line)
+    if args.json:
+        _print_json({"ok": True, "mode": "estop", "via": "local", "reply": line})
+    else:
+        print(line)
     return 0
 
 
@@ -189,7 +212,10 @@ def run_simple(args: argparse.Namespace) -> int:
     if getattr(args, "socket", None) is not None:
         raise CliError("--socket needs --local", exit_code=2)
     reply = _send(args, args.command_name)
-    print(f"{args.command_name}: ok; mode {reply.get('mode', '?')}")
+    if args.json:
+        _print_json(reply)
+    else:
+        print(f"{args.command_name}: ok; mode {reply.get('mode', '?')}")
     return 0
 
 
@@ -197,11 +223,45 @@ def run_status(args: argparse.Namespace) -> int:
     reply = _send(args, "status")
     if args.json:
         print(json.dumps(reply, indent=2))
-        return 0
-    for key, value in reply.items():
-        if key != "ok":
-            print(f"{key}: {json.dumps(value)}")
+    else:
+        print(format_status(reply))
     return 0
+
+
+def _sig(value: float) -> str:
+    return f"{value:.4g}"
+
+
+def format_status(reply: dict[str, Any]) -> str:
+    """The status reply for a person: units, 4 significant figures."""
+    goal = reply.get("goal") or {}
+    position = goal.get("position_m")
+    posture = goal.get("posture_rad")
+    lines = [f"mode: {reply.get('mode', '?')}"]
+    if position:
+        text = " ".join(_sig(v * 1e6) for v in position) + " um"
+        if posture:
+            text += "; posture " + " ".join(_sig(math.degrees(v)) for v in posture) + " deg"
+        lines.append(f"goal: {text}")
+    else:
+        lines.append("goal: none")
+    faults = reply.get("faults") or []
+    lines.append("faults: " + ("none" if not faults else "; ".join(str(f) for f in faults)))
+    if "realtime" in reply:
+        lines.append(f"realtime: {'yes' if reply['realtime'] else 'no'}")
+    loop = reply.get("loop") or {}
+    if loop:
+        parts = [f"{loop.get('cycles', '?')} cycles", f"{loop.get('overruns', '?')} overruns"]
+        if loop.get("max_compute_s") is not None:
+            parts.append(f"max compute {_sig(loop['max_compute_s'] * 1e3)} ms")
+        if loop.get("min_distance_m") is not None:
+            parts.append(f"closest approach {_sig(loop['min_distance_m'] * 1e6)} um")
+        parts.append(f"{loop.get('holds', '?')} holds")
+        lines.append("loop: " + ", ".join(parts))
+    for key, value in reply.items():
+        if key not in ("ok", "mode", "goal", "faults", "realtime", "loop"):
+            lines.append(f"{key}: {value}")
+    return "\n".join(lines)
 
 
 def _um(value: float | None) -> str:
@@ -238,8 +298,6 @@ def format_state(state: dict[str, Any]) -> str:
 
 
 def run_watch(args: argparse.Namespace) -> int:
-    if not args.rate > 0:
-        raise CliError(f"--rate: expected > 0, got {args.rate}", exit_code=2)
     latest: dict[str, Any] = {}
     events: list[dict[str, Any]] = []
     lock = threading.Lock()
@@ -252,7 +310,7 @@ def run_watch(args: argparse.Namespace) -> int:
         with lock:
             events.append(body)
 
-    tty = sys.stdout.isatty()
+    tty = sys.stdout.isatty() and not args.json
     with _client(args) as client:
         subs = [client.subscribe(client.keys.state, on_state), client.subscribe(client.keys.event, on_event)]
         shown = 0
@@ -265,7 +323,10 @@ def run_watch(args: argparse.Namespace) -> int:
                     state = latest.get("state")
                     new_events, events[:] = list(events), []
                 for e in new_events:
-                    print(f"event: {e.get('old_mode')} -> {e.get('new_mode')}: {e.get('reason')}")
+                    if args.json:
+                        _print_json({"event": e})
+                    else:
+                        print(f"event: {e.get('old_mode')} -> {e.get('new_mode')}: {e.get('reason')}")
                 if state is None or state.get("cycle") == last_cycle:
                     if time.monotonic() - last_seen > args.timeout:
                         raise CliError(
@@ -274,9 +335,12 @@ def run_watch(args: argparse.Namespace) -> int:
                         )
                     continue
                 last_seen, last_cycle = time.monotonic(), state.get("cycle")
-                if tty:
-                    print("\x1b[H\x1b[2J", end="")
-                print(format_state(state), flush=True)
+                if args.json:
+                    _print_json({"state": state})
+                else:
+                    if tty:
+                        print("\x1b[H\x1b[2J", end="")
+                    print(format_state(state), flush=True)
                 shown += 1
         finally:
             for s in subs:

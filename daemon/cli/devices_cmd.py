@@ -25,6 +25,8 @@ from contextlib import contextmanager
 from typing import Any
 
 from daemon.cli.main import CliError
+from daemon.cli.quantities import quantity
+from daemon.units import TIME
 from drivers.errors import (
     DeviceError,
     DeviceTimeoutError,
@@ -85,8 +87,14 @@ def _add_link_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", required=True, help="serial port, pyserial URL, or CAN channel (cia402)")
     parser.add_argument("--baudrate", type=int, help="serial baud rate (cia402: CAN bitrate)")
     parser.add_argument("--channels", type=_channels, help="axes to open, e.g. 1,2 (default: the driver's)")
-    parser.add_argument("--timeout", type=float, default=0.5, help="reply timeout in s (serial drivers)")
+    parser.add_argument(
+        "--timeout",
+        type=quantity(TIME, positive=True),
+        default=0.5,
+        help="reply timeout of the serial drivers, e.g. '200 ms' (bare number: s; default 0.5 s)",
+    )
     parser.add_argument("--can-interface", default="socketcan", help="python-can interface (cia402)")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     parser.add_argument(
         "--option",
         action="append",
@@ -101,7 +109,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("devices", help="probe, move and emulate stage controllers; list cameras")
     actions = parser.add_subparsers(dest="devices_action", metavar="ACTION", required=True)
 
-    probe = actions.add_parser("probe", help="identify a controller and print its axes (JSON)")
+    probe = actions.add_parser("probe", help="identify a controller and print its axes")
     _add_link_arguments(probe)
     probe.set_defaults(func=_probe)
 
@@ -109,17 +117,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_link_arguments(move)
     move.add_argument("--axis", required=True, help="axis channel number, e.g. 1")
     move.add_argument("--steps", required=True, type=int, help="relative move in native steps")
-    move.add_argument("--move-timeout", type=float, default=60.0, help="seconds allowed for the move")
+    move.add_argument(
+        "--move-timeout",
+        type=quantity(TIME, positive=True),
+        default=60.0,
+        help="time allowed for the move, e.g. '2 min' (bare number: s; default 60 s)",
+    )
     move.set_defaults(func=_move)
 
-    cameras = actions.add_parser("cameras", help="list GenICam cameras with model and serial (JSON)")
+    cameras = actions.add_parser("cameras", help="list GenICam cameras with model and serial")
+    cameras.add_argument("--json", action="store_true", help="print the list as JSON on stdout")
     cameras.set_defaults(func=_cameras)
 
     emulate = actions.add_parser("emulate", help="serve a controller emulator on a pty and print its path")
     emulate.add_argument("--driver", required=True, choices=SERIAL_DRIVERS)
     emulate.add_argument("--channels", type=_channels, default=(1, 2), help="emulated axes (default 1,2)")
     emulate.add_argument("--fault", action="append", choices=FAULTS, default=[], help="inject a fault")
-    emulate.add_argument("--latency", type=float, default=0.0, help="seconds before each reply")
+    emulate.add_argument(
+        "--latency", type=quantity(TIME, minimum=0.0), default=0.0, help="delay before each reply ('20 ms')"
+    )
     emulate.add_argument(
         "--garble-after",
         type=int,
@@ -127,7 +143,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="garble every reply after the first N (identifies, then fails)",
     )
     emulate.add_argument("--identity", help="answer the identity query with this text (a wrong device)")
-    emulate.add_argument("--duration", type=float, help="exit after this many seconds")
+    emulate.add_argument("--duration", type=quantity(TIME, positive=True), help="exit after this long")
     emulate.set_defaults(func=_emulate)
 
 
@@ -221,7 +237,12 @@ def _wait_idle(controller: StageController, timeout: float) -> ControllerState:
 def _probe(args: argparse.Namespace) -> int:
     with _controller(args) as controller:
         state = _fresh_state(controller, _fresh_timeout(args, controller))
-        print(json.dumps({"identity": state.identity, "axes": _axes_json(state)}))
+        if args.json:
+            print(json.dumps({"identity": state.identity, "axes": _axes_json(state)}))
+        else:
+            print(f"{controller.device}: {state.identity}")
+            for name, axis in state.axes.items():
+                print(f"  axis {name}: {axis.position_steps} steps, {'moving' if axis.moving else 'idle'}")
     return 0
 
 
@@ -245,7 +266,10 @@ def _move(args: argparse.Namespace) -> int:
             raise CliError(
                 f"arrival: axis {args.axis} stopped at {final.position_steps} steps, expected {expected}"
             )
-        print(json.dumps({"axis": args.axis, "position_steps": final.position_steps}))
+        if args.json:
+            print(json.dumps({"axis": args.axis, "position_steps": final.position_steps}))
+        else:
+            print(f"axis {args.axis}: moved {args.steps} steps, now at {final.position_steps} steps")
     return 0
 
 
@@ -264,7 +288,15 @@ def _cameras(args: argparse.Namespace) -> int:
     except Exception as err:  # noqa: BLE001 - GLib errors from discovery become one line
         raise CliError(f"camera discovery failed: {err}") from None
     fields = ("vendor", "model", "serial", "protocol", "address", "device_id")
-    print(json.dumps([{f: getattr(cam, f, "") for f in fields} for cam in cameras]))
+    found = [{f: getattr(cam, f, "") for f in fields} for cam in cameras]
+    if args.json:
+        print(json.dumps(found))
+    elif not found:
+        print("no cameras found")
+    else:
+        for cam in found:
+            print(f"{cam['device_id']}: {cam['vendor']} {cam['model']} (serial {cam['serial']},"
+                  f" {cam['protocol']} at {cam['address']})")
     return 0
 
 

@@ -76,7 +76,7 @@ def one_line_failure(result: subprocess.CompletedProcess[str], *words: str) -> s
 def test_probe_and_move_over_pty(driver: str, identity: str, steps: int):
     with emulator(driver) as port:
         link = ("--driver", driver, "--port", port)
-        probe = microrig("devices", "probe", *link, "--channels", "1,2")
+        probe = microrig("devices", "probe", *link, "--channels", "1,2", "--json")
         assert probe.returncode == 0, probe.stderr
         report = json.loads(probe.stdout)
         assert report["identity"].startswith(identity)
@@ -84,9 +84,13 @@ def test_probe_and_move_over_pty(driver: str, identity: str, steps: int):
             "1": {"position_steps": 0, "moving": False},
             "2": {"position_steps": 0, "moving": False},
         }
-        move = microrig("devices", "move", *link, "--axis", "2", "--steps", str(steps))
+        move = microrig("devices", "move", *link, "--axis", "2", "--steps", str(steps), "--json")
         assert move.returncode == 0, move.stderr
         assert json.loads(move.stdout) == {"axis": "2", "position_steps": steps}
+        human = microrig("devices", "probe", *link, "--channels", "1,2")  # for a person: no JSON
+        assert human.returncode == 0, human.stderr
+        assert identity in human.stdout and "axis 1: 0 steps, idle" in human.stdout, human.stdout
+        assert f"axis 2: {steps} steps, idle" in human.stdout and "{" not in human.stdout
 
 
 def test_missing_port_is_one_line():
@@ -155,7 +159,7 @@ def test_device_faults_are_one_line(capsys, driver: str, fault: str, words: tupl
 
 
 def test_cameras_lists_json():
-    result = microrig("devices", "cameras")
+    result = microrig("devices", "cameras", "--json")
     assert result.returncode == 0, result.stderr
     cameras = json.loads(result.stdout)
     assert isinstance(cameras, list)

@@ -90,6 +90,48 @@ def test_failures_are_one_line(daemon, capsys):
     assert "expected <tcp" in capsys.readouterr().err
 
 
+def test_every_client_command_prints_json_on_stdout(daemon, capsys):
+    ep, loop, tmp = daemon
+    for words in (("goal", "0", "1", "2.5", "mm"), ("stop",), ("estop",), ("resume",)):
+        assert cli(ep, "operator", tmp, *words, "--json") == 0
+        reply = json.loads(capsys.readouterr().out)
+        assert reply["ok"] is True, (words, reply)
+    assert cli(ep, "viewer", tmp, "watch", "--count", "2", "--rate", "20 Hz", "--json") == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    states = [line["state"] for line in lines if "state" in line]
+    assert len(states) == 2 and all("cycle" in s and "mode" in s for s in states)
+
+
+def test_status_for_a_person_has_units(daemon, capsys):
+    ep, _, tmp = daemon
+    assert cli(ep, "viewer", tmp, "status") == 0
+    out = capsys.readouterr().out
+    assert out.startswith("mode: ") and "faults: " in out and "{" not in out, out
+
+
+def test_quantity_flags_take_units_and_name_the_bad_value(capsys):
+    with pytest.raises(SystemExit):
+        main(["status", "--timeout", "1 mm"])
+    assert "'1 mm' is a length, expected a time" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["watch", "--rate", "0 Hz"])
+    assert "expected a frequency > 0" in capsys.readouterr().err
+    assert main(["status", "--connect", free_endpoint(), "--timeout", "300 ms"]) == 1
+    assert "no daemon at" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("words", "needle"),
+    [
+        (["1", "2", "abc"], "'abc' in '1 2 abc' is neither a number nor a length unit"),
+        (["1", "abc", "2", "um"], "element 2 of '1 abc 2 um', 'abc', is not a number"),
+    ],
+)
+def test_a_bad_number_in_a_goal_is_named(words, needle):
+    with pytest.raises(CliError, match=needle):
+        goal_body(words, None)
+
+
 def test_goal_words():
     assert goal_body(["1", "2", "3"], None) == {"position_m": [1.0, 2.0, 3.0]}
     assert goal_body(["10", "20", "-5", "um"], ["1", "2", "mrad"]) == {
