@@ -27,11 +27,23 @@ Threading: the base class runs one acquisition thread per camera. It calls the d
 :meth:`Camera._acquire`, keeps the newest frame for the non-blocking :meth:`latest`, wakes
 :meth:`grab`, and counts dropped frames (gaps in ``frame_id`` plus losses the driver reports,
 e.g. incomplete buffers or buffer underruns).
+
+Recovery: an acquisition error does not end acquisition. The acquisition thread stops the
+stream and closes the device (the driver's ``_stop_stream``, ``_close``), then opens it again
+(``_open``, every setting re-applied, ``_start_stream``): the first attempt after
+``reopen_delay`` s, each failed one doubling the wait up to ``reopen_max_delay`` s. The reopened
+device must be the same camera (vendor, model, serial, sensor size). Meanwhile :attr:`fault` is
+an error of the acquisition error's type that says what the camera is doing, e.g. ``acquisition
+error: control link lost; reopen failed: open: timeout; reopening in 0.4 s (attempt 3)``; it
+clears with the first frame after a reopen. A driver whose errors a reopen cannot cure (a
+recording's are in the file) says so in :meth:`Camera._recovers_from`: its fault stays until
+``start()``.
 """
 
 from __future__ import annotations
 
 import enum
+import logging
 import os
 import threading
 import time
@@ -40,7 +52,16 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from drivers.errors import DeviceError, DeviceTimeoutError, LimitError, NotConfiguredError
+from drivers.errors import (
+    DeviceError,
+    DeviceTimeoutError,
+    DisconnectedError,
+    LimitError,
+    NotConfiguredError,
+    WrongDeviceError,
+)
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -167,8 +188,21 @@ class _Slot:
     frame: Frame | None = None
     received: int = 0
     fault: DeviceError | None = None
+    recovering: bool = False  # the fault is being recovered from (frames may come again)
     dropped: int = 0
     last_id: int | None = None
+
+
+@dataclass
+class _Recovery:
+    """One episode of reopening after acquisition errors (the acquisition thread's own)."""
+
+    error: DeviceError  #: the latest acquisition error
+    attempts: int = 0  #: reopen attempts so far
+    failure: DeviceError | None = None  #: why the last attempt failed (None: it succeeded)
+
+
+_ALL_SETTINGS = frozenset(CameraSettings.__dataclass_fields__)
 
 
 class Camera(ABC):
@@ -176,6 +210,11 @@ class Camera(ABC):
 
     #: How long the acquisition thread blocks in one ``_acquire`` call (s); bounds stop latency.
     poll_interval: float = 0.05
+    #: Wait before the first reopen after an acquisition error (s); doubled after each failed
+    #: attempt, up to ``reopen_max_delay`` (s): a camera gone for long is retried every few
+    #: seconds, neither hammered nor given up on.
+    reopen_delay: float = 0.1
+    reopen_max_delay: float = 5.0
 
     def __init__(self, name: str, settings: CameraSettings | None = None) -> None:
         self.name = name
@@ -188,6 +227,8 @@ class Camera(ABC):
         self._grabbed = 0  # value of ``_slot.received`` at the last grab()
         self._thread: threading.Thread | None = None
         self._run = threading.Event()
+        self._halt = threading.Event()  # set by stop(): ends a reopen's backoff wait at once
+        self._opened = False  # the device is open (a recovery closes it between attempts)
         self._info: CameraInfo | None = None
         self._sensor: tuple[int, int] | None = None
         #: SCHED_FIFO priority asked for the acquisition thread when it starts (None: normal
@@ -233,6 +274,11 @@ class Camera(ABC):
     def _software_trigger(self) -> None:
         raise NotImplementedError(f"{type(self).__name__} has no software trigger")
 
+    def _recovers_from(self, error: DeviceError) -> bool:
+        """Whether closing and reopening the device can cure this acquisition error (default:
+        every one; a driver whose errors come back on every reopen says False)."""
+        return True
+
     # ----------------------------------------------------------------- lifecycle
     @property
     def state(self) -> CameraState:
@@ -263,15 +309,30 @@ class Camera(ABC):
         with self._lock:
             if self._state is not CameraState.CLOSED:
                 return
-            self._info, self._sensor = self._open()
-            try:
-                if self._settings.roi is not None:
-                    self._check_roi(self._settings.roi, self._settings.binning)
-                self._apply(self._settings, frozenset(CameraSettings.__dataclass_fields__))
-            except BaseException:
-                self._close()
-                raise
+            self._bring_up(same_device=False)
             self._state = CameraState.CONFIGURED
+
+    def _bring_up(self, same_device: bool) -> None:
+        """Open the device and apply every setting (caller holds ``_lock``). ``same_device``:
+        a reopen, which must find the camera it had (not one swapped in at its address)."""
+        info, sensor = self._open()
+        try:
+            if same_device and self._info is not None:
+                was = (self._info.vendor, self._info.model, self._info.serial, self._sensor)
+                now = (info.vendor, info.model, info.serial, sensor)
+                if now != was:
+                    expected = _describe(self._info, self._sensor)
+                    raise WrongDeviceError(
+                        self.device_label, f"reopened {_describe(info, sensor)}, expected {expected}"
+                    )
+            self._info, self._sensor = info, sensor
+            if self._settings.roi is not None:
+                self._check_roi(self._settings.roi, self._settings.binning)
+            self._apply(self._settings, _ALL_SETTINGS)
+        except BaseException:
+            self._close()
+            raise
+        self._opened = True
 
     def activate(self) -> None:
         with self._lock:
@@ -293,7 +354,9 @@ class Camera(ABC):
             try:
                 self.stop()
             finally:
-                self._close()
+                if self._opened:
+                    self._opened = False
+                    self._close()
                 self._state = CameraState.CLOSED
 
     def __enter__(self) -> Camera:
@@ -315,11 +378,14 @@ class Camera(ABC):
             self._require(CameraState.CONFIGURED, CameraState.ACTIVE)
             if self._acquiring:
                 return
+            if not self._opened:  # stopped during a recovery, between close and reopen
+                self._bring_up(same_device=True)
             with self._cond:
-                self._slot.fault = None
+                self._slot.fault, self._slot.recovering = None, False
                 self._slot.last_id = None
                 self._grabbed = self._slot.received  # grab() returns frames of this run only
             self._start_stream()
+            self._halt.clear()
             self._run.set()
             self._thread = threading.Thread(
                 target=self._acquisition_loop, name=f"camera-{self.name}", daemon=True
@@ -333,22 +399,35 @@ class Camera(ABC):
             if not self._acquiring:
                 return
             self._run.clear()
+            self._halt.set()
             if self._thread is not None:
                 self._thread.join()
                 self._thread = None
             self._acquiring = False
-            self._stop_stream()
+            if self._opened:
+                self._stop_stream()
 
     def trigger(self) -> None:
-        """Fire one software trigger (trigger mode must be ``software``)."""
-        with self._lock:
+        """Fire one software trigger (trigger mode must be ``software``). While the camera is
+        being reopened this raises its :attr:`fault` at once: the caller (the loop) must not
+        wait for a reopen."""
+        if not self._lock.acquire(blocking=False):
+            fault = self.fault
+            if fault is not None:
+                raise fault  # the acquisition thread holds the lock for a reopen
+            self._lock.acquire()  # a settings change: brief
+        try:
             self._require(CameraState.CONFIGURED, CameraState.ACTIVE)
             if self._settings.trigger is not TriggerMode.SOFTWARE:
                 raise NotConfiguredError(
                     self.device_label,
                     f"software trigger needs trigger mode 'software', not {self._settings.trigger.value!r}",
                 )
+            if not self._opened:
+                raise self.fault or DisconnectedError(self.device_label, "closed for a reopen")
             self._software_trigger()
+        finally:
+            self._lock.release()
 
     def latest(self) -> Frame | None:
         """The newest frame received, or None; never blocks on the device."""
@@ -358,16 +437,20 @@ class Camera(ABC):
     def grab(self, timeout: float = 1.0) -> Frame:
         """The next frame not yet returned by ``grab`` (the newest one if several arrived),
         received since acquisition last started, waiting up to ``timeout`` s. Raises
-        DeviceTimeoutError, or the acquisition fault."""
+        DeviceTimeoutError, or the acquisition fault: at once if acquisition ended for good, at
+        the timeout if the camera is being reopened (its frames may come within it)."""
         if not self._acquiring:
             raise NotConfiguredError(self.device_label, "grab() needs acquisition started")
         deadline = time.monotonic() + timeout
         with self._cond:
             while self._slot.received == self._grabbed:
-                if self._slot.fault is not None:
-                    raise self._slot.fault
+                fault = self._slot.fault
+                if fault is not None and not self._slot.recovering:
+                    raise fault
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
+                    if fault is not None:
+                        raise fault
                     raise DeviceTimeoutError(self.device_label, f"no frame within {timeout:g} s")
                 self._cond.wait(remaining)
             self._grabbed = self._slot.received
@@ -388,7 +471,9 @@ class Camera(ABC):
 
     @property
     def fault(self) -> DeviceError | None:
-        """The error that stopped the acquisition thread, if any."""
+        """Why no frames come now, or None: an acquisition error being recovered from (its
+        message says what the camera is doing: see the module docstring), or one that stopped
+        acquisition for good (:meth:`_recovers_from`)."""
         with self._cond:
             return self._slot.fault
 
@@ -423,29 +508,131 @@ class Camera(ABC):
 
     def _acquisition_loop(self) -> None:
         self._set_thread_priority()
+        recovery: _Recovery | None = None
         while self._run.is_set():
             try:
                 frame = self._acquire(self.poll_interval)
-            except DeviceError as err:
-                with self._cond:
-                    self._slot.fault = err
-                    self._cond.notify_all()
-                return
+            except Exception as exc:  # noqa: BLE001 - any failure is a camera fault, not the thread's end
+                error = self._device_error(exc, "acquisition failed")
+                if not self._recovers_from(error):
+                    self._set_fault(error, recovering=False)
+                    return
+                recovery = self._recover(error, recovery)
+                if recovery is None:
+                    return  # stopped while recovering
+                continue
             if frame is None:
                 continue
-            self._deliver(frame)
+            if self._deliver(frame, recovered=recovery is not None) and recovery is not None:
+                log.warning(
+                    "%s: recovered: frames again after %d reopen attempt(s)",
+                    self.device_label,
+                    recovery.attempts,
+                )
+                recovery = None
 
-    def _deliver(self, frame: Frame) -> None:
+    def _recover(self, error: DeviceError, recovery: _Recovery | None) -> _Recovery | None:
+        """Close the device and reopen it with backoff until a reopen succeeds (the episode,
+        kept until the first frame: a reopen that fails again at once backs off further) or
+        acquisition is stopped (None). :attr:`fault` says what is being done."""
+        if recovery is None:
+            recovery = _Recovery(error)
+            log.warning("%s: acquisition error: %s; reopening the camera", self.device_label, error)
+        else:
+            recovery.error, recovery.failure = error, None
+        # Published before the lock is taken: trigger() relies on it (see there).
+        self._set_fault(self._recovery_fault(recovery, "closing the camera to reopen it"))
+        if not self._holding_lock():
+            return None
+        try:
+            for hook in (self._stop_stream, self._close):
+                try:
+                    hook()
+                except Exception as exc:  # noqa: BLE001 - the device is being given up anyway
+                    log.debug("%s: %s while recovering: %r", self.device_label, hook.__name__, exc)
+            self._opened = False
+        finally:
+            self._lock.release()
+        while True:
+            attempt = recovery.attempts + 1
+            delay = min(self.reopen_delay * 2.0 ** (attempt - 1), self.reopen_max_delay)
+            self._set_fault(self._recovery_fault(recovery, f"reopening in {delay:.2g} s (attempt {attempt})"))
+            if self._halt.wait(delay) or not self._holding_lock():
+                return None
+            recovery.attempts = attempt
+            try:
+                self._bring_up(same_device=True)
+                try:
+                    self._start_stream()
+                except BaseException:
+                    self._opened = False
+                    self._close()
+                    raise
+            except Exception as exc:  # noqa: BLE001 - reported in the fault, tried again
+                recovery.failure = self._device_error(exc, "reopen failed")
+                log.info("%s: reopen attempt %d failed: %s", self.device_label, attempt, recovery.failure)
+                continue
+            finally:
+                self._lock.release()
+            recovery.failure = None
+            with self._cond:
+                self._slot.last_id = None  # a reopened device may count its frames from 1 again
+            waiting = f"reopened (attempt {attempt}), waiting for a frame"
+            self._set_fault(self._recovery_fault(recovery, waiting))
+            log.info("%s: reopened (attempt %d)", self.device_label, attempt)
+            return recovery
+
+    def _holding_lock(self) -> bool:
+        """Take ``_lock`` for the acquisition thread, unless acquisition is being stopped:
+        ``stop()`` holds the lock while it joins this thread, so waiting for it would deadlock."""
+        while self._run.is_set():
+            if self._lock.acquire(timeout=self.poll_interval):
+                if self._run.is_set():
+                    return True
+                self._lock.release()
+        return False
+
+    def _recovery_fault(self, recovery: _Recovery, doing: str) -> DeviceError:
+        text = f"acquisition error: {self._cause(recovery.error)}"
+        if recovery.failure is not None:
+            text += f"; reopen failed: {self._cause(recovery.failure)}"
+        fault = _like(recovery.error, self.device_label, f"{text}; {doing}")
+        fault.__cause__ = recovery.failure or recovery.error
+        return fault
+
+    def _cause(self, error: DeviceError) -> str:
+        return error.cause if error.device == self.device_label else str(error)
+
+    def _device_error(self, exc: Exception, doing: str) -> DeviceError:
+        if isinstance(exc, DeviceError):
+            return exc
+        # Not a driver's typed error: a bug in a hook. Kept with its traceback in the log.
+        log.error("%s: %s", self.device_label, doing, exc_info=exc)
+        error = DeviceError(self.device_label, f"{doing}: {type(exc).__name__}: {exc}")
+        error.__cause__ = exc
+        return error
+
+    def _set_fault(self, fault: DeviceError | None, recovering: bool = True) -> None:
+        with self._cond:
+            self._slot.fault, self._slot.recovering = fault, recovering and fault is not None
+            self._cond.notify_all()
+
+    def _deliver(self, frame: Frame, recovered: bool = False) -> bool:
+        """Keep ``frame`` as the newest (True), unless it is not newer than the last one.
+        ``recovered``: the first frame after a reopen, which clears the fault with it."""
         with self._cond:
             slot = self._slot
             if slot.last_id is not None:
                 if frame.frame_id <= slot.last_id:
-                    return  # a repeated or stale buffer is not a new frame
+                    return False  # a repeated or stale buffer is not a new frame
                 slot.dropped += frame.frame_id - slot.last_id - 1
             slot.last_id = frame.frame_id
             slot.frame = frame
             slot.received += 1
+            if recovered:
+                slot.fault, slot.recovering = None, False
             self._cond.notify_all()
+            return True
 
     # ----------------------------------------------------------------- settings
     def set_roi(self, x: int, y: int, width: int, height: int) -> None:
@@ -494,6 +681,9 @@ class Camera(ABC):
                 return
             if new.roi is not None and changed & {"roi", "binning"}:
                 self._check_roi(new.roi, new.binning)
+            if not self._opened:  # closed by a recovery: its reopen applies every setting
+                self._settings = new
+                return
             restart = self._acquiring and bool(changed & {"roi", "binning"})
             if restart:
                 self.stop()
@@ -545,6 +735,19 @@ CAMERA_DRIVERS: dict[str, str] = {
     "aravis": "drivers.aravis_camera:AravisCamera",
     "replay": "drivers.replay_camera:ReplayCamera",
 }
+
+
+def _describe(info: CameraInfo, sensor: tuple[int, int] | None) -> str:
+    size = f" ({sensor[0]}x{sensor[1]})" if sensor else ""
+    return f"{info.vendor} {info.model} serial {info.serial}{size}"
+
+
+def _like(error: DeviceError, device: str, message: str) -> DeviceError:
+    """A new error of ``error``'s type (a DisconnectedError stays one) with this message."""
+    try:
+        return type(error)(device, message)
+    except TypeError:  # a driver's subclass with another signature
+        return DeviceError(device, message)
 
 
 def create_camera(

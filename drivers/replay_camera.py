@@ -10,6 +10,9 @@
 * ``loop=True`` starts again at the end; frame ids and device timestamps keep increasing (each
   pass adds the recording's span), so a loop is not counted as dropped frames. Without ``loop``
   the end of the recording is a :class:`DisconnectedError` fault after the last frame.
+* Unlike a device, a replay is not reopened after an error (:meth:`Camera._recovers_from`):
+  the end of the recording or a bad message is in the file, and reading it again would serve
+  the recording from its start. The fault stays until ``start()`` (after :meth:`rewind`, say).
 * Frame ids are the recorded ones, so frames the recorder skipped (it throttles images) count
   as dropped frames of the replay.
 
@@ -31,7 +34,7 @@ import numpy as np
 
 from drivers.camera import Camera, CameraInfo, CameraSettings, Frame, Roi, TriggerMode
 from drivers.compressed_image import decode_image
-from drivers.errors import DisconnectedError, LimitError, ProtocolError
+from drivers.errors import DeviceError, DisconnectedError, LimitError, ProtocolError
 from drivers.image_channel import ImageMessageError, topic_for
 
 
@@ -147,6 +150,9 @@ class ReplayCamera(Camera):
 
     def _close(self) -> None:
         self._drop_reader()
+
+    def _recovers_from(self, error: DeviceError) -> bool:
+        return False  # see the module docstring
 
     def _check_roi(self, roi: Roi, binning: tuple[int, int]) -> None:
         super()._check_roi(roi, binning)

@@ -32,8 +32,13 @@ Fault knobs (change any time): ``stall`` (exposures go on, nothing is delivered:
 out, recovery shows as dropped frames), :meth:`drop_next` (the next n frames are lost in
 transport), ``drop_probability`` (seeded random losses), ``drop_every`` (n: every frame whose
 id is a multiple of n is lost), ``frozen`` (the sensor delivers the
-last image again and again, with new ids and timestamps), ``fail_with`` (the acquisition
-thread stops with that DeviceError, e.g. a DisconnectedError for an unplugged camera).
+last image again and again, with new ids and timestamps), ``fail_with`` (acquisition fails
+with that DeviceError, e.g. a DisconnectedError for an unplugged camera, and so does every
+reopen while it is set: the base class's recovery gets frames again once it is cleared).
+
+Recovery: a renderer with a ``start()`` method (a :class:`sim_backends.render_worker.
+ProcessRenderer`) is started by :meth:`_open`, so the reopen that follows a rendering error
+respawns a render worker that died (killed, crashed).
 """
 
 from __future__ import annotations
@@ -134,7 +139,15 @@ class SimCamera(Camera):
 
     # ------------------------------------------------------------------ Camera hooks
     def _open(self) -> tuple[CameraInfo, tuple[int, int]]:
+        if self.fail_with is not None:
+            raise self.fail_with  # an unplugged camera does not open either
         info = CameraInfo("microrig", "SimCamera", self.serial, "sim", self.name, f"sim-{self.name}")
+        start = getattr(self.render, "start", None)
+        if callable(start):  # a render worker: (re)spawned here
+            try:
+                start()
+            except Exception as err:  # noqa: BLE001 - a worker that will not start is a device fault
+                raise DeviceError(self.device_label, f"render worker did not start: {err!r}") from err
         if self._compiled_renderer:
             self._warm_up()
         return info, (int(self.camera_model.width), int(self.camera_model.height))

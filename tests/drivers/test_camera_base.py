@@ -1,15 +1,24 @@
-"""The Camera base class: lifecycle, settings validation, grab/latest, drop counting."""
+"""The Camera base class: lifecycle, settings validation, grab/latest, drop counting, and the
+recovery from acquisition errors (close, reopen with backoff, the fault saying so)."""
 
 from __future__ import annotations
 
 import queue
+import re
 import threading
+import time
 
 import numpy as np
 import pytest
 
 from drivers.camera import Camera, CameraInfo, CameraSettings, CameraState, Frame, Roi, TriggerMode
-from drivers.errors import DeviceError, DeviceTimeoutError, LimitError, NotConfiguredError
+from drivers.errors import (
+    DeviceError,
+    DeviceTimeoutError,
+    DisconnectedError,
+    LimitError,
+    NotConfiguredError,
+)
 
 
 class ScriptedCamera(Camera):
@@ -23,9 +32,24 @@ class ScriptedCamera(Camera):
         self.stream_starts = 0
         self.triggers = 0
         self.closed = 0
+        self.opens = 0
+        #: Exceptions the next opens raise, in order (an unplugged camera does not open).
+        self.open_errors: queue.Queue[Exception] = queue.Queue()
+        #: What ``fault`` said when each open began (the reopen the base class announced).
+        self.fault_at_open: list[str | None] = []
+        self.serial = "S1"
+        self.open_gate: threading.Event | None = None  # set: opens wait for it
 
     def _open(self):
-        return CameraInfo("Test", "Scripted", "S1", "test", "memory"), (640, 480)
+        self.fault_at_open.append(None if self.fault is None else str(self.fault))
+        self.opens += 1
+        if self.open_gate is not None:
+            self.open_gate.wait(30.0)
+        try:
+            raise self.open_errors.get_nowait()
+        except queue.Empty:
+            pass
+        return CameraInfo("Test", "Scripted", self.serial, "test", "memory"), (640, 480)
 
     def _close(self) -> None:
         self.closed += 1
@@ -51,6 +75,9 @@ class ScriptedCamera(Camera):
         if isinstance(item, DeviceError):
             raise item
         return item
+
+
+LABEL = "camera scripted"  # the ScriptedCamera's device_label
 
 
 def frame(frame_id: int, value: int = 0) -> Frame:
@@ -217,9 +244,9 @@ def test_acquisition_fault_is_raised_by_grab_after_pending_frames():
         cam.feed.put(frame(1))
         cam.feed.put(DeviceError("scripted", "cable pulled"))
         assert cam.grab(2.0).frame_id == 1
+        assert wait_for(lambda: cam.fault is not None)
         with pytest.raises(DeviceError, match="cable pulled"):
-            cam.grab(2.0)
-        assert cam.fault is not None
+            cam.grab(0.2)  # being reopened: the fault, not a timeout, once the wait is over
 
 
 def test_grab_waits_for_a_frame_from_another_thread():
@@ -286,3 +313,163 @@ def test_acquisition_thread_runs_at_the_priority_it_reports(priority):
     else:
         assert cam.acquisition_scheduling.startswith(f"normal priority (SCHED_FIFO {priority} not permitted")
         assert policy == os.SCHED_OTHER
+
+
+# ---------------------------------------------------------------------- recovery
+def wait_for(condition, timeout: float = 30.0) -> bool:
+    """Poll ``condition`` until true or ``timeout`` s (generous: no test depends on speed)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.005)
+    return bool(condition())
+
+
+def fast_camera(**kw) -> ScriptedCamera:
+    cam = ScriptedCamera(**kw)
+    cam.reopen_delay, cam.reopen_max_delay = 0.01, 0.04
+    return cam
+
+
+def test_an_acquisition_error_closes_and_reopens_the_camera_and_frames_flow_again():
+    cam = fast_camera()
+    cam.set_exposure(2e-3)
+    with cam:
+        cam.feed.put(frame(7))
+        assert cam.grab(5.0).frame_id == 7
+        cam.feed.put(DisconnectedError(LABEL, "cable pulled"))
+        assert wait_for(lambda: cam.opens == 2 and "waiting for a frame" in str(cam.fault))
+        fault = cam.fault
+        # Still a DisconnectedError, and it says what happened and what the camera did.
+        assert isinstance(fault, DisconnectedError)
+        assert "acquisition error: cable pulled; reopened (attempt 1), waiting for a frame" in str(fault)
+        assert cam.closed == 1 and cam.stream_starts == 2 and cam.streaming
+        # Every setting was sent to the reopened device.
+        reopened_settings, changed, _ = cam.applied[-1]
+        assert reopened_settings.exposure == 2e-3 and "exposure" in changed and "roi" in changed
+        cam.feed.put(frame(1))  # the device counts from 1 again: not a stale buffer
+        assert cam.grab(5.0).frame_id == 1
+        assert cam.fault is None and cam.dropped_frames == 0
+    assert cam.fault_at_open[1].endswith("acquisition error: cable pulled; reopening in 0.01 s (attempt 1)")
+
+
+def test_failed_reopens_back_off_exponentially_up_to_the_cap_and_say_why():
+    cam = fast_camera()
+    with cam:
+        for _ in range(4):
+            cam.open_errors.put(DisconnectedError(LABEL, "no camera at 10.0.0.5"))
+        cam.feed.put(DeviceTimeoutError(LABEL, "no frame in 1 s"))
+        assert wait_for(lambda: cam.opens == 6)
+        assert wait_for(lambda: "waiting for a frame" in str(cam.fault))
+        fault = cam.fault
+        cam.feed.put(frame(1))
+        cam.grab(5.0)
+        assert cam.fault is None
+    assert isinstance(fault, DeviceTimeoutError)  # the acquisition error's type
+    announced = cam.fault_at_open[1:]
+    delays = [float(re.search(r"reopening in ([\d.]+) s", text).group(1)) for text in announced]
+    attempts = [int(re.search(r"\(attempt (\d+)\)", text).group(1)) for text in announced]
+    assert delays == [0.01, 0.02, 0.04, 0.04, 0.04] and attempts == [1, 2, 3, 4, 5]
+    assert "reopen failed" not in announced[0]
+    failed = "acquisition error: no frame in 1 s; reopen failed: no camera at 10.0.0.5; reopening"
+    assert all(failed in text for text in announced[1:])
+
+
+def test_an_error_right_after_a_reopen_backs_off_further():
+    cam = fast_camera()
+    with cam:
+        cam.feed.put(DeviceError(LABEL, "buffer underrun storm"))
+        assert wait_for(lambda: cam.opens == 2 and "waiting for a frame" in str(cam.fault))
+        cam.feed.put(DeviceError(LABEL, "buffer underrun storm"))  # before any frame
+        assert wait_for(lambda: cam.opens == 3)
+        cam.feed.put(frame(1))
+        cam.grab(5.0)
+    assert "reopening in 0.02 s (attempt 2)" in cam.fault_at_open[2]
+
+
+def test_a_bug_in_a_driver_hook_is_a_device_fault_and_recovered():
+    cam = fast_camera()
+    with cam:
+        cam.feed.put(frame(1))
+        cam.grab(5.0)
+        real_acquire = cam._acquire
+        calls = []
+
+        def broken(timeout):
+            if not calls:
+                calls.append(1)
+                raise KeyError("frame_id")
+            return real_acquire(timeout)
+
+        cam._acquire = broken
+        assert wait_for(lambda: cam.opens == 2)
+        assert "acquisition failed: KeyError: 'frame_id'" in cam.fault_at_open[1]
+        cam.feed.put(frame(2))
+        assert cam.grab(5.0).frame_id == 2 and cam.fault is None
+
+
+def test_a_different_camera_at_the_reopen_is_refused_and_retried():
+    cam = fast_camera()
+    with cam:
+        cam.feed.put(DisconnectedError(LABEL, "link down"))
+        cam.serial = "S2"  # someone plugged another camera in
+        assert wait_for(lambda: cam.opens >= 3)
+        refused = "reopened Test Scripted serial S2 (640x480), expected Test Scripted serial S1"
+        assert f"reopen failed: {refused}" in str(cam.fault)
+        assert not cam.streaming
+        cam.serial = "S1"
+        assert wait_for(lambda: "waiting for a frame" in str(cam.fault))
+        cam.feed.put(frame(1))
+        assert cam.grab(5.0).frame_id == 1 and cam.info.serial == "S1"
+
+
+def test_stop_ends_the_backoff_at_once_and_start_reopens():
+    cam = ScriptedCamera()
+    cam.reopen_delay = cam.reopen_max_delay = 600.0
+    with cam:
+        cam.feed.put(DisconnectedError(LABEL, "cable pulled"))
+        assert wait_for(lambda: "reopening in 6e+02 s" in str(cam.fault))
+        assert cam.closed == 1 and cam.opens == 1
+        stopper = threading.Thread(target=cam.stop)
+        stopper.start()
+        stopper.join(60.0)  # a tenth of the backoff: stop() did not sit it out
+        assert not stopper.is_alive() and not cam.acquiring
+        cam.set_exposure(3e-3)  # stored while the device is closed
+        cam.start()  # the device was closed by the recovery: opened again first
+        assert cam.opens == 2 and cam.streaming and cam.fault is None
+        assert cam.applied[-1][0].exposure == 3e-3
+        cam.feed.put(frame(1))
+        assert cam.grab(5.0).frame_id == 1
+    assert cam.closed == 2  # the reopened device, once
+
+
+def test_trigger_during_a_reopen_raises_the_fault_instead_of_waiting():
+    cam = fast_camera()
+    cam.set_trigger("software")
+    with cam:
+        gate = threading.Event()
+        cam.open_gate = gate  # the reopen hangs in _open, holding the camera's lock
+        cam.feed.put(DisconnectedError(LABEL, "cable pulled"))
+        assert wait_for(lambda: cam.opens == 2)
+        outcome: list[BaseException | None] = []
+
+        def fire():
+            try:
+                cam.trigger()
+                outcome.append(None)
+            except BaseException as err:  # noqa: BLE001 - the test inspects it
+                outcome.append(err)
+
+        thread = threading.Thread(target=fire)
+        thread.start()
+        thread.join(20.0)
+        blocked = thread.is_alive()
+        gate.set()
+        thread.join()
+        assert not blocked, "trigger() waited for the reopen"
+        assert isinstance(outcome[0], DisconnectedError) and "reopening" in str(outcome[0])
+        cam.open_gate = None
+        assert wait_for(lambda: "waiting for a frame" in str(cam.fault))
+        cam.trigger()  # reopened: triggers reach the device again (the first frame needs one)
+        assert cam.triggers == 1
