@@ -33,6 +33,7 @@ from drivers.aravis_camera import (
     frame_rate_plan,
     list_cameras,
 )
+from drivers.camera import Camera
 from drivers.errors import (
     DeviceError,
     DeviceTimeoutError,
@@ -40,6 +41,7 @@ from drivers.errors import (
     LimitError,
     WrongDeviceError,
 )
+from tests.drivers.camera_contract import CameraContract, wait_for
 
 pytestmark = pytest.mark.aravis
 
@@ -288,20 +290,30 @@ def test_lost_packets_count_as_dropped_frames(fake_process):
     assert received + dropped >= last - first + 1
 
 
-def test_killed_camera_becomes_a_disconnected_fault(fake):
+def test_stopped_and_restarted_fake_camera_is_reopened(fake):
+    """Issue 19 §4: one acquisition error used to stop the camera for good. The fake camera
+    stopped (its control link lost) is a DisconnectedError fault saying the camera is being
+    reopened; restarted, the camera reopens by itself with every setting and streams again."""
     cam = open_camera()
+    cam.reopen_max_delay = 1.0  # retried every second while the fake is down
     cam.set_roi(0, 0, 32, 32)
+    cam.set_exposure(1e-3)
     with cam:
-        cam.grab(5.0)
+        before = cam.grab(5.0)
         fake.stop()
-        deadline = time.monotonic() + 30.0
-        with pytest.raises(DisconnectedError, match="control link lost"):
-            while time.monotonic() < deadline:
-                try:
-                    cam.grab(0.5)
-                except DeviceTimeoutError:
-                    continue
+        assert wait_for(lambda: "reopen" in str(cam.fault)), cam.fault
         assert isinstance(cam.fault, DisconnectedError)
+        assert "acquisition error: control link lost" in str(cam.fault)
+        with pytest.raises(DisconnectedError):
+            cam.grab(0.5)  # being reopened: the fault at the timeout, not a hang
+        assert wait_for(lambda: "reopen failed" in str(cam.fault)), cam.fault  # still down
+        fake.ensure()
+        assert wait_for(lambda: cam.fault is None), cam.fault
+        after = cam.grab(5.0)
+        dev = cam._dev
+        assert dev.get_integer_feature_value("Width") == 32
+        assert dev.get_float_feature_value("ExposureTimeAbs") == pytest.approx(1000.0)
+    assert after.image.shape == (32, 32) and after.frame_id > 0 and before.frame_id > 0
 
 
 def test_no_camera_at_address_is_a_clear_error(fake):
@@ -355,3 +367,28 @@ def test_block_id_unwrapping_recovers_true_gaps(start, gaps):
 def test_extended_ids_pass_through():
     unwrap = FrameIdUnwrapper()
     assert [unwrap(i) for i in (70000, 70001, 70005)] == [70000, 70001, 70005]
+
+
+# ---------------------------------------------------------------------- the camera contract
+class TestAravisCameraContract(CameraContract):
+    """The contract against the fake GigE camera; the fault: the fake stopped (restarted by
+    ``clear_fault``), which the driver must recover from by reopening."""
+
+    roi = (32, 16, 64, 32)
+
+    @pytest.fixture(autouse=True)
+    def _fake(self, fake):
+        self.fake = fake
+        yield
+        fake.ensure()  # for the next test, whatever this one did
+
+    def make_camera(self) -> Camera:
+        cam = open_camera()
+        cam.reopen_max_delay = 1.0
+        return cam
+
+    def inject_fault(self, cam: Camera) -> None:
+        self.fake.stop()
+
+    def clear_fault(self, cam: Camera) -> None:
+        self.fake.ensure()

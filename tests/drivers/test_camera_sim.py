@@ -1,18 +1,27 @@
-"""SimCamera: the simulated world through the Camera interface (injected and real renderer)."""
+"""SimCamera: the simulated world through the Camera interface (injected and real renderer),
+its recovery from faults, and the render worker's respawn and unnamed frame buffer."""
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from daemon.geometry.types import Cylinder
 from daemon.vision.camera_model import orthographic_camera
-from drivers.errors import DeviceTimeoutError, DisconnectedError, LimitError
+from drivers.errors import DeviceError, DeviceTimeoutError, DisconnectedError, LimitError
+from sim_backends.render import RenderParams
+from sim_backends.render_worker import ProcessRenderer
 from sim_backends.sim_camera import SimCamera
 from sim_backends.world import SimClock
+from tests.drivers.camera_contract import CameraContract
 
 CAMERA = orthographic_camera("cam0", view=(0.0, 1.0, 0.0))
 
@@ -183,12 +192,141 @@ def test_frozen_sensor_repeats_the_image_with_new_ids():
     assert not np.array_equal(b.image, c.image)
 
 
-def test_fail_with_becomes_the_camera_fault():
-    cam = software_camera(RecordingRender())
+def wait_for(condition, timeout: float = 60.0) -> bool:
+    """Poll ``condition`` until true or ``timeout`` s (generous: no test depends on speed)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.002)
+    return bool(condition())
+
+
+def test_the_fail_with_knob_cleared_the_camera_reopens_and_delivers_again():
+    """One acquisition error used to stop the camera for good (the rig held until a restart)."""
+    cam = SimCamera("cam0", world(), CAMERA, render=RecordingRender(), clock=SimClock())
+    cam.reopen_delay, cam.reopen_max_delay = 0.01, 0.05
+    cam.set_roi(0, 0, 16, 16)
+    cam.set_frame_rate(200.0)
     with cam:
+        before = cam.grab(5.0).frame_id
         cam.fail_with = DisconnectedError("sim camera cam0", "cable pulled")
-        with pytest.raises(DisconnectedError, match="cable pulled"):
-            cam.grab(5.0)
+        # While the knob is set the reopens fail too, and the fault says so.
+        assert wait_for(lambda: "reopen failed: cable pulled" in str(cam.fault))
+        assert isinstance(cam.fault, DisconnectedError)
+        assert "acquisition error: cable pulled" in str(cam.fault)
+        cam.fail_with = None
+        assert wait_for(lambda: cam.fault is None)
+        after = cam.grab(5.0)
+    assert after.frame_id > before
+
+
+def test_a_killed_render_worker_is_respawned_by_the_reopen():
+    renderer = ProcessRenderer(RenderParams(noise=False))
+    cam = SimCamera("cam0", world(), CAMERA, render=renderer, clock=SimClock())
+    cam.set_roi(0, 0, 64, 32)
+    cam.set_frame_rate(100.0)
+    faults: list[str] = []
+    try:
+        with cam:
+            first = cam.grab(120.0)  # a fresh worker loads the kernels
+            old_pid = renderer.pid
+            os.kill(old_pid, signal.SIGKILL)
+
+            def recovered() -> bool:
+                fault = cam.fault
+                if fault is not None:
+                    faults.append(str(fault))
+                    return False
+                return bool(faults)
+
+            assert wait_for(recovered, 120.0)
+            frame = cam.grab(120.0)
+            assert renderer.pid not in (None, old_pid) and renderer.spawned == 2
+    finally:
+        renderer.close()
+    assert frame.frame_id > first.frame_id and frame.image.shape == (32, 64)
+    # The fault named the dead worker, how it died, and what the camera did about it.
+    assert all(f"render worker (pid {old_pid}) died (killed by SIGKILL)" in text for text in faults)
+    assert any("reopening in" in text or "reopened (attempt 1)" in text for text in faults)
+
+
+def test_a_worker_killed_between_renders_is_reported_not_silently_replaced():
+    """Before: the next render respawned it without a word, so the camera never faulted and
+    the rig's event said only "stale frame"."""
+    renderer = ProcessRenderer(RenderParams(noise=False))
+    model = CAMERA
+    try:
+        renderer.start()
+        old_pid = renderer.pid
+        os.kill(old_pid, signal.SIGKILL)
+        assert wait_for(lambda: _exited(old_pid))
+        died = rf"render worker \(pid {old_pid}\) died \(killed by SIGKILL\)"
+        with pytest.raises(RuntimeError, match=died):
+            renderer(world()(), model, (0, 0, 16, 8), np.random.default_rng(0))
+        assert renderer.pid is None and renderer.spawned == 1  # not replaced behind the camera's back
+        renderer.start()  # what the camera's reopen does
+        image = renderer(world()(), model, (0, 0, 16, 8), np.random.default_rng(0))
+        assert image.shape == (8, 16) and renderer.spawned == 2 and renderer.pid != old_pid
+    finally:
+        renderer.close()
+
+
+def _maps(pid: int) -> str:
+    return Path(f"/proc/{pid}/maps").read_text()
+
+
+def _exited(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return True
+    return state in ("Z", "X")  # a zombie no longer holds memory
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs Linux /proc")
+def test_the_render_frame_buffer_has_no_name_and_dies_with_a_killed_daemon():
+    """A SIGKILLed daemon used to leave each render worker's 10 MB buffer in /dev/shm."""
+    script = (
+        "import sys\n"
+        "from sim_backends.render_worker import ProcessRenderer\n"
+        "r = ProcessRenderer()\n"
+        "r.start()\n"
+        "print(r.pid, flush=True)\n"
+        "sys.stdin.read()\n"
+    )
+    root = Path(__file__).resolve().parents[2]
+    daemon = subprocess.Popen(
+        [sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=root, text=True
+    )
+    try:
+        assert daemon.stdout is not None
+        worker = int(daemon.stdout.readline())
+        for pid in (daemon.pid, worker):
+            # The buffer: shared, anonymous (the worker maps it once it has read its setup).
+            assert wait_for(lambda pid=pid: "/memfd:microrig-render" in _maps(pid), 60.0), _maps(pid)
+            maps = _maps(pid)
+            assert "/dev/shm/" not in maps and "microrig-render-" not in maps
+        daemon.kill()  # SIGKILL: no cleanup code runs
+        daemon.wait()
+        assert wait_for(lambda: _exited(worker), 60.0)  # EOF on its stdin: nothing holds the buffer
+    finally:
+        if daemon.poll() is None:
+            daemon.kill()
+            daemon.wait()
+
+
+def test_a_render_worker_failure_is_a_device_fault_naming_it():
+    class Dying:
+        def start(self) -> None:
+            raise OSError(24, "Too many open files")
+
+        def __call__(self, *args):  # pragma: no cover - never reached: the open fails
+            raise AssertionError
+
+    cam = SimCamera("cam0", world(), CAMERA, render=Dying(), clock=SimClock())
+    with pytest.raises(DeviceError, match="render worker did not start: OSError"):
+        cam.configure()
 
 
 def test_broken_world_or_renderer_is_a_device_fault():
@@ -280,3 +418,23 @@ def test_triggers_during_a_readout_are_merged_into_one_exposure():
     # One exposure at the newest trigger (t = 1.06); ids 2 and 3 were skipped.
     assert second.frame_id == 4 and second.device_timestamp_ns == 1_060_000_000
     assert calls == pytest.approx([1.0, 1.06])
+
+
+# ---------------------------------------------------------------------- the camera contract
+class TestSimCameraContract(CameraContract):
+    """The contract with the injected renderer; ``fail_with`` is an unplugged camera (it does
+    not reopen either until the knob is cleared)."""
+
+    roi = (8, 4, 32, 16)
+
+    def make_camera(self) -> SimCamera:
+        cam = SimCamera("cam0", world(), CAMERA, render=RecordingRender(), clock=SimClock())
+        cam.reopen_delay, cam.reopen_max_delay = 0.01, 0.05
+        cam.set_frame_rate(200.0)
+        return cam
+
+    def inject_fault(self, cam: SimCamera) -> None:
+        cam.fail_with = DisconnectedError("sim camera cam0", "cable pulled")
+
+    def clear_fault(self, cam: SimCamera) -> None:
+        cam.fail_with = None

@@ -25,6 +25,7 @@ from drivers.image_channel import (
     topic_for,
 )
 from drivers.replay_camera import ReplayCamera
+from tests.drivers.camera_contract import CameraContract, grab_one
 
 PERIOD = 0.02
 
@@ -264,3 +265,28 @@ def test_replays_what_the_daemon_recorder_wrote_from_a_sim_camera(tmp_path):
         assert f.offset == (40, 20) and f.image.shape == (16, 32)
         assert np.all(f.image == f.frame_id % 256)
     assert all(b.frame_id > a.frame_id for a, b in zip(frames, frames[1:], strict=False))
+
+
+# ---------------------------------------------------------------------- the camera contract
+class TestReplayCameraContract(CameraContract):
+    """The contract, lock-step: the fault is the end of the recording, which a reopen would not
+    cure (it is in the file); a rewind and a restart serve it again."""
+
+    roi = (16, 8, 20, 12)  # the recorded region
+    recovers = False
+
+    @pytest.fixture(autouse=True)
+    def _recording(self, tmp_path):
+        self.path = tmp_path / "rec.mcap"
+        write_recording(self.path, recorded_frames(12))
+
+    def make_camera(self) -> ReplayCamera:
+        return ReplayCamera(self.path, "cam0", speed=None)
+
+    def inject_fault(self, cam: ReplayCamera) -> None:
+        with pytest.raises(DisconnectedError, match="end of recording"):
+            for _ in range(100):
+                grab_one(cam, 5.0)
+
+    def clear_fault(self, cam: ReplayCamera) -> None:
+        cam.rewind()
