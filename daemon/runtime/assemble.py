@@ -207,12 +207,14 @@ def build_loop(
     controllers: Mapping[str, StageController],
     inbox: CommandInbox,
     sink: Any,
-    on_healthy_cycle: Callable[[], None] | None = None,
+    on_cycle_alive: Callable[[], None] | None = None,
+    on_mode_change: Callable[[str, str], None] | None = None,
     realtime: bool = True,
     frame_trigger: Callable[[], None] | None = None,
 ) -> ControlLoop:
     """The loop of a started rig: the paper's controller over ``kinematics``, the geometry's
-    ``body_separations``, the rig axes with their limits, the config's thresholds."""
+    ``body_separations``, the rig axes with their limits, the config's thresholds. The hooks
+    are :class:`~daemon.runtime.loop.ControlLoop`'s (the sd_notify watchdog and ``STATUS=``)."""
     settings = loop_settings(config)
     if not realtime:
         settings = replace(settings, realtime_priority=None)
@@ -226,7 +228,8 @@ def build_loop(
         settings,
         inbox,
         sink,
-        on_healthy_cycle=on_healthy_cycle,
+        on_cycle_alive=on_cycle_alive,
+        on_mode_change=on_mode_change,
         frame_trigger=frame_trigger,
         occlusion=OcclusionBridge(kinematics, {b.name: b.arm for b in config.bodies.values()}),
     )

@@ -12,8 +12,15 @@ whole periods it missed as overruns and skips ahead (no burst of catch-up cycles
 thread asks for SCHED_FIFO (on its own native thread id only); when that is not permitted it
 runs at normal priority and says so in :attr:`ControlLoop.realtime`.
 
+Liveness (the sd_notify watchdog, see :class:`ControlLoop`'s ``on_cycle_alive``) means "the loop
+keeps its rate", whatever the rig's mode: a rig in hold, fault or estop is doing its job.
+
+Every cycle posts an immutable :class:`~daemon.runtime.snapshot.LoopStatus` to the inbox, so
+``status`` is answered by whoever asks, without waiting on the loop. Before the first cycle there
+is none: a ``status`` then waits for the loop, so an answer means the loop is running.
+
 Safety (see :mod:`daemon.runtime.modes`): any of a missing, stale (older than
-``stale_after_s``, two periods by default) or frozen frame, a stale or rejected pose, a pose
+``stale_after_s``, three periods by default) or frozen frame, a stale or rejected pose, a pose
 jump, a body out of view, a device fault or limit switch, or a separation below the hard
 minimum puts a running rig in hold within the same cycle, with an event saying why.
 """
@@ -24,6 +31,7 @@ import gc
 import logging
 import math
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -45,6 +53,7 @@ from daemon.runtime.snapshot import (
     CycleSnapshot,
     EStop,
     Goal,
+    LoopStatus,
     LoopTiming,
     ModeEvent,
     PairSeparation,
@@ -65,6 +74,10 @@ class GoalOutOfViewError(ValueError):
 
 
 #: Hazards read from the stage controllers (re-read after an operator's acknowledgement).
+#: the default stale limit, in loop periods (see LoopSettings.stale_limit_s).
+STALE_PERIODS = 3.0
+#: the GIL switch interval while the loop runs (s): how long another thread may keep the loop waiting.
+GIL_SWITCH_INTERVAL_S = 0.0005
 _DEVICE_HAZARDS = frozenset({"device_fault", "limit_switch", "stuck_axis", "stale_stage"})
 
 
@@ -76,7 +89,7 @@ class LoopSettings:
         period_s: cycle period (0.02 s = 50 Hz).
         hard_min_separation_m: below this distance between any two bodies the rig holds
             (latched: needs an operator resume once they are apart again).
-        stale_after_s: a frame or pose older than this is stale (default: two periods).
+        stale_after_s: a frame or pose older than this is stale (default: three periods).
         max_pose_jump_m: a body moving more than this between two cycles is a pose jump.
         auto_resume_s: a hold caused only by measurement problems ends by itself after the
             rig has been healthy for this long.
@@ -84,6 +97,12 @@ class LoopSettings:
         controlled_body: the body the controller moves (b, on the upper arm).
         resume_health: the evidence a resume waits for before it is granted (see
             :class:`~daemon.runtime.actuation.HealthCheck`).
+        alive_max_late_periods: a cycle that ends more than this many periods after its
+            deadline (that makes the loop miss more than this many periods) is not alive: the
+            loop stalled (100 ms at 50 Hz by default).
+        alive_max_overrun_streak: once this many consecutive cycles overran, cycles are not
+            alive until one ends on time (the loop cannot keep its rate: at least 1 s of it at
+            50 Hz, since each overrunning cycle spans two periods or more).
     """
 
     period_s: float = 0.02
@@ -94,10 +113,15 @@ class LoopSettings:
     realtime_priority: int | None = 40
     controlled_body: str = "b"
     resume_health: HealthSettings = field(default_factory=HealthSettings)
+    alive_max_late_periods: int = 5
+    alive_max_overrun_streak: int = 25
 
     @property
     def stale_limit_s(self) -> float:
-        return 2.0 * self.period_s if self.stale_after_s is None else self.stale_after_s
+        # Three periods: a frame lost alone (at any rate up to 1 in 2) ages what the loop measures
+        # by one period (the pairing falls back one slot: 2T - render time); the third period is
+        # the margin for render and scheduling jitter, which two periods left at ~6 ms.
+        return STALE_PERIODS * self.period_s if self.stale_after_s is None else self.stale_after_s
 
 
 @dataclass
@@ -181,7 +205,18 @@ class ControlLoop:
         inbox: commands in.
         sink: snapshots and events out (never blocks).
         clock: ``time.monotonic`` or a fake.
-        on_healthy_cycle: called after each cycle that had no hazard (the sd_notify watchdog).
+        on_cycle_alive: called after each cycle of the loop's own schedule (:meth:`start`,
+            :meth:`scheduled_cycle`) that shows the loop alive, in every mode (idle, running,
+            hold, fault, estop): the sd_notify watchdog. The rule: a cycle is alive unless it
+            ended more than ``settings.alive_max_late_periods`` periods after its deadline, or
+            it is the ``settings.alive_max_overrun_streak``-th or later of consecutive
+            overrunning cycles (calls resume at the first cycle that ends on time). A loop stuck
+            inside a cycle calls nothing, so systemd's ``WatchdogSec`` fires.
+        on_mode_change: ``(mode, reason)``, called on every event the loop emits (each mode
+            transition, and each new or cleared hazard within a mode): the mode's value
+            (``"hold"``) and the event's reason; for sd_notify ``STATUS=`` lines.
+            Both hooks run on the loop thread and must return at once; an exception from one
+            does not stop the loop: the first is logged, all are counted in ``hook_errors``.
         frame_trigger: for software-triggered cameras: called once per cycle right after the
             frames are read (must return at once, e.g. :class:`~daemon.runtime.trigger.
             SoftwareTrigger`), so each cycle measures the exposures its predecessor triggered:
@@ -205,7 +240,8 @@ class ControlLoop:
         sink: LoopSink,
         clock: Callable[[], float] = time.monotonic,
         wall_clock_ns: Callable[[], int] = time.time_ns,
-        on_healthy_cycle: Callable[[], None] | None = None,
+        on_cycle_alive: Callable[[], None] | None = None,
+        on_mode_change: Callable[[str, str], None] | None = None,
         stats_window: int = 60_000,
         frame_trigger: Callable[[], None] | None = None,
         occlusion: OcclusionBridge | None = None,
@@ -220,7 +256,10 @@ class ControlLoop:
         self.sink = sink
         self.clock = clock
         self.wall_clock_ns = wall_clock_ns
-        self.on_healthy_cycle = on_healthy_cycle
+        self.on_cycle_alive = on_cycle_alive
+        self.on_mode_change = on_mode_change
+        self._overrun_streak = 0
+        self.hook_errors: dict[str, int] = {}
         self.frame_trigger = frame_trigger
         self.occlusion = occlusion
         self._carried: frozenset[str] = frozenset()
@@ -328,9 +367,33 @@ class ControlLoop:
         )
         self.last_snapshot = snapshot
         self.sink.offer(snapshot)
-        if not hazards and self.modes.mode is not Mode.FAULT and self.on_healthy_cycle is not None:
-            self.on_healthy_cycle()
+        self.inbox.post_status(self._status())
         return snapshot
+
+    def scheduled_cycle(self, deadline: float) -> float:
+        """Run the cycle due at ``deadline`` as the loop's thread does: count the whole periods
+        it missed as overruns, call ``on_cycle_alive`` if it shows the loop alive (the rule is in
+        the class docstring), and return the next deadline."""
+        self.cycle()
+        deadline, missed = next_deadline(deadline, self.clock(), self.settings.period_s)
+        self.stats.overruns += missed
+        self._overrun_streak = self._overrun_streak + 1 if missed else 0
+        alive = (missed <= self.settings.alive_max_late_periods
+                 and self._overrun_streak < self.settings.alive_max_overrun_streak)
+        if alive and self.on_cycle_alive is not None:
+            try:
+                self.on_cycle_alive()
+            except Exception as err:  # a notify failure must not stop the loop
+                self._hook_failed("on_cycle_alive", err)
+        return deadline
+
+    def _hook_failed(self, hook: str, err: Exception) -> None:
+        """Count a hook's failure; log only its first (a broken notify socket would otherwise
+        log every cycle)."""
+        n = self.hook_errors[hook] = self.hook_errors.get(hook, 0) + 1
+        if n == 1:
+            _logger.error("%s hook failed (further failures counted, not logged): %s", hook, err,
+                          exc_info=err)
 
     def _measure(self, now: float, hazards: list[Hazard]) -> Measurement | None:
         stale = self.settings.stale_limit_s
@@ -630,14 +693,22 @@ class ControlLoop:
             raise GoalOutOfViewError(f"goal refused: {why}")
 
     def status(self) -> dict[str, Any]:
-        snap = self.last_snapshot
-        return {
-            "mode": self.modes.mode.value,
-            "goal": None if self.goal is None else self.goal.to_json_dict(),
-            "faults": [] if snap is None else list(snap.faults),
-            "realtime": self.realtime,
-            "loop": self.stats.to_json_dict(),
-        }
+        """The ``status`` reply's fields, now (the inbox holds the copy of the last cycle)."""
+        return self._status().to_json_dict()
+
+    def _status(self) -> LoopStatus:
+        snap, s = self.last_snapshot, self.stats
+        return LoopStatus(
+            mode=self.modes.mode.value,
+            goal=self.goal,
+            faults=() if snap is None else snap.faults,
+            realtime=self.realtime,
+            cycles=s.cycles,
+            overruns=s.overruns,
+            min_distance_m=s.min_distance_m if math.isfinite(s.min_distance_m) else None,
+            max_compute_s=s.max_compute_s,
+            holds=s.holds,
+        )
 
     def _apply(self, transition: Transition | None, now: float) -> None:
         if transition is None:
@@ -659,6 +730,11 @@ class ControlLoop:
         self.stats.events += 1
         t = 0.0 if self._t0 is None else now - self._t0
         self.sink.event(ModeEvent(t, self.wall_clock_ns(), self.stats.cycles, old.value, new.value, reason))
+        if self.on_mode_change is not None:
+            try:
+                self.on_mode_change(new.value, reason)
+            except Exception as err:  # a notify failure must not stop the loop
+                self._hook_failed("on_mode_change", err)
 
     def _log_once(self, key: str, message: str, err: BaseException) -> None:
         """Log the current exception with its traceback once until the rig is healthy again
@@ -685,6 +761,10 @@ class ControlLoop:
         # what was made since (the soak saw 42-118 ms pauses of the loop thread without this).
         gc.collect()
         gc.freeze()
+        # Other Python threads (zenoh's query callbacks, the sinks, the stage workers) hold the
+        # GIL for up to the switch interval (5 ms by default) before the loop thread gets it
+        # back: a 1 kHz query flood raised compute p99 2-3x that way. 0.5 ms bounds the wait.
+        sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_INTERVAL_S))
         self._thread = threading.Thread(target=self._run, name="microrig-loop", daemon=True)
         self._thread.start()
 
@@ -735,9 +815,7 @@ class ControlLoop:
             time.sleep(max(0.0, deadline - self.clock()))
         try:
             while not self._stop.is_set():
-                self.cycle()
-                deadline, missed = next_deadline(deadline, self.clock(), period)
-                self.stats.overruns += missed
+                deadline = self.scheduled_cycle(deadline)
                 time.sleep(max(0.0, deadline - self.clock()))
         except BaseException as err:  # the loop must never die with the stages moving
             self._exit_error = err

@@ -5,7 +5,9 @@ Out of the loop, once per cycle: a :class:`CycleSnapshot` (the JSON of
 every mode change or new fault. Into the loop: :data:`Command` values (:class:`SetGoal`,
 :class:`Stop`, :class:`EStop`, :class:`Resume`, :class:`Status`) through a
 :class:`CommandInbox`, whose ``submit`` returns a future of a JSON-able reply dict
-(``{"ok": True, ...}`` or ``{"ok": False, "error": "..."}``).
+(``{"ok": True, ...}`` or ``{"ok": False, "error": "..."}``). The loop also posts a
+:class:`LoopStatus` to the inbox every cycle (:meth:`CommandInbox.post_status`), so a
+``status`` query is answered from it on the asking thread, without waiting on the loop.
 
 Frames and units: every position is in the rig (stage) frame in metres, angles in radians,
 times in seconds; ``t`` is ``time.monotonic()`` seconds since the loop started and
@@ -261,6 +263,39 @@ class ModeEvent:
         }
 
 
+@dataclass(frozen=True, slots=True)
+class LoopStatus:
+    """What ``status`` answers, as of the end of one cycle (immutable: the loop makes a new one
+    each cycle and other threads read it without a lock). :meth:`to_json_dict` gives the
+    reply's fields: ``mode``, ``goal``, ``faults``, ``realtime`` and ``loop`` (``cycles``,
+    ``overruns``, ``min_distance_m``, ``max_compute_s``, ``holds``; SI)."""
+
+    mode: str
+    goal: Goal | None
+    faults: tuple[str, ...]
+    realtime: str
+    cycles: int
+    overruns: int
+    min_distance_m: float | None
+    max_compute_s: float
+    holds: int
+
+    def to_json_dict(self) -> dict[str, Any]:
+        return {
+            "mode": self.mode,
+            "goal": None if self.goal is None else self.goal.to_json_dict(),
+            "faults": list(self.faults),
+            "realtime": self.realtime,
+            "loop": {
+                "cycles": self.cycles,
+                "overruns": self.overruns,
+                "min_distance_m": self.min_distance_m,
+                "max_compute_s": self.max_compute_s,
+                "holds": self.holds,
+            },
+        }
+
+
 # --- commands into the loop ---------------------------------------------------------------
 
 
@@ -319,6 +354,10 @@ class CommandInbox:
     Any thread calls :meth:`submit`; the loop calls :meth:`drain` once per cycle (never
     blocks) and resolves each future with its reply. A full inbox or a closed one answers at
     once with an error reply, so a flood of commands can neither grow memory nor stall the loop.
+
+    The loop also posts its :class:`LoopStatus` here each cycle (:meth:`post_status`); any
+    thread reads the newest with :meth:`latest_status` (one reference, swapped atomically: no
+    lock, no waiting on the loop).
     """
 
     def __init__(self, capacity: int = 64) -> None:
@@ -328,7 +367,16 @@ class CommandInbox:
         self._items: deque[tuple[Command, Future[dict[str, Any]]]] = deque()
         self._lock = threading.Lock()
         self._closed_reason: str | None = None
+        self._status: LoopStatus | None = None
         self.refused = 0
+
+    def post_status(self, status: LoopStatus) -> None:
+        """The loop's newest status (replaces the previous one)."""
+        self._status = status
+
+    def latest_status(self) -> LoopStatus | None:
+        """The newest posted status; ``None`` until a loop posted one."""
+        return self._status
 
     def submit(self, command: Command) -> Future[dict[str, Any]]:
         future: Future[dict[str, Any]] = Future()

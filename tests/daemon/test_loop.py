@@ -100,7 +100,7 @@ def assert_held_at_once(h, needle: str) -> None:
 def test_stale_frame_holds_and_recovers_by_itself() -> None:
     h = running_harness(auto_resume_s=0.2)
     h.cameras["cam1"].stale = True
-    h.tick(2)  # up to two periods old is still fresh
+    h.tick(3)  # up to three periods old (the default stale limit) is still fresh
     assert h.loop.modes.mode == "running"
     assert_held_at_once(h, "stale frame from camera cam1")
     h.cameras["cam1"].stale = False
@@ -114,13 +114,13 @@ def test_stale_frame_holds_and_recovers_by_itself() -> None:
 def test_a_hold_gets_an_event_when_a_hazard_joins_not_when_its_figures_change() -> None:
     h = running_harness()
     h.cameras["cam1"].stale = True
-    h.tick(2)
+    h.tick(3)
     assert_held_at_once(h, "stale frame from camera cam1")
     n = len(h.sink.events)
     h.tick(5)  # the frame ages every cycle: the same hazard, no new event
     assert len(h.sink.events) == n
     h.cameras["cam0"].stale = True  # a second camera (same kind of hazard) is news
-    h.tick(3)
+    h.tick(4)
     assert len(h.sink.events) == n + 1
     last = h.sink.events[-1]
     assert (last.old_mode, last.new_mode) == ("hold", "hold")
@@ -130,7 +130,7 @@ def test_a_hold_gets_an_event_when_a_hazard_joins_not_when_its_figures_change() 
 def test_frozen_frame_holds() -> None:
     h = running_harness()
     h.cameras["cam0"].frozen = True
-    h.tick(2)
+    h.tick(3)
     assert_held_at_once(h, "frozen frame from camera cam0")
 
 
@@ -159,7 +159,7 @@ def test_identical_pixels_under_new_frame_ids_are_a_frozen_frame() -> None:
     h.tick(5)
     assert h.loop.modes.mode == "running"  # fresh noisy frames: healthy
     state["stuck"] = rng.integers(0, 255, (60, 80), np.uint8)
-    h.tick(3)  # the same pixels for up to two periods (the stale limit): not yet frozen
+    h.tick(4)  # the same pixels for up to three periods (the stale limit): not yet frozen
     assert h.loop.modes.mode == "running"
     assert_held_at_once(h, "frozen frame from camera cam0 (identical pixels")
 
@@ -178,7 +178,7 @@ def test_rejected_measurement_holds() -> None:
 
 def test_stale_pose_holds() -> None:
     h = running_harness()
-    h.vision.lag = 0.05
+    h.vision.lag = 0.07  # older than three periods
     assert_held_at_once(h, "stale pose")
 
 
