@@ -8,9 +8,10 @@ Payloads are UTF-8 JSON objects, SI units:
 * ``stop``, ``estop``, ``resume``, ``status``: empty, or ``{}``.
 
 Anything else (not JSON, not an object, unknown or missing fields, wrong types, non-finite
-numbers, an unknown command, more than :data:`MAX_PAYLOAD_BYTES`) raises
-:class:`CommandError` whose message says what was expected; the server turns that into
-``{"ok": false, "error": "..."}``.
+numbers or integers too large for a float, an unknown command, more than
+:data:`MAX_PAYLOAD_BYTES`) raises :class:`CommandError` whose message says what was expected;
+the server turns that into ``{"ok": false, "error": "..."}``. No other exception leaves
+:func:`parse_command` for any payload (fuzzed).
 """
 
 from __future__ import annotations
@@ -44,11 +45,17 @@ def parse_command(name: str, payload: bytes | None) -> Command:
     return _NO_ARGUMENT[name]()
 
 
+def check_payload_size(name: str, size: int) -> None:
+    """Refuse a payload of ``size`` bytes over :data:`MAX_PAYLOAD_BYTES` (the server calls this
+    with the received buffer's length, before copying it)."""
+    if size > MAX_PAYLOAD_BYTES:
+        raise CommandError(f"{name}: payload of {size} bytes, at most {MAX_PAYLOAD_BYTES} accepted")
+
+
 def _decode(name: str, payload: bytes | None) -> dict[str, Any]:
     if payload is None or len(payload) == 0:
         return {}
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise CommandError(f"{name}: payload of {len(payload)} bytes, at most {MAX_PAYLOAD_BYTES} accepted")
+    check_payload_size(name, len(payload))
     try:
         text = bytes(payload).decode("utf-8")
     except UnicodeDecodeError as err:
@@ -57,8 +64,12 @@ def _decode(name: str, payload: bytes | None) -> dict[str, Any]:
         return {}
     try:
         body = json.loads(text, parse_constant=_reject_constant)
+    except CommandError:
+        raise
     except (json.JSONDecodeError, RecursionError) as err:
         raise CommandError(f"{name}: payload is not JSON ({err})") from err
+    except ValueError as err:  # e.g. an integer over Python's int-string conversion limit
+        raise CommandError(f"{name}: payload not accepted ({err})") from err
     if not isinstance(body, dict):
         raise CommandError(f"{name}: expected a JSON object, got {type(body).__name__}")
     return body
@@ -75,7 +86,10 @@ def _numbers(value: Any, n: int, where: str) -> tuple[float, ...]:
     for i, v in enumerate(value):
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise CommandError(f"{where}[{i}]: expected a number, got {_short(v)}")
-        f = float(v)
+        try:
+            f = float(v)
+        except OverflowError:  # an integer beyond any float (a 401-digit one, say)
+            raise CommandError(f"{where}[{i}]: expected a finite number, got {_short(v)}") from None
         if not math.isfinite(f):
             raise CommandError(f"{where}[{i}]: expected a finite number, got {_short(v)}")
         out.append(f)

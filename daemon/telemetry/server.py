@@ -6,11 +6,26 @@ return; a thread of its own serialises and puts them, with ``CongestionControl.D
 subscriber can neither block that thread nor, through it, the loop or the other sinks.
 
 Commands arrive on one queryable per name (``microrig/<rig>/cmd/<name>``; one per name so an
-ACL can grant ``status`` to viewers without granting the rest). The zenoh callback parses the
-payload (:func:`daemon.telemetry.commands.parse_command`), answers malformed ones at once and
-submits the others to the loop's :class:`~daemon.runtime.snapshot.CommandInbox`; a replier
-thread waits for the loop's reply and answers the query. A bounded pending queue answers
-``busy`` under a flood instead of growing.
+ACL can grant ``status`` to viewers without granting the rest). On the zenoh thread, in this
+order and all without waiting on the loop:
+
+1. the payload's size is read from the ``ZBytes`` (no copy): more than
+   :data:`~daemon.telemetry.commands.MAX_PAYLOAD_BYTES` is refused before a byte is copied;
+2. the command's rate limit (:class:`RateLimit`, ``TelemetryOptions.rate_per_s`` /
+   ``rate_burst``; 50 queries/s with bursts of 100 by default) answers ``rate limited: ...``
+   beyond it;
+3. the payload is parsed (:func:`daemon.telemetry.commands.parse_command`); a malformed one is
+   answered at once;
+4. ``status`` is answered from the loop's latest :class:`~daemon.runtime.snapshot.LoopStatus`
+   (posted to the inbox every cycle); the other commands go to the loop's
+   :class:`~daemon.runtime.snapshot.CommandInbox` and a replier thread waits for the loop's
+   reply and answers the query. A bounded pending queue answers ``busy`` instead of growing.
+
+Rate limits are per command name, shared by every client: zenoh gives a queryable no identity
+of the querier (``Query.source_info`` is whatever the querier chose to send, ``None`` by
+default, so it cannot key a limit an attacker must respect). A flood of one command therefore
+costs other clients that command's answers, never another command's (an ``estop`` is never
+refused because viewers flood ``status``), and never the loop's time.
 """
 
 from __future__ import annotations
@@ -29,32 +44,71 @@ from typing import Any, Protocol
 
 import zenoh
 
-from daemon.runtime.snapshot import Command, CycleSnapshot, ModeEvent, error_reply
-from daemon.telemetry.commands import CommandError, encode_reply, parse_command
+from daemon.runtime.snapshot import (
+    Command,
+    CycleSnapshot,
+    LoopStatus,
+    ModeEvent,
+    Status,
+    error_reply,
+    ok_reply,
+)
+from daemon.telemetry.commands import CommandError, check_payload_size, encode_reply, parse_command
 from daemon.telemetry.images import FrameSources, FrameThrottle, downsample
 from daemon.telemetry.keys import COMMAND_NAMES, RigKeys
 from daemon.telemetry.session import TelemetryConfigError
+from daemon.version import version_string
 
 _logger = logging.getLogger(__name__)
 
 
 class Inbox(Protocol):
-    """What the server needs of the loop: ``CommandInbox.submit``."""
+    """What the server needs of the loop: ``CommandInbox.submit`` and ``latest_status`` (``None``
+    until a loop posted one; ``status`` is then asked of the loop like any command)."""
 
     def submit(self, command: Command) -> Future[dict[str, Any]]: ...
+
+    def latest_status(self) -> LoopStatus | None: ...
+
+
+class RateLimit:
+    """A token bucket: ``rate_per_s`` tokens a second, at most ``burst`` saved up; each query
+    takes one. Thread-safe (zenoh may call back on several threads at once)."""
+
+    def __init__(self, rate_per_s: float, burst: int, now: float) -> None:
+        if not rate_per_s > 0 or burst < 1:
+            raise ValueError(f"rate limit: need rate_per_s > 0 and burst >= 1, got {rate_per_s}, {burst}")
+        self.rate_per_s = rate_per_s
+        self.burst = burst
+        self._tokens = float(burst)
+        self._at = now
+        self._lock = threading.Lock()
+
+    def take(self, now: float) -> bool:
+        """Whether a query at ``now`` (s, monotonic) is within the limit (and count it)."""
+        with self._lock:
+            self._tokens = min(float(self.burst), self._tokens + (now - self._at) * self.rate_per_s)
+            self._at = now
+            if self._tokens < 1.0:
+                return False
+            self._tokens -= 1.0
+            return True
 
 
 @dataclass(frozen=True)
 class TelemetryOptions:
     """``reply_timeout_s``: how long a command waits for the loop's answer; ``max_pending``:
     commands in flight before ``busy``; ``image_period_s`` / ``image_max_side``: live image
-    throttle (``None`` period: no images)."""
+    throttle (``None`` period: no images); ``rate_per_s`` / ``rate_burst``: each command name's
+    rate limit, shared by all clients (queries/s, and how many may come at once)."""
 
     reply_timeout_s: float = 2.0
     max_pending: int = 256
     max_events: int = 1024
     image_period_s: float | None = 0.5
     image_max_side: int | None = 256
+    rate_per_s: float = 50.0
+    rate_burst: int = 100
 
 
 @dataclass
@@ -65,7 +119,9 @@ class TelemetryStats:
     events_dropped: int = 0
     images_published: int = 0
     commands: int = 0
-    commands_malformed: int = 0
+    commands_malformed: int = 0  # oversized ones included
+    commands_rate_limited: int = 0
+    status_from_snapshot: int = 0
     commands_busy: int = 0
     commands_timed_out: int = 0
     publish_errors: int = 0
@@ -93,6 +149,9 @@ class TelemetryServer:
         self._clock = clock
         self._throttle = (FrameThrottle(self.options.image_period_s)
                           if self.options.image_period_s is not None else None)
+        self._status_cache: tuple[LoopStatus, bytes] | None = None
+        self._limits = {name: RateLimit(self.options.rate_per_s, self.options.rate_burst, clock())
+                        for name in COMMAND_NAMES}
         self._cond = threading.Condition()
         self._slot: CycleSnapshot | None = None
         self._events: deque[ModeEvent] = deque()
@@ -100,6 +159,7 @@ class TelemetryServer:
             self.options.max_pending)
         self._stopping = False
         self._session: zenoh.Session | None = None
+        self._version = version_string()  # once, here: it may run git (status replies carry it)
         self._declared: list[Any] = []
         self._threads: list[threading.Thread] = []
 
@@ -112,6 +172,11 @@ class TelemetryServer:
             self._session = zenoh.open(self._config)
         except zenoh.ZError as err:
             listen = self._config.get_json("listen/endpoints")
+            if "Address already in use" in str(err):
+                raise TelemetryConfigError(
+                    f"zenoh: {listen} is taken by another process (another microrig run?); stop it, or"
+                    " listen elsewhere with --listen ENDPOINT, e.g. --listen tcp/127.0.0.1:7448"
+                ) from None
             raise TelemetryConfigError(f"zenoh session on {listen} did not open: {err}") from err
         s = self._session
         json_enc = zenoh.Encoding.APPLICATION_JSON
@@ -234,12 +299,27 @@ class TelemetryServer:
     # --- commands ----------------------------------------------------------------------
 
     def _query_callback(self, name: str) -> Callable[[zenoh.Query], None]:
+        limit = self._limits[name]
+        limited = encode_reply(error_reply(
+            f"rate limited: {name} is limited to {limit.rate_per_s:g} queries/s "
+            f"(bursts of {limit.burst}) for all clients together"))
+
         def on_query(query: zenoh.Query) -> None:
-            # Runs on a zenoh thread: parse and submit only (both bounded and non-blocking).
+            # Runs on a zenoh thread: every step is bounded and non-blocking.
             self.stats.commands += 1
-            payload = query.payload.to_bytes() if query.payload is not None else None
+            raw = query.payload
             try:
-                command = parse_command(name, payload)
+                check_payload_size(name, 0 if raw is None else len(raw))  # before any copy
+            except CommandError as err:
+                self.stats.commands_malformed += 1
+                self._answer(query, error_reply(str(err)))
+                return
+            if not limit.take(self._clock()):
+                self.stats.commands_rate_limited += 1
+                self._answer_bytes(query, limited)
+                return
+            try:
+                command = parse_command(name, None if raw is None else raw.to_bytes())
             except CommandError as err:
                 self.stats.commands_malformed += 1
                 self._answer(query, error_reply(str(err)))
@@ -251,13 +331,22 @@ class TelemetryServer:
             if self._stopping:
                 self._answer(query, error_reply("daemon is stopping"))
                 return
+            if isinstance(command, Status):
+                reply = self._status_reply()
+                if reply is not None:  # from the loop's newest status: no waiting on it
+                    self.stats.status_from_snapshot += 1
+                    self._answer_bytes(query, reply)
+                    return
             if self._pending.full():
                 self.stats.commands_busy += 1
                 self._answer(query, error_reply(f"busy: {self.options.max_pending} commands in flight"))
                 return
             future = self._inbox.submit(command)
+            extra = {"version": self._version} if isinstance(command, Status) else {}
             try:
-                self._pending.put_nowait((query, future, self._clock() + self.options.reply_timeout_s))
+                self._pending.put_nowait(
+                    (query, future, self._clock() + self.options.reply_timeout_s, extra)
+                )
             except queue.Full:
                 self.stats.commands_busy += 1
                 self._answer(query, error_reply("busy: too many commands in flight"))
@@ -272,9 +361,11 @@ class TelemetryServer:
                 if self._stopping:
                     return  # close() answers whatever arrives later
                 continue
-            query, future, deadline = item
+            query, future, deadline, extra = item
             try:
                 reply = future.result(timeout=max(0.0, deadline - self._clock()))
+                if reply.get("ok") and extra:
+                    reply = {**reply, **extra}
             except FutureTimeout:
                 self.stats.commands_timed_out += 1
                 waited = self.options.reply_timeout_s
@@ -283,9 +374,26 @@ class TelemetryServer:
                 reply = error_reply(f"internal: {err}")
             self._answer(query, reply)
 
+    def _status_reply(self) -> bytes | None:
+        """The encoded reply to ``status`` from the inbox's newest :class:`LoopStatus` (``None``
+        before a loop posted one), encoded once per posted status: a flood of queries between
+        two cycles costs one encoding."""
+        status = self._inbox.latest_status()
+        if status is None:
+            return None
+        cached = self._status_cache  # one tuple, read and swapped whole (no lock needed)
+        if cached is not None and cached[0] is status:
+            return cached[1]
+        data = encode_reply(ok_reply(**status.to_json_dict(), version=self._version))
+        self._status_cache = (status, data)
+        return data
+
     def _answer(self, query: zenoh.Query, reply: dict[str, Any]) -> None:
+        self._answer_bytes(query, encode_reply(reply))
+
+    def _answer_bytes(self, query: zenoh.Query, data: bytes) -> None:
         try:
             with query:
-                query.reply(query.key_expr, encode_reply(reply), encoding=zenoh.Encoding.APPLICATION_JSON)
+                query.reply(query.key_expr, data, encoding=zenoh.Encoding.APPLICATION_JSON)
         except Exception:
             _logger.debug("reply to %s not sent (querier gone?)", query.key_expr, exc_info=True)

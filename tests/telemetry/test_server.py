@@ -5,13 +5,15 @@ from __future__ import annotations
 import json
 import threading
 import time
+from dataclasses import replace
 
 import pytest
 
-from daemon.runtime.snapshot import CommandInbox, EStop, SetGoal
+from daemon.runtime.snapshot import CommandInbox, EStop, Goal, LoopStatus, SetGoal
 from daemon.telemetry.client import ClientError, RigClient
-from daemon.telemetry.server import TelemetryOptions, TelemetryServer
+from daemon.telemetry.server import RateLimit, TelemetryOptions, TelemetryServer
 from daemon.telemetry.session import TelemetryConfigError, daemon_config, parse_endpoint
+from daemon.version import version_string
 from drivers.image_channel import decode_frame
 from tests.telemetry.fakes import AnsweringLoop, free_endpoint, make_event, make_frame, make_snapshot
 
@@ -139,3 +141,159 @@ def test_endpoint_rules(tmp_path):
         daemon_config(["tcp/0.0.0.0:7447"], weak)
     with pytest.raises(TelemetryConfigError, match="no such file"):
         daemon_config(["tcp/127.0.0.1:7447"], tmp_path / "missing.json5")
+
+
+# --- queries that must not reach the loop's time (issue 19 section 5) ---------------------------
+
+STATUS = LoopStatus(mode="hold", goal=Goal((1e-3, 0.0, 2e-4)), faults=("stale frame cam0",),
+                    realtime="SCHED_FIFO 40", cycles=120, overruns=1, min_distance_m=1.5e-4,
+                    max_compute_s=0.004, holds=2)
+
+
+class FakeBytes:
+    """A received payload: its length is known, and copying it is a test failure."""
+
+    def __init__(self, n: int, data: bytes | None = None) -> None:
+        self.n = n
+        self.data = data
+
+    def __len__(self) -> int:
+        return self.n
+
+    def to_bytes(self) -> bytes:
+        if self.data is None:
+            raise AssertionError(f"a payload of {self.n} bytes was copied")
+        return self.data
+
+
+class FakeQuery:
+    key_expr = "microrig/unit/cmd/x"
+
+    def __init__(self, payload: FakeBytes | None = None) -> None:
+        self.payload = payload
+        self.replies: list[dict] = []
+
+    def __enter__(self) -> FakeQuery:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+    def reply(self, key_expr, data: bytes, encoding=None) -> None:
+        self.replies.append(json.loads(data))
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 10.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def unit_server(inbox, clock=None, **options) -> TelemetryServer:
+    """A server whose query callbacks are called directly (no session: start() is not needed)."""
+    return TelemetryServer(daemon_config([free_endpoint()]), "unit", inbox,
+                           options=TelemetryOptions(**options), clock=clock or Clock())
+
+
+def ask(server: TelemetryServer, name: str, payload: FakeBytes | None = None) -> dict:
+    query = FakeQuery(payload)
+    server._query_callback(name)(query)
+    assert len(query.replies) == 1, query.replies
+    return query.replies[0]
+
+
+def test_status_is_answered_from_the_loops_posted_status_without_the_loop():
+    inbox = CommandInbox()  # nobody drains it: a status that waited on the loop would time out
+    inbox.post_status(STATUS)
+    server = unit_server(inbox)
+    reply = ask(server, "status")
+    assert reply == {"ok": True, **STATUS.to_json_dict(), "version": version_string()}
+    assert set(reply) == {"ok", "mode", "goal", "faults", "realtime", "loop", "version"}
+    assert reply["version"] == version_string()
+    assert set(reply["loop"]) == {"cycles", "overruns", "min_distance_m", "max_compute_s", "holds"}
+    assert reply["goal"] == {"position_m": [1e-3, 0.0, 2e-4], "posture_rad": None}
+    assert inbox.drain() == [] and server.stats.status_from_snapshot == 1
+    # Each cycle's new status is what the next query gets (the encoding is cached per status).
+    assert ask(server, "status") == reply
+    inbox.post_status(replace(STATUS, mode="running", faults=(), cycles=121))
+    later = ask(server, "status")
+    assert later["mode"] == "running" and later["faults"] == [] and later["loop"]["cycles"] == 121
+    # The other commands still go to the loop (its reply comes from the replier thread).
+    server._query_callback("estop")(FakeQuery(FakeBytes(0, b"")))
+    assert [type(c) for c, _ in inbox.drain()] == [EStop]
+
+
+def test_status_over_zenoh_comes_from_the_posted_status():
+    ep = free_endpoint()
+    inbox = CommandInbox()
+    inbox.post_status(STATUS)
+    with TelemetryServer(daemon_config([ep]), "snap", inbox, options=TelemetryOptions(reply_timeout_s=0.2)):
+        with RigClient(ep, "snap") as client:
+            reply = client.command("status")
+    assert reply == {"ok": True, **STATUS.to_json_dict(), "version": version_string()}
+
+
+def test_an_oversized_payload_is_refused_without_being_copied():
+    inbox = CommandInbox()
+    inbox.post_status(STATUS)
+    server = unit_server(inbox)
+    for name in ("goal", "status", "estop"):
+        reply = ask(server, name, FakeBytes(50_000_000))  # to_bytes() would fail the test
+        assert reply == {"ok": False, "error": f"{name}: payload of 50000000 bytes, at most 4096 accepted"}
+    assert server.stats.commands_malformed == 3 and inbox.drain() == []
+    # At the limit it is copied and parsed as usual.
+    body = b'{"position_m": [0, 0, 0]}'
+    server._query_callback("goal")(FakeQuery(FakeBytes(4096, body + b" " * (4096 - len(body)))))
+    assert [type(c) for c, _ in inbox.drain()] == [SetGoal]
+
+
+def test_a_401_digit_integer_gets_a_typed_error_not_internal(caplog):
+    server = unit_server(CommandInbox())
+    body = ('{"position_m": [0, ' + "9" * 401 + ", 0]}").encode()
+    reply = ask(server, "goal", FakeBytes(len(body), body))
+    assert reply["ok"] is False and reply["error"].startswith("goal.position_m[1]: expected a finite number")
+    assert not caplog.records  # no traceback in the log
+
+
+def test_each_command_is_rate_limited_with_a_typed_reply():
+    clock = Clock()
+    inbox = CommandInbox()
+    inbox.post_status(STATUS)
+    server = unit_server(inbox, clock, rate_per_s=50.0, rate_burst=100)
+    replies = [ask(server, "status") for _ in range(150)]
+    assert sum(r["ok"] for r in replies) == 100  # the burst
+    limited = [r for r in replies if not r["ok"]]
+    assert len(limited) == 50 and server.stats.commands_rate_limited == 50
+    assert limited[0]["error"] == ("rate limited: status is limited to 50 queries/s "
+                                   "(bursts of 100) for all clients together")
+    # A flood of status takes nothing from another command's budget: estop still gets through.
+    server._query_callback("estop")(FakeQuery())
+    assert [type(c) for c, _ in inbox.drain()] == [EStop]
+    clock.t += 1.0  # a second refills 50
+    replies = [ask(server, "status") for _ in range(60)]
+    assert sum(r["ok"] for r in replies) == 50
+
+
+def test_rate_limit_is_a_token_bucket():
+    bucket = RateLimit(10.0, 3, now=0.0)
+    assert [bucket.take(0.0) for _ in range(4)] == [True, True, True, False]
+    assert bucket.take(0.05) is False  # half a token
+    assert bucket.take(0.1) is True
+    assert [bucket.take(100.0) for _ in range(4)] == [True, True, True, False]  # saved up to burst only
+    with pytest.raises(ValueError, match="rate limit"):
+        RateLimit(0.0, 1, now=0.0)
+
+
+def test_a_taken_port_is_one_line_naming_listen() -> None:
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        ep = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
+        taken_msg = r"is taken by another process.*--listen ENDPOINT"
+        with pytest.raises(TelemetryConfigError, match=taken_msg) as info:
+            TelemetryServer(daemon_config([ep]), "taken", CommandInbox()).start()
+    assert "\n" not in str(info.value) and ep in str(info.value)
