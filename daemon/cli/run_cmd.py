@@ -13,6 +13,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -26,15 +27,21 @@ from typing import Any
 import numpy as np
 
 from daemon import units
-from daemon.cli.main import CliError
+from daemon.cli.config_cmd import simulator_problems
+from daemon.cli.main import CliError, take_startup
+from daemon.cli.quantities import quantity
 from daemon.config import ConfigError, load_config
 from daemon.config_schema import RigConfig
 from daemon.runtime.allocator import pin_for_cameras
 from daemon.runtime.assemble import RigStartError, build_loop, loop_settings
 from daemon.runtime.loop import ControlLoop, LoopSettings
-from daemon.runtime.sdnotify import SdNotifier
+from daemon.runtime.sdnotify import SdNotifier, StartupExtender
 from daemon.runtime.sinks import SinkDispatcher
 from daemon.runtime.snapshot import CommandInbox, SetGoal
+from daemon.telemetry import foxglove_live
+from daemon.telemetry.local_estop import LocalEstopError, LocalEstopServer, default_socket_path
+from daemon.telemetry.session import print_unauthenticated_notice
+from daemon.version import version_string
 
 _logger = logging.getLogger(__name__)
 
@@ -42,13 +49,25 @@ _logger = logging.getLogger(__name__)
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run the daemon (default: the simulated rig)")
     p.add_argument("--config", help="rig configuration TOML (default: the embedded simulated rig)")
-    p.add_argument("--duration", type=float, help="stop after this many seconds (default: run until SIGTERM)")
+    p.add_argument(
+        "--duration",
+        type=quantity(units.TIME, positive=True),
+        help="stop after this long, e.g. '20 s' or '2 min' (bare number: s; default: run until SIGTERM)",
+    )
     p.add_argument("--record", help="write an MCAP recording to this path")
     p.add_argument(
         "--listen", action="append", help="zenoh endpoint to listen on (repeatable; default: config)"
     )
     p.add_argument("--no-telemetry", action="store_true", help="no zenoh session (no telemetry, no commands)")
     p.add_argument("--goal", help="demo goal for body b's end-disk centre, rig frame, e.g. '1500 0 -300 um'")
+    p.add_argument(
+        "--estop-socket",
+        type=Path,
+        metavar="PATH",
+        help="serve the local e-stop (microrig estop --local) here (default: $MICRORIG_ESTOP_SOCKET, "
+        "$RUNTIME_DIRECTORY/estop.sock under systemd, else $XDG_RUNTIME_DIR/microrig/estop.sock)",
+    )
+    foxglove_live.add_arguments(p)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("-v", "--verbose", action="store_true", help="log events to stderr")
     p.set_defaults(func=run)
@@ -60,16 +79,38 @@ class _Events:
 
     count: int = 0
     last: str = ""
-    recent: deque[str] = field(default_factory=lambda: deque(maxlen=50))
+    recent: deque[tuple[int, str, str]] = field(default_factory=lambda: deque(maxlen=50))  # cycle, t, text
 
     def publish(self, snapshot: Any) -> None:
         pass
 
     def on_event(self, event: Any) -> None:
         self.count += 1
-        self.last = f"{event.old_mode} -> {event.new_mode}: {event.reason}"
-        self.recent.append(f"t={event.t:.2f} s {self.last}")
-        _logger.info("t=%.2f s %s", event.t, self.last)
+        text = f"{event.old_mode} -> {event.new_mode}: {event.reason}"
+        self.last = text
+        self.recent.append((event.cycle, f"t={event.t:.2f} s", text))
+        _logger.info("t=%.2f s %s", event.t, text)
+
+    def split(self, stop_cycle: int) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
+        """Recent (time, text) events up to the stop request, and those after it (the shutdown)."""
+        before = [(t, text) for cycle, t, text in self.recent if cycle <= stop_cycle]
+        after = [(t, text) for cycle, t, text in self.recent if cycle > stop_cycle]
+        return before, after
+
+
+@dataclass(frozen=True)
+class ServeOptions:
+    """What ``microrig run``'s flags choose, for :func:`serve` (``microrig warmup`` runs it too)."""
+
+    duration_s: float | None = None
+    record: Path | None = None  # None: the config's recording path (if any)
+    listen: list[str] | None = None
+    telemetry: bool = True
+    goal: SetGoal | None = None
+    # The local e-stop socket: None serves none (warmup); "default" the default path.
+    estop_socket: Path | str | None = None
+    foxglove: bool = False  # serve the live Foxglove view (the config says where)
+    foxglove_listen: str | None = None  # --foxglove HOST:PORT (overrides the config)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -78,27 +119,74 @@ def run(args: argparse.Namespace) -> int:
         config = load_config(args.config)
     except ConfigError as err:
         raise CliError(str(err)) from None
+    if problems := simulator_problems(config):
+        raise CliError(str(ConfigError.of(problems))) from None
     goal = _parse_goal(args.goal) if args.goal else None
-    if args.duration is not None and not args.duration > 0:
-        raise CliError("--duration: expected a positive number of seconds")
-    notifier = SdNotifier()
-    # Starting takes a while on a fresh checkout (numba compiles the vision, geometry and
-    # render kernels once, ~1 min; cached afterwards): tell a person at a terminal. Scripts and
-    # the service get only the summary, or one line naming what failed.
+    # --foxglove, else $MICRORIG_FOXGLOVE (HOST:PORT or "off"), else the config's [foxglove].
+    foxglove_listen = "off" if args.no_foxglove else args.foxglove or os.environ.get("MICRORIG_FOXGLOVE")
+    options = ServeOptions(
+        duration_s=args.duration,
+        record=Path(args.record) if args.record else None,
+        listen=args.listen,
+        telemetry=not args.no_telemetry,
+        goal=goal,
+        estop_socket=args.estop_socket or "default",
+        foxglove=foxglove_listen != "off" and (config.foxglove.enabled or args.foxglove is not None),
+        foxglove_listen=None if foxglove_listen == "off" else foxglove_listen,
+    )
+    if options.telemetry and config.telemetry.enabled:
+        print_unauthenticated_notice(config.telemetry.security_file)
+    # Starting takes a while on a cold numba cache (the vision, geometry and render kernels
+    # compile once, ~2 min on 2 cores; `microrig warmup` does it ahead): tell a person at a
+    # terminal, and keep systemd's start timeout ahead meanwhile (main() may have started that
+    # already). Scripts and the service get only the summary, or one line naming what failed.
+    extender = take_startup() or StartupExtender(SdNotifier())
+    notifier = extender.notifier
+    extender.start(f"starting rig {config.rig_name}: opening devices (a cold numba cache compiles kernels)")
     _progress(f"starting rig {config.rig_name} ({config.source}); the first start compiles kernels")
+    try:
+        summary = serve(config, options, notifier, extender)
+    finally:
+        extender.join()
+        notifier.close()
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        _print_summary(summary)
+    return 0
+
+
+def serve(
+    config: RigConfig,
+    options: ServeOptions,
+    notifier: SdNotifier | None = None,
+    extender: StartupExtender | None = None,
+) -> dict[str, Any]:
+    """Bring the rig up, run the loop until ``options.duration_s`` or SIGTERM/SIGINT, stop and
+    close everything; returns the summary."""
+    notifier = notifier if notifier is not None else SdNotifier({})
+    extender = extender if extender is not None else StartupExtender(notifier)
     with ExitStack() as stack:
         rig = _start_rig(config, stack)
         _progress(f"rig {config.rig_name} started, loop at {1 / config.loop.period_s:g} Hz")
         inbox = CommandInbox()
+        _serve_local_estop(options.estop_socket, inbox, stack)
         events = _Events()
         sinks: list[Any] = [events]
-        if not args.no_telemetry and config.telemetry.enabled:
-            sinks.append(_telemetry(config, args.listen, inbox, _image_sources(rig)))
-        record_path = Path(args.record) if args.record else config.recording.path
+        # Each sink is closed by the stack as soon as it has started (closing twice is harmless:
+        # the dispatcher closes them too), so a later one failing to start leaves no thread
+        # behind to keep the process alive.
+        if options.foxglove:
+            sinks.append(_closed_later(stack, _foxglove(config, options.foxglove_listen, rig)))
+        if options.telemetry and config.telemetry.enabled:
+            server = _telemetry(config, options.listen, inbox, _image_sources(rig))
+            sinks.append(_closed_later(stack, server))
+        record_path = options.record if options.record is not None else config.recording.path
         if record_path is not None:
-            sinks.append(_recorder(config, record_path, _image_sources(rig)))
+            sinks.append(_closed_later(stack, _recorder(config, record_path, _image_sources(rig))))
         dispatcher = SinkDispatcher(sinks)
         settings = loop_settings(config)
+        service = _ServiceNotify(notifier, extender, config.rig_name, 1 / config.loop.period_s)
         loop = build_loop(
             config,
             rig.cameras,
@@ -107,28 +195,28 @@ def run(args: argparse.Namespace) -> int:
             rig.controllers,
             inbox,
             dispatcher,
-            on_healthy_cycle=_Healthy(notifier, config.rig_name).cycle,
             frame_trigger=getattr(rig, "frame_trigger", None),
+            on_cycle_alive=service.alive,
+            on_mode_change=service.mode_change,
         )
         dispatcher.start()
         stack.callback(dispatcher.stop)
-        previous = _install_signals(loop)
+        stop = _StopMark()
+        previous = _install_signals(loop, stop)
+        goal_reply = None
         try:
+            extender.phase(f"starting rig {config.rig_name}: warming up the loop (compiling on a cold cache)")
             loop.warm_up()
             _pin_malloc(rig)
             loop.start()
-            goal_reply = _submit_goal(loop, inbox, goal, settings) if goal is not None else None
-            loop.run_until_stopped(args.duration)
+            if options.goal is not None:
+                goal_reply = _submit_goal(loop, inbox, options.goal, settings)
+            loop.run_until_stopped(options.duration_s)
         finally:
+            stop.mark(loop, "duration" if options.duration_s is not None else "stop")  # first mark wins
             notifier.stopping("stopping: stages stopped")
             _restore_signals(previous)
-        summary = _summary(config, loop, rig, record_path, goal_reply, events)
-    notifier.close()
-    if args.json:
-        print(json.dumps(summary, indent=2))
-    else:
-        _print_summary(summary)
-    return 0
+        return _summary(config, loop, rig, record_path, goal_reply, events, stop)
 
 
 def _pin_malloc(rig: Any) -> None:
@@ -176,6 +264,54 @@ def _image_sources(rig: Any) -> dict[str, Any]:
     return {name: cam.latest for name, cam in rig.cameras.items()}
 
 
+def _serve_local_estop(where: Path | str | None, inbox: CommandInbox, stack: ExitStack) -> None:
+    """The local e-stop socket (no network client can keep it out). A path given, or the
+    service's, that cannot be served stops the start; the development default held by another
+    daemon on this desk (a second simulated rig, a test) is skipped with one line."""
+    if where is None:
+        return
+    path = default_socket_path() if where == "default" else Path(where)
+    server = LocalEstopServer(path, inbox)
+    try:
+        server.start()
+    except LocalEstopError as err:
+        if where == "default" and "another daemon is serving it" in str(err) and not _under_systemd():
+            print(f"microrig run: {err}; this daemon has no local e-stop (give --estop-socket PATH)",
+                  file=sys.stderr, flush=True)
+            return
+        raise CliError(str(err)) from None
+    stack.callback(server.close)
+
+
+def _under_systemd() -> bool:
+    return bool(os.environ.get("RUNTIME_DIRECTORY") or os.environ.get("NOTIFY_SOCKET"))
+
+
+def _closed_later(stack: ExitStack, sink: Any) -> Any:
+    stack.callback(sink.close)
+    return sink
+
+
+def _foxglove(config: RigConfig, listen: str | None, rig: Any) -> Any:
+    """The live Foxglove view, started (config [foxglove], --foxglove overriding its listen)."""
+    f = config.foxglove
+    try:
+        server = foxglove_live.build_live_server(
+            f.listen,
+            f.allow_remote,
+            listen,
+            _image_sources(rig),
+            foxglove_live.projectors_from_vision(list(config.cameras), rig.vision),
+            margin_m=config.control.margin_m,
+        )
+        server.start()
+    except (foxglove_live.FoxgloveConfigError, foxglove_live.FoxgloveUnavailableError, OSError) as err:
+        raise CliError(
+            f"live Foxglove view: {err} (choose another with --foxglove HOST:PORT, or --no-foxglove)"
+        ) from None
+    return server
+
+
 def _telemetry(
     config: RigConfig, listen: list[str] | None, inbox: CommandInbox, sources: dict[str, Any]
 ) -> Any:
@@ -205,8 +341,11 @@ def _recorder(config: RigConfig, path: Path, sources: dict[str, Any]) -> Any:
     options = RecorderOptions(
         flush_interval_s=r.flush_interval_s,
         image_period_s=1.0 / r.image_rate_hz if r.image_rate_hz > 0 else None,
+        image_format=r.image_format,
+        jpeg_quality=r.jpeg_quality,
+        margin_m=config.control.margin_m,
     )
-    metadata = {"rig": config.rig_name, "config": config.source}
+    metadata = {"rig": config.rig_name, "config": config.source, "microrig_version": version_string()}
     try:
         stored = {METADATA_NAME: config_metadata(config)}  # replay rebuilds from this copy
         recorder = McapRecorder(
@@ -220,27 +359,55 @@ def _recorder(config: RigConfig, path: Path, sources: dict[str, Any]) -> Any:
     return recorder
 
 
-class _Healthy:
-    """sd_notify from healthy cycles only: READY=1 after the first, then watchdog pings."""
+class _ServiceNotify:
+    """sd_notify from the loop's hooks (on the loop thread, so cheap and never raising):
+    ``READY=1`` at the first alive cycle, in whatever mode (a rig that starts in hold is up:
+    the hold is its ``STATUS=``), then ``WATCHDOG=1`` from every alive cycle, and
+    ``STATUS=<mode>: <reason>`` on every mode change."""
 
-    def __init__(self, notifier: SdNotifier, rig: str) -> None:
+    def __init__(self, notifier: SdNotifier, extender: StartupExtender, rig: str, rate_hz: float) -> None:
         self.notifier = notifier
-        self.rig = rig
+        self.extender = extender
+        self.mode = "idle"
+        self.reason = f"rig {rig} running, loop at {rate_hz:g} Hz"
         self.ready = False
 
-    def cycle(self) -> None:
+    def alive(self) -> None:
         if not self.ready:
             self.ready = True
-            self.notifier.ready(f"rig {self.rig}: running")
+            self.extender.stop()
+            self.notifier.ready(f"{self.mode}: {self.reason}")
         self.notifier.watchdog()
 
+    def mode_change(self, mode: str, reason: str) -> None:
+        self.mode, self.reason = mode, reason
+        self.notifier.status(f"{mode}: {reason}")
 
-def _install_signals(loop: ControlLoop) -> dict[int, Any]:
+
+@dataclass
+class _StopMark:
+    """Where the run ended: the loop's mode, holds and cycle when the stop was asked for, so the
+    summary reports those and lists what happened while shutting down apart (a Ctrl-C at a
+    terminal also reaches the camera workers; their loss is not the run's hold)."""
+
+    by: str | None = None
+    cycle: int = 0
+    mode: str = ""
+    holds: int = 0
+
+    def mark(self, loop: ControlLoop, by: str) -> None:
+        if self.by is None:
+            self.by, self.cycle = by, loop.stats.cycles
+            self.mode, self.holds = loop.modes.mode.value, loop.stats.holds
+
+
+def _install_signals(loop: ControlLoop, stop: _StopMark) -> dict[int, Any]:
     previous: dict[int, Any] = {}
     if threading.current_thread() is not threading.main_thread():
         return previous
 
     def handler(signum: int, frame: Any) -> None:
+        stop.mark(loop, signal.Signals(signum).name)
         loop.request_stop()
 
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -280,7 +447,13 @@ def _submit_goal(
 
 
 def _summary(
-    config: RigConfig, loop: ControlLoop, rig: Any, record: Path | None, goal_reply: Any, events: _Events
+    config: RigConfig,
+    loop: ControlLoop,
+    rig: Any,
+    record: Path | None,
+    goal_reply: Any,
+    events: _Events,
+    stop: _StopMark,
 ) -> dict[str, Any]:
     stats = loop.stats
     compute = np.array(stats.compute_s) if len(stats.compute_s) else np.zeros(1)
@@ -291,6 +464,7 @@ def _summary(
     if measured is not None and loop.goal is not None:
         b = np.asarray(measured.cylinders[0].base, dtype=float)
         goal_error = float(np.linalg.norm(b - np.array(loop.goal.position_m)))
+    before, after = events.split(stop.cycle)
     return {
         "rig": config.rig_name,
         "config": config.source,
@@ -298,11 +472,14 @@ def _summary(
         "cycles": stats.cycles,
         "overruns": stats.overruns,
         "realtime": loop.realtime,
-        "final_mode": loop.modes.mode.value,
-        "holds": stats.holds,
-        "events": events.count,
-        "last_event": events.last,
-        "recent_events": list(events.recent),
+        # As they were when the stop was asked for; the shutdown's own events are listed apart.
+        "final_mode": stop.mode,
+        "holds": stop.holds,
+        "events": events.count - len(after),
+        "last_event": before[-1][1] if before else "",
+        "recent_events": [f"{t} {text}" for t, text in before],
+        "stopped_by": stop.by,
+        "shutdown_events": [f"{t} {text}" for t, text in after],
         "goal": None if loop.goal is None else loop.goal.to_json_dict(),
         "goal_reply": goal_reply,
         "final_goal_error_m": goal_error,
@@ -332,7 +509,46 @@ def _print_summary(s: dict[str, Any]) -> None:
         + (f" (last: {s['last_event']})" if s["last_event"] else ""),
         f"  minimum distance {um(s['min_distance_m'])}, final distance to goal {um(s['final_goal_error_m'])}",
     ]
+    if s["shutdown_events"]:
+        lines.append(
+            f"  while stopping ({s['stopped_by']}): {len(s['shutdown_events'])} events "
+            f"(last: {s['shutdown_events'][-1]})"
+        )
     if s["goal_reply"] is not None and not s["goal_reply"].get("ok"):
         lines.append(f"  goal refused: {s['goal_reply'].get('error')}")
     lines.append(f"  recording: {s['recording'] or 'none'}")
+    lines.append(outcome_line(s))
     print("\n".join(lines), file=sys.stdout)
+
+
+#: within this of the goal at the end of the run, the summary says the goal was reached (m): a few
+#: of the stages' steps and well inside the vision's noise at the default rig's scale.
+GOAL_REACHED_M = 20e-6
+
+
+def outcome_line(s: dict[str, Any]) -> str:
+    """The run in one line: goal reached or not, closest approach, holds and why, where to look."""
+    parts: list[str] = []
+    error = s.get("final_goal_error_m")
+    if s.get("goal_reply") is not None and not s["goal_reply"].get("ok"):
+        parts.append("goal refused")
+    elif s.get("goal") is None:
+        parts.append("no goal given")
+    elif error is not None and error <= GOAL_REACHED_M:
+        parts.append(f"goal reached ({error * 1e6:.3g} um from it)")
+    else:
+        parts.append("goal not reached" + ("" if error is None else f" ({error * 1e6:.4g} um from it)"))
+    if s.get("min_distance_m") is not None:
+        parts.append(f"closest approach {s['min_distance_m'] * 1e6:.4g} um")
+    why = sorted({_hold_cause(e) for e in s.get("recent_events", []) if " -> hold: " in e})
+    holds = s.get("holds", 0)
+    parts.append(f"{holds} hold{'s' if holds != 1 else ''}" + (f" ({'; '.join(why)})" if why else ""))
+    if s.get("recording"):
+        parts.append(f"open {s['recording']} in Foxglove")
+    return "outcome: " + ", ".join(parts)
+
+
+def _hold_cause(event: str) -> str:
+    """'t=4.76 s running -> hold: stale frame from camera i (43 ms old)' -> 'stale frame from camera i'."""
+    reason = event.split(" -> hold: ", 1)[1]
+    return reason.split(" (", 1)[0].split(";", 1)[0].strip()

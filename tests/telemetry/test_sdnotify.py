@@ -7,7 +7,13 @@ import socket
 
 import pytest
 
-from daemon.runtime.sdnotify import SdNotifier, SdNotifyError, socket_address, watchdog_period_s
+from daemon.runtime.sdnotify import (
+    SdNotifier,
+    SdNotifyError,
+    StartupExtender,
+    socket_address,
+    watchdog_period_s,
+)
 
 
 class FakeClock:
@@ -56,9 +62,9 @@ def test_sequence_ready_watchdog_status_stopping(fake_systemd):
     assert n.ready("running, 50 Hz")
     assert n.ready() is False  # READY=1 only once, nothing else to say
     assert n.watchdog()
-    clock.t += 0.5
-    assert n.watchdog() is False  # rate-limited to half the 2 s timeout
-    clock.t += 0.6
+    clock.t += 0.4
+    assert n.watchdog() is False  # rate-limited to a quarter of the 2 s timeout
+    clock.t += 0.2
     assert n.watchdog()
     assert n.status("hold: stale frame\nfrom cam0")
     assert n.stopping()
@@ -104,3 +110,57 @@ def test_send_failure_is_counted_not_raised(tmp_path):
     assert n.errors == 1
     with pytest.raises(ValueError, match="KEY=value"):
         n.notify("no equals sign")
+
+
+def test_extend_timeout_datagram(fake_systemd):
+    value, sock = fake_systemd
+    n = SdNotifier({"NOTIFY_SOCKET": value}, clock=FakeClock())
+    assert n.extend_timeout(30.0, "starting: compiling\nkernels")
+    with pytest.raises(ValueError, match="seconds > 0"):
+        n.extend_timeout(0)
+    n.close()
+    assert _drain(sock) == ["EXTEND_TIMEOUT_USEC=30000000\nSTATUS=starting: compiling kernels"]
+
+
+class SteppingClock:
+    """Each read is one second later: the extender's budget counts reads, not wall time."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        self.t += 1.0
+        return self.t
+
+
+def test_startup_extender_until_stopped_and_within_its_budget(fake_systemd):
+    value, sock = fake_systemd
+    n = SdNotifier({"NOTIFY_SOCKET": value})
+    # Budget 2.5 "s" on a clock that steps 1 s per read: exactly two extensions, then it gives up
+    # (a start-up that hangs must still end in systemd's timeout).
+    ext = StartupExtender(n, interval_s=0.01, step_s=30.0, budget_s=2.5, clock=SteppingClock())
+    ext.start("starting: loading")
+    ext._thread.join(5)  # noqa: SLF001 - it ends by itself once the budget is spent
+    assert not ext._thread.is_alive() and ext.extensions == 2  # noqa: SLF001
+    assert _drain(sock) == ["EXTEND_TIMEOUT_USEC=30000000\nSTATUS=starting: loading"] * 2
+    # Stopped (READY=1): no more extensions; a phase is still a STATUS= line.
+    ext2 = StartupExtender(n, interval_s=0.01, step_s=30.0, budget_s=1e9)
+    ext2.start("starting: opening devices")
+    ext2.phase("starting: warming up")
+    ext2.stop()
+    ext2.join()
+    sent = ext2.extensions
+    assert sent >= 1
+    assert "STATUS=starting: warming up" in _drain(sock)
+    assert ext2.extensions == sent
+    n.close()
+
+
+def test_startup_extender_is_a_noop_without_systemd():
+    ext = StartupExtender(SdNotifier({}))
+    ext.start("starting")
+    ext.stop()
+    ext.join()
+    assert ext.extensions == 0 and ext._thread is None  # noqa: SLF001
+    with pytest.raises(ValueError, match="interval_s < step_s"):
+        StartupExtender(SdNotifier({}), interval_s=30.0, step_s=10.0)
