@@ -51,6 +51,20 @@ group_owner() {  # chgrp to microrig when it exists (not when staging)
     staged || chgrp microrig "$@"
 }
 
+# 32 hex digits from Python's `secrets`; fails (and so stops the script) unless it got them.
+random_password() {
+    local pw
+    if ! pw="$("$python_sys" -c 'import secrets; print(secrets.token_hex(16))')"; then
+        echo "install.sh: cannot generate a password with $python_sys (set PYTHON_SYS)" >&2
+        return 1
+    fi
+    if ! [[ "$pw" =~ ^[0-9a-f]{32}$ ]]; then
+        echo "install.sh: $python_sys gave no usable password (got '${pw}')" >&2
+        return 1
+    fi
+    echo "$pw"
+}
+
 if [ "$system_deps" = 1 ] && ! staged; then
     bash "$repo/deploy/install-system-deps.sh"
 fi
@@ -67,6 +81,15 @@ if [ "$venv" = 1 ]; then
     say "installed microrig into $prefix/venv"
 fi
 
+# 2b. the numba cache, compiled as the service user into the unit's CacheDirectory and
+# NUMBA_CACHE_DIR (deploy/microrig.service), so the first start is seconds, not minutes.
+numba_cache=/var/cache/microrig/numba
+if [ "$venv" = 1 ] && ! staged; then
+    install -d -o microrig -g microrig -m 0750 /var/cache/microrig "$numba_cache"
+    say "compiling the kernels into $numba_cache (microrig warmup; a few minutes on a fresh install)"
+    runuser -u microrig -- env NUMBA_CACHE_DIR="$numba_cache" "$prefix/venv/bin/microrig" warmup
+fi
+
 # 3. configuration: /etc/microrig (root-owned, readable by the daemon's group only)
 install -d -m 0750 "$destdir/etc/microrig" "$destdir/etc/microrig/zenoh"
 group_owner "$destdir/etc/microrig" "$destdir/etc/microrig/zenoh"
@@ -80,14 +103,16 @@ group_owner "$destdir/etc/microrig/microrig.toml" "$destdir/etc/microrig/zenoh/d
     "$destdir/etc/microrig/zenoh/daemon-mtls.json5"
 creds="$destdir/etc/microrig/zenoh/credentials"
 if [ ! -e "$creds" ]; then
+    # Python's `secrets` (no openssl needed). Each password is generated into a variable first:
+    # a failed $(...) inside `echo` would not stop `set -e` and would write an empty password.
+    viewer_pw="$(random_password)"
+    operator_pw="$(random_password)"
     umask 077
-    {
-        echo "viewer:$(openssl rand -hex 16)"
-        echo "operator:$(openssl rand -hex 16)"
-    } > "$creds"
+    printf 'viewer:%s\noperator:%s\n' "$viewer_pw" "$operator_pw" > "$creds.new"
     umask 022
-    chmod 0640 "$creds"
-    group_owner "$creds"
+    chmod 0640 "$creds.new"
+    group_owner "$creds.new"
+    mv "$creds.new" "$creds"
     say "wrote /etc/microrig/zenoh/credentials with random passwords (give them to viewers/operators)"
 fi
 

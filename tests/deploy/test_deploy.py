@@ -190,3 +190,89 @@ def test_udev_rules_are_well_formed():
     toml = (DEPLOY / "microrig.toml").read_text()
     for port in re.findall(r'port = "(/dev/[^"]+)"', toml):
         assert port.removeprefix("/dev/") in links, port
+
+
+def _path_without(tmp_path: Path, *missing: str) -> str:
+    """A PATH holding every command of the host's PATH except ``missing``."""
+    bindir = tmp_path / "bin-without-" / "-".join(missing)
+    bindir.mkdir(parents=True)
+    for d in os.environ["PATH"].split(os.pathsep):
+        if not os.path.isdir(d):
+            continue
+        for entry in os.scandir(d):
+            link = bindir / entry.name
+            if entry.name not in missing and not link.exists() and os.access(entry.path, os.X_OK):
+                link.symlink_to(entry.path)
+    path = str(bindir)
+    for tool in missing:
+        assert shutil.which(tool, path=path) is None
+    return path
+
+
+def test_install_script_needs_no_openssl(tmp_path):
+    """Issue 14 §1: without openssl, install.sh wrote empty passwords and said OK. The
+    passwords now come from Python's `secrets`."""
+    env = {**os.environ, "DESTDIR": str(tmp_path / "root"), "PATH": _path_without(tmp_path, "openssl")}
+    result = subprocess.run(
+        ["bash", str(DEPLOY / "install.sh"), "--no-venv"], env=env, capture_output=True, text=True, timeout=60
+    )
+    assert result.returncode == 0, result.stderr
+    lines = (tmp_path / "root/etc/microrig/zenoh/credentials").read_text().splitlines()
+    assert [line.split(":")[0] for line in lines] == ["viewer", "operator"]
+    passwords = [line.split(":", 1)[1] for line in lines]
+    assert all(re.fullmatch(r"[0-9a-f]{32}", p) for p in passwords) and passwords[0] != passwords[1]
+
+
+def test_install_script_fails_loudly_when_it_cannot_make_passwords(tmp_path):
+    env = {**os.environ, "DESTDIR": str(tmp_path), "PYTHON_SYS": str(tmp_path / "no-python3")}
+    result = subprocess.run(
+        ["bash", str(DEPLOY / "install.sh"), "--no-venv"], env=env, capture_output=True, text=True, timeout=60
+    )
+    assert result.returncode != 0
+    assert "cannot generate a password" in result.stderr
+    assert "done" not in result.stdout.splitlines()[-1:]
+    zenoh = tmp_path / "etc/microrig/zenoh"
+    assert not (zenoh / "credentials").exists() and not (zenoh / "credentials.new").exists()
+
+
+def test_unit_says_where_recordings_go_and_caches_numba():
+    d = unit_directives(UNIT)
+    assert "microrig/recordings" in d["Service.StateDirectory"][0].split()
+    assert d["Service.CacheDirectory"] == ["microrig"]
+    env = " ".join(d["Service.Environment"]).split()
+    assert "NUMBA_CACHE_DIR=/var/cache/microrig/numba" in env
+    text = UNIT.read_text()
+    assert "/var/lib/microrig/recordings" in text and "ReadWritePaths=" in text
+
+
+def _fake_apt(tmp_path: Path, locked_runs: int) -> dict[str, str]:
+    """dpkg-query says every package is missing; apt-get fails on a held lock `locked_runs`
+    times, then succeeds. Returns the environment for install-system-deps.sh."""
+    bindir = tmp_path / "fake-apt"
+    bindir.mkdir(parents=True)
+    count = tmp_path / "apt-runs"
+    (bindir / "dpkg-query").write_text("#!/bin/sh\nexit 1\n")
+    (bindir / "apt-get").write_text(
+        "#!/bin/sh\n"
+        f"n=$(cat {count} 2>/dev/null || echo 0); echo $((n + 1)) > {count}\n"
+        f'if [ "$n" -lt {locked_runs} ]; then\n'
+        "  echo 'E: Could not get lock /var/lib/dpkg/lock-frontend. It is held by process 4242' >&2\n"
+        "  exit 100\nfi\nexit 0\n"
+    )
+    for f in bindir.iterdir():
+        f.chmod(0o755)
+    return {**os.environ, "PATH": f"{bindir}:{os.environ['PATH']}", "APT_LOCK_RETRY": "1"}
+
+
+@pytest.mark.skipif(os.getuid() != 0, reason="install-system-deps.sh runs apt-get directly only as root")
+def test_system_deps_retry_a_held_apt_lock_then_fail_with_a_hint(tmp_path):
+    script = ["bash", str(DEPLOY / "install-system-deps.sh")]
+    result = subprocess.run(
+        script, env=_fake_apt(tmp_path / "brief", locked_runs=2), capture_output=True, text=True, timeout=60
+    )
+    assert result.returncode == 0, result.stderr  # waited out a lock held for two tries
+    assert "retrying" in result.stderr
+    env = {**_fake_apt(tmp_path / "held", locked_runs=1000), "APT_LOCK_WAIT": "3"}
+    result = subprocess.run(script, env=env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1
+    assert "still held after 3 s" in result.stderr and "run this again" in result.stderr
