@@ -86,23 +86,13 @@ def pin_malloc_thresholds(largest_block_b: int, libc: Any | None = None) -> Mall
     return MallocPin(threshold, threshold)
 
 
-def pin_for_cameras(cameras: Iterable[Any]) -> MallocPin:
+def pin_for_cameras(cameras: Iterable[Any], libc: Any | None = None) -> MallocPin:
     """:func:`pin_malloc_thresholds` for the largest latest frame of ``cameras``, once they
-    deliver; not with a replayed camera among them (``info.protocol == "replay"``). With the pin,
-    tests/daemon/test_run_hardware.py saw only frozen frames (no measurement in 3 s) in 5 runs
-    of 21 (7 of 12 with larger thresholds), without it in 2 of 40. The cause is not yet found,
-    so replayed runs keep glibc's own thresholds."""
-    cameras = list(cameras)
-    if any(_protocol(cam) == "replay" for cam in cameras):
-        return MallocPin(0, 0, "malloc thresholds left to glibc: replayed cameras")
-    return pin_malloc_thresholds(largest_frame_bytes(cameras))
-
-
-def _protocol(camera: Any) -> str:
-    try:
-        return str(camera.info.protocol)
-    except Exception:  # not configured, or a source without device info: not a replay
-        return ""
+    deliver. Replayed cameras are pinned like any other: the replay flake once blamed on the pin
+    (tests/daemon/test_run_hardware.py, frozen frames only) was the test's recording repeating one
+    image, which the loop rightly holds as a frozen sensor; the pin only shifted the timing of the
+    first frames. ``libc`` as for :func:`pin_malloc_thresholds`."""
+    return pin_malloc_thresholds(largest_frame_bytes(cameras), libc=libc)
 
 
 def _process_libc() -> Any | None:

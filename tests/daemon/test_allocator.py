@@ -146,9 +146,10 @@ def test_a_large_transient_no_longer_raises_what_an_arena_keeps() -> None:
     assert pinned["kept"] < MIB and pinned["mmapped_2mib"]
 
 
-def test_replayed_cameras_keep_glibcs_thresholds() -> None:
+def test_replayed_cameras_are_pinned_like_any_other() -> None:
     class _Replay(_Camera):
         info = type("Info", (), {"protocol": "replay"})()
 
-    pin = pin_for_cameras([_Camera(_Frame(np.zeros((10, 10), np.uint8))), _Replay(None)])
-    assert not pin.pinned and "replayed cameras" in pin.describe()
+    libc = _FakeLibc()
+    pin = pin_for_cameras([_Camera(_Frame(np.zeros((10, 10), np.uint8))), _Replay(None)], libc=libc)
+    assert pin.pinned and libc.calls == [(-1, MIB), (-3, MIB)]

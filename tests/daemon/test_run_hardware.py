@@ -41,15 +41,18 @@ def models() -> dict[str, CameraModel]:
 
 
 def write_recording(path: Path, cylinders, frames: int = 10) -> None:
+    """``frames`` exposures per camera, each rendered with its own sensor noise: the loop takes
+    bit-identical pixels for longer than the stale limit as a frozen sensor (a stuck readout),
+    so one image repeated would leave the daemon only the cycles before that to measure in."""
     rng = np.random.default_rng(3)
-    images = {name: render(cylinders, model, ROIS[name], rng) for name, model in models().items()}
     with open(path, "wb") as f:
         writer = Writer(f)
         writer.start()
-        channels = {name: register_image_channel(writer, name) for name in images}
+        channels = {name: register_image_channel(writer, name) for name in ROIS}
         for k in range(frames):
             t_ns = 1_000_000_000 + k * 20_000_000
-            for name, image in images.items():
+            for name, model in models().items():
+                image = render(cylinders, model, ROIS[name], rng)
                 frame = Frame(image, k, t_ns, t_ns / 1e9, ROIS[name][:2])
                 writer.add_message(channels[name], t_ns, encode_frame(frame, name, t_ns), t_ns)
         writer.finish()
@@ -107,6 +110,10 @@ def test_hardware_path_measures_the_parts_with_daemon_vision(tmp_path: Path, sta
     # but no measurement is rejected and no device faults.
     bad = [e for e in summary["recent_events"] if "rejected" in e or "device fault" in e or "failed" in e]
     assert not bad, bad
+    # Each replayed exposure has its own noise: nothing is a frozen sensor, so the daemon measures
+    # all run long (a repeated image used to leave it the first ~2 cycles: the ~5 % flake).
+    frozen = [e for e in summary["recent_events"] if "frozen frame" in e]
+    assert not frozen, frozen
     truth = body_separations([a, b])[0].separation.distance
     assert summary["min_distance_m"] == pytest.approx(truth, abs=5e-6)
 
