@@ -19,6 +19,7 @@ from calibration.fit import (
     stage_skew,
 )
 from daemon.vision.camera_model import default_rig_cameras, orthographic_camera
+from tests.depth import examples
 
 
 def _grid(n: int = 5, span: float = 100e-6) -> np.ndarray:
@@ -60,7 +61,7 @@ def test_pixel_size_roll_and_view_angle() -> None:
     assert math.degrees(angle_between_views(cam.J, other.J)) == pytest.approx(88.8, abs=1e-9)
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=examples(15), deadline=None)
 @given(xz=st.floats(-0.5, 0.5), yz=st.floats(-0.5, 0.5), yaw=st.floats(-3.0, 3.0))
 def test_stage_skew_recovers_observable_angles(xz, yz, yaw) -> None:
     S = np.eye(3)

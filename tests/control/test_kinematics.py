@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from daemon.control import angles_from_axis, axis_from_angles, point_velocity
 from daemon.kinematics import RIG_AXES, default_rig
+from tests.depth import examples
 
 small = st.floats(-2e-3, 2e-3)
 tilt = st.floats(-0.3, 0.3)
@@ -51,7 +52,7 @@ def test_goniometer_turns_a_about_the_pivot() -> None:
     assert a.cylinders[0].axis == pytest.approx([0, math.sin(0.1), -math.cos(0.1)])
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(st.floats(-1.2, 1.2), st.floats(-3.0, 3.0))
 def test_angles_round_trip(alpha, beta) -> None:
     d = axis_from_angles(np.array([alpha, beta]))
@@ -59,7 +60,7 @@ def test_angles_round_trip(alpha, beta) -> None:
     assert angles_from_axis(d) == pytest.approx([alpha, beta], abs=1e-9)
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(axis_positions)
 def test_relative_state_round_trip(q) -> None:
     kin = default_rig()
@@ -70,7 +71,7 @@ def test_relative_state_round_trip(q) -> None:
         assert back[name] == pytest.approx(q[name], abs=1e-9), name
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(axis_positions, st.lists(st.floats(-1.0, 1.0), min_size=5, max_size=5))
 def test_axis_velocities_realise_the_control_output(q, w) -> None:
     """u -> axis velocities -> (forward kinematics) state rate gives u back."""

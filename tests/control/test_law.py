@@ -19,6 +19,7 @@ from daemon.control import (
     paper_gains,
 )
 from tests.control.helpers import circle_obstacle, circle_obstacle_arrays, vertical_state
+from tests.depth import examples
 
 MM = 1e-3
 R_A, R_B = 2 * MM, 2.5 * MM  # the paper's V-A diameters 4 and 5 mm
@@ -89,7 +90,7 @@ def test_repulsion_sums_over_obstacles() -> None:
     assert both.u_r[:3] == pytest.approx([0.3 * 0.3 * MM, -0.3 * 0.1 * MM, 0])
 
 
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=examples(80), deadline=None)
 @given(
     st.floats(0.0, 0.5),  # clearance / margin
     st.floats(-math.pi, math.pi),  # direction of the goal

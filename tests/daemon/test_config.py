@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from daemon.config import ConfigError, default_config_path, load_config, parse_config, parse_config_text
 from daemon.vision.calibration_file import Calibration, CameraCalibration, save_calibration
 from daemon.vision.camera_model import default_rig_cameras
+from tests.depth import examples
 
 DEFAULT = tomllib.loads(default_config_path().read_text())
 # The default names its calibration file relative to the package; copies written elsewhere use
@@ -227,7 +228,7 @@ def _paths(node: object, prefix: tuple = ()) -> list[tuple]:
 ALL_PATHS = _paths(DEFAULT)
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(300), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.sampled_from(ALL_PATHS), values), min_size=1, max_size=3))
 def test_fuzz_mutated_default_gives_a_config_or_a_config_error(mutations) -> None:
     data = copy.deepcopy(DEFAULT)
@@ -246,14 +247,14 @@ def test_fuzz_mutated_default_gives_a_config_or_a_config_error(mutations) -> Non
         assert str(err).startswith("fuzz.toml: ")
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(st.dictionaries(st.text(max_size=8), values, max_size=6))
 def test_fuzz_any_document_gives_a_config_error(data) -> None:
     with pytest.raises(ConfigError):
         parse_config(data, "fuzz.toml")
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(st.text(max_size=200))
 def test_fuzz_any_text_gives_a_config_or_a_config_error(text: str) -> None:
     try:

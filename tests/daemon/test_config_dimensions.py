@@ -14,6 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from daemon.config import ConfigError, default_config_path, parse_config
+from tests.depth import examples
 
 DEFAULT = tomllib.loads(default_config_path().read_text())
 DEFAULT["rig"]["calibration"] = "ground-truth"
@@ -103,7 +104,7 @@ numbers = st.one_of(
 ALL_KEYS = {**KEYS, **RATE_GAINS}
 
 
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(400), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.sampled_from(sorted(ALL_KEYS)), numbers, units)
 def test_no_wrong_dimension_is_ever_accepted(path, number, unit) -> None:
     text, dimension = unit

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.toml_lines import key_lines, line_of
+from tests.depth import examples
 
 TEXT = '''\
 # a comment with = and [brackets]
@@ -84,7 +85,7 @@ def _leaf_paths(node: dict, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...
     return out
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(documents, st.booleans())
 def test_fuzz_every_key_of_any_document_is_found_on_its_line(document, multiline) -> None:
     text = tomli_w.dumps(document, multiline_strings=multiline)
@@ -98,7 +99,7 @@ def test_fuzz_every_key_of_any_document_is_found_on_its_line(document, multiline
         assert path[-1] in rows[line - 1], (path, line, text)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(st.text(max_size=200))
 def test_fuzz_any_accepted_text_is_scanned(text: str) -> None:
     try:

@@ -25,6 +25,7 @@ from sim_backends.render import RenderParams, render
 from sim_backends.render_worker import ProcessRenderer
 from sim_backends.sim_rig import TRUTH_FILE, SimRig
 from tests.daemon.test_run import free_port
+from tests.depth import examples
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "daemon" / "default_config.toml"
 COMMITTED_CALIBRATION = DEFAULT_CONFIG.with_name("sim_calibration.toml")
@@ -45,7 +46,7 @@ def rendered_config(tmp_path: Path) -> Path:
     return path
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=examples(50), deadline=None)
 @given(
     st.lists(st.floats(-3e-3, 3e-3), min_size=3, max_size=3),
     st.integers(1, 4),

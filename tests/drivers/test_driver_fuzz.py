@@ -12,6 +12,7 @@ from drivers.errors import DeviceError
 from drivers.registry import create_stage_controller
 from sim_backends.emulators import LineEmulator, register_url, unregister_url
 from sim_backends.motion import AxisDynamics, SimAxis
+from tests.depth import examples
 from tests.drivers.emulated_stage import axis_configs
 
 _names = itertools.count()
@@ -65,19 +66,19 @@ def _exercise(driver: str, script: list[bytes]) -> None:
         unregister_url(name)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(replies)
 def test_ds102_driver_survives_any_reply(script):
     _exercise("suruga-ds102", script)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(replies)
 def test_shot_driver_survives_any_reply(script):
     _exercise("sigma-shot", script)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(replies)
 def test_corvus_driver_survives_any_reply(script):
     _exercise("micos-corvus", script)

@@ -25,6 +25,7 @@ from drivers.image_channel import (
     topic_for,
 )
 from drivers.replay_camera import ReplayCamera
+from tests.depth import examples
 from tests.drivers.camera_contract import CameraContract, grab_one
 
 PERIOD = 0.02
@@ -60,7 +61,7 @@ def write_recording(path, frames, name="cam0", garbage=0):
         writer.finish()
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(
     image=st.one_of(
         arrays(np.uint8, st.tuples(st.integers(1, 9), st.integers(1, 9))),

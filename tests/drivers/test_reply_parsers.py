@@ -12,6 +12,7 @@ from drivers import micos_corvus, sigma_shot, suruga_ds102
 from drivers.errors import DeviceError, ProtocolError, WrongDeviceError
 from sim_backends.emulators.shot import ShotEmulator
 from sim_backends.motion import AxisDynamics, SimAxis
+from tests.depth import examples
 
 # Bytes that look like replies: digits, signs, separators, the protocols' letters, and noise.
 near_ascii = st.binary(max_size=80) | st.text(
@@ -19,7 +20,7 @@ near_ascii = st.binary(max_size=80) | st.text(
 ).map(lambda s: s.encode("latin-1"))
 
 # No per-example deadline (CI is a loaded 2-core box); pytest-timeout still catches a hang.
-fuzz = settings(max_examples=300, deadline=None)
+fuzz = settings(max_examples=examples(300), deadline=None)
 
 
 def _check(exc: DeviceError, device: str, command: str | None = None) -> None:

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from drivers.errors import DeviceError, DeviceTimeoutError, DisconnectedError, LimitError, NotConfiguredError
 from drivers.stage import AxisConfig, AxisReading, Lifecycle, StageController
+from tests.depth import examples
 
 
 class Recorder(StageController):
@@ -258,7 +259,7 @@ _ops = st.lists(
 )
 
 
-@settings(deadline=None, max_examples=60)
+@settings(deadline=None, max_examples=examples(60))
 @given(_ops)
 def test_no_command_sequence_leaves_the_soft_limits(ops):
     c = Recorder("mem://0", AXES, poll_interval=0.001)

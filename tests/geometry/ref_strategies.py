@@ -13,19 +13,22 @@ import numpy as np
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
+from tests.depth import examples
 from tests.geometry.ref_poses import Pose
 
 CI = settings(
-    max_examples=80,
+    max_examples=examples(80),
     deadline=None,
     derandomize=True,
     database=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
 )
-"""The CI profile: enough examples to matter, each test well under ~15 s on a 2-core runner."""
+"""The geometry settings: 80 drawn examples under ``full``, 10 under ``ci`` (:func:`tests.depth.examples`);
+tests sampling families add :func:`tests.depth.every` so ``ci`` still sees each one."""
 
 SEEDS = st.integers(min_value=0, max_value=2**32 - 1)
-FINITENESS = st.sampled_from([(False, False), (True, True), (True, False), (False, True)])
+FINITENESS_VALUES = ((False, False), (True, True), (True, False), (False, True))
+FINITENESS = st.sampled_from(FINITENESS_VALUES)
 
 Generator = Callable[..., tuple[Pose, Pose]]
 
@@ -38,3 +41,9 @@ def pairs(generator: Generator, *args: object, finiteness=FINITENESS) -> st.Sear
         return generator(np.random.default_rng(seed), *args, fa, fb)
 
     return st.tuples(SEEDS, finiteness).map(build)
+
+
+def pair_examples(generator: Generator, *args: object, finiteness=FINITENESS_VALUES) -> list:  # noqa: ANN001
+    """One seeded pair per finiteness: the explicit examples (:func:`tests.depth.every`) of a
+    test drawing from :func:`pairs`."""
+    return [generator(np.random.default_rng(i), *args, fa, fb) for i, (fa, fb) in enumerate(finiteness)]

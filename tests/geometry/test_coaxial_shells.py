@@ -16,6 +16,7 @@ import pytest
 from hypothesis import given, settings
 
 from daemon.geometry import separation
+from tests.depth import examples
 from tests.geometry.ref_checks import check_separation, cylinder
 from tests.geometry.ref_poses import SCALE, Pose, perpendicular_unit, random_unit, unit
 from tests.geometry.ref_strategies import CI, SEEDS
@@ -122,7 +123,7 @@ def near_coaxial_pair(rng: np.random.Generator) -> tuple[Pose, Pose]:
 NEAR_COAXIAL = SEEDS.map(lambda seed: near_coaxial_pair(np.random.default_rng(seed)))
 
 
-@settings(CI, max_examples=150)
+@settings(CI, max_examples=examples(150))
 @given(NEAR_COAXIAL)
 def test_near_coaxial_shells_match_the_reference(pair: tuple[Pose, Pose]) -> None:
     a, b = pair

@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 
 from daemon.geometry import PAPER_CASES, Cylinder
 from daemon.geometry.separation import separation_path
+from tests.depth import examples
 
 N_PER_CASE = 150
 CLOSED_FORM = ("I.1", "I.2", "I.3", "II.1")
@@ -142,7 +143,7 @@ coord = st.floats(-3e-3, 3e-3, allow_nan=False)
 diam = st.floats(0.3e-3, 2e-3, allow_nan=False)
 
 
-@settings(max_examples=300, deadline=None, derandomize=True)
+@settings(max_examples=examples(300), deadline=None, derandomize=True)
 @given(
     bx=coord,
     by=coord,
@@ -171,7 +172,7 @@ def test_paper_answer_equals_general(bx, by, bz, ux, uy, uz, perpendicular, da_,
         assert path == "fallback"
 
 
-@settings(max_examples=200, deadline=None, derandomize=True)
+@settings(max_examples=examples(200), deadline=None, derandomize=True)
 @given(
     bx=coord,
     by=coord,

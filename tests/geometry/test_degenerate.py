@@ -12,16 +12,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.geometry import Cylinder, separation, separation_batch
+from tests.depth import every, examples
 from tests.geometry.ref_checks import TOL_REL, check_separation, cylinder
 from tests.geometry.ref_poses import DEGENERATE_FAMILIES, Pose, degenerate_pair
-from tests.geometry.ref_strategies import CI, FINITENESS, SEEDS
+from tests.geometry.ref_strategies import CI, FINITENESS, FINITENESS_VALUES, SEEDS
 
 Z = np.array([0.0, 0.0, 1.0])
 INF = math.inf
 
 
-@settings(CI, max_examples=300)  # 8 families x 4 finiteness x (aligned or rotated axes)
+@settings(CI, max_examples=examples(300))  # 8 families x 4 finiteness x (aligned or rotated axes)
 @given(SEEDS, FINITENESS, st.sampled_from(DEGENERATE_FAMILIES))
+@every(  # each family with each finiteness (the seed decides aligned or rotated axes)
+    seed=list(range(32)), fin=FINITENESS_VALUES * 8, family=[f for f in DEGENERATE_FAMILIES for _ in range(4)]
+)
 def test_degenerate_families_match_the_reference(seed: int, fin: tuple[bool, bool], family: str) -> None:
     a, b = degenerate_pair(np.random.default_rng(seed), family, *fin)
     check_separation(a, b, separation(cylinder(a), cylinder(b)))

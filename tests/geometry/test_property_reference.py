@@ -12,6 +12,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
+from tests.depth import every
 from tests.geometry.ref_poses import (
     CONTACT_KINDS,
     DEGENERATE_FAMILIES,
@@ -23,7 +24,7 @@ from tests.geometry.ref_poses import (
     random_pair,
     touching_pair,
 )
-from tests.geometry.ref_strategies import CI, FINITENESS, SEEDS, pairs
+from tests.geometry.ref_strategies import CI, FINITENESS, FINITENESS_VALUES, SEEDS, pair_examples, pairs
 from tests.geometry.reference import (
     Solid,
     coordinate_scale,
@@ -60,8 +61,13 @@ def test_projection_and_surface_distance_closed_form() -> None:
     assert point_distance(semi, np.array([[0.0, 2.0, 1e9]]))[0] == 1.5
 
 
+GAPS = (0.0, 1e-9, 1e-7, 1e-4, 1e-2, 1.0, 1e2, 1e4)  # x D
+SEMI_INFINITE = ((False, False), (False, True), (True, False))  # at least one body semi-infinite
+
+
 @CI
 @given(pairs(random_pair))
+@every(pair=pair_examples(random_pair))
 def test_separated_pairs_have_a_primal_dual_gap_below_1e_12_d(pair: tuple[Pose, Pose]) -> None:
     a, b = pair
     ref = reference(a, b)
@@ -75,8 +81,9 @@ def test_separated_pairs_have_a_primal_dual_gap_below_1e_12_d(pair: tuple[Pose, 
     SEEDS,
     FINITENESS,
     st.sampled_from(CONTACT_KINDS),
-    st.sampled_from([0.0, 1e-9, 1e-7, 1e-4, 1e-2, 1.0, 1e2, 1e4]),
+    st.sampled_from(GAPS),
 )
+@every(seed=0, fin=FINITENESS_VALUES, kind=CONTACT_KINDS, rel=GAPS)
 def test_distance_known_by_construction(seed: int, fin: tuple[bool, bool], kind: str, rel: float) -> None:
     rng = np.random.default_rng(seed)
     a, b = touching_pair(rng, 0.0, *fin, kind)  # scale of the pose first, then the gap
@@ -91,6 +98,7 @@ def test_distance_known_by_construction(seed: int, fin: tuple[bool, bool], kind:
 
 @CI
 @given(pairs(random_pair))
+@every(pair=pair_examples(random_pair))
 def test_independent_dual_solver_agrees_with_primal(pair: tuple[Pose, Pose]) -> None:
     """The global sphere search (no primal points given) reproduces the primal distance."""
     a, b = pair
@@ -105,6 +113,7 @@ def test_independent_dual_solver_agrees_with_primal(pair: tuple[Pose, Pose]) -> 
 
 @CI
 @given(pairs(overlapping_pair))
+@every(pair=pair_examples(overlapping_pair))
 def test_penetration_depth_is_the_minimum_translation(pair: tuple[Pose, Pose]) -> None:
     a, b = pair
     D = _scale(a, b)
@@ -129,7 +138,8 @@ def test_penetration_depth_is_the_minimum_translation(pair: tuple[Pose, Pose]) -
 
 
 @CI
-@given(pairs(random_pair, finiteness=st.sampled_from([(False, False), (False, True), (True, False)])))
+@given(pairs(random_pair, finiteness=st.sampled_from(SEMI_INFINITE)))
+@every(pair=pair_examples(random_pair, finiteness=SEMI_INFINITE))
 def test_semi_infinite_equals_a_long_finite_stand_in(pair: tuple[Pose, Pose]) -> None:
     """The analytic semi-infinite support agrees with a cylinder 1e4 D long: for these poses
     (within a few D of each other) the far end is never the closest feature."""
@@ -143,6 +153,7 @@ def test_semi_infinite_equals_a_long_finite_stand_in(pair: tuple[Pose, Pose]) ->
 
 @CI
 @given(SEEDS, FINITENESS, st.sampled_from(DEGENERATE_FAMILIES))
+@every(seed=0, fin=FINITENESS_VALUES, family=DEGENERATE_FAMILIES)
 def test_degenerate_families_are_certified(seed: int, fin: tuple[bool, bool], family: str) -> None:
     """Parallel, coaxial, perpendicular, coplanar faces: every separated answer has its
     certificate, every overlap its witness; touching poses come out at 0 within 1e-12 D."""
@@ -157,6 +168,7 @@ def test_degenerate_families_are_certified(seed: int, fin: tuple[bool, bool], fa
 
 @CI
 @given(SEEDS, FINITENESS, st.sampled_from(HARD_FAMILIES))
+@every(seed=0, fin=FINITENESS_VALUES, family=HARD_FAMILIES)
 def test_hard_families_are_certified(seed: int, fin: tuple[bool, bool], family: str) -> None:
     """Near-parallel axes (1e-9 .. 1e-1 rad), thin disks against rods, tilted facing caps."""
     a, b = hard_pair(np.random.default_rng(seed), family, *fin)
@@ -171,6 +183,7 @@ def test_hard_families_are_certified(seed: int, fin: tuple[bool, bool], family: 
 
 @CI
 @given(SEEDS, FINITENESS)
+@every(seed=0, fin=FINITENESS_VALUES)
 def test_penetration_no_worse_than_the_common_perpendicular_push(seed: int, fin: tuple[bool, bool]) -> None:
     """With nearly parallel axes the feasible directions of two semi-infinite bodies form a lune
     a few 1e-4 rad wide that no sphere sampling resolves; the push along +-(d_a x d_b) is

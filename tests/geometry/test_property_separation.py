@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.geometry import CASE_LABELS, Body, body_separations, separation, separation_batch
+from tests.depth import every, examples
 from tests.geometry.ref_checks import TOL_REL, check_separation, cylinder, scale
 from tests.geometry.ref_poses import (
     CONTACT_KINDS,
@@ -21,12 +22,15 @@ from tests.geometry.ref_poses import (
     random_pair,
     touching_pair,
 )
-from tests.geometry.ref_strategies import CI, FINITENESS, SEEDS, pairs
+from tests.geometry.ref_strategies import CI, FINITENESS, FINITENESS_VALUES, SEEDS, pair_examples, pairs
 from tests.geometry.reference import reference
+
+GAPS = (0.0, 1e-9, 1e-8, 1e-6, 1e-4, 1e-2, 1.0, 1e2, 1e4)  # x D
 
 
 @CI
 @given(pairs(random_pair))
+@every(pair=pair_examples(random_pair))
 def test_random_pairs_match_the_reference(pair: tuple[Pose, Pose]) -> None:
     a, b = pair
     check_separation(a, b, separation(cylinder(a), cylinder(b)))
@@ -34,6 +38,7 @@ def test_random_pairs_match_the_reference(pair: tuple[Pose, Pose]) -> None:
 
 @CI
 @given(pairs(overlapping_pair))
+@every(pair=pair_examples(overlapping_pair))
 def test_overlapping_pairs_penetration_is_the_minimum_translation(pair: tuple[Pose, Pose]) -> None:
     a, b = pair
     check_separation(a, b, separation(cylinder(a), cylinder(b)))
@@ -44,8 +49,9 @@ def test_overlapping_pairs_penetration_is_the_minimum_translation(pair: tuple[Po
     SEEDS,
     FINITENESS,
     st.sampled_from(CONTACT_KINDS),
-    st.sampled_from([0.0, 1e-9, 1e-8, 1e-6, 1e-4, 1e-2, 1.0, 1e2, 1e4]),
+    st.sampled_from(GAPS),
 )
+@every(seed=0, fin=FINITENESS_VALUES, kind=CONTACT_KINDS, rel=GAPS)
 def test_distance_known_by_construction(seed: int, fin: tuple[bool, bool], kind: str, rel: float) -> None:
     """Separations from touching to 1e4 D, on rims, shells and faces: the answer is the
     constructed gap (no solver involved) and satisfies every contract clause."""
@@ -59,6 +65,7 @@ def test_distance_known_by_construction(seed: int, fin: tuple[bool, bool], kind:
 
 @CI
 @given(pairs(random_pair))
+@every(pair=pair_examples(random_pair))
 def test_swapping_a_and_b_gives_the_same_distance(pair: tuple[Pose, Pose]) -> None:
     a, b = pair
     ab = separation(cylinder(a), cylinder(b))
@@ -118,13 +125,14 @@ def test_batch_gives_the_scalar_answers(seed: int) -> None:
 
 @CI
 @given(SEEDS, FINITENESS, st.sampled_from(HARD_FAMILIES))
+@every(seed=0, fin=FINITENESS_VALUES, family=HARD_FAMILIES)
 def test_hard_families_match_the_reference(seed: int, fin: tuple[bool, bool], family: str) -> None:
     """Near-parallel axes (1e-9 .. 1e-1 rad), thin disks against rods, tilted facing caps."""
     a, b = hard_pair(np.random.default_rng(seed), family, *fin)
     check_separation(a, b, separation(cylinder(a), cylinder(b)))
 
 
-@settings(CI, max_examples=30)  # up to 12 reference calls per example
+@settings(CI, max_examples=examples(30))  # up to 12 reference calls per example
 @given(SEEDS)
 def test_body_separations_take_the_closest_cylinder_pair(seed: int) -> None:
     """Three bodies of one or two cylinders: for each pair of bodies i < j the answer is the

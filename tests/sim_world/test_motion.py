@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sim_backends.motion import AxisDynamics, SimAxis
+from tests.depth import examples
 
 
 class Clock:
@@ -177,7 +178,7 @@ commands = st.lists(
 )
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(commands, st.floats(-0.015, 0.015))
 def test_profiles_respect_velocity_acceleration_and_limits(cmds, start) -> None:
     """Sampled densely, any command sequence keeps |v| <= vmax, |dv/dt| <= amax, no jumps in

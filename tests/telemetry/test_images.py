@@ -9,9 +9,10 @@ from hypothesis import strategies as st
 
 from daemon.telemetry.images import FrameThrottle, downsample
 from drivers.camera import Frame
+from tests.depth import examples
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(st.integers(8, 300), st.integers(8, 300), st.integers(4, 64), st.sampled_from([np.uint8, np.uint16]))
 def test_downsample_is_a_block_mean_with_binning_folded_in(h, w, max_side, dtype):
     rng = np.random.default_rng(h * 1000 + w)

@@ -9,11 +9,12 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from daemon.vision.coarse import grey_histogram, histogram_percentiles, histogram_std
+from tests.depth import examples
 
 images = hnp.arrays(np.uint8, hnp.array_shapes(min_dims=2, max_dims=2, min_side=1, max_side=40))
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(images, st.lists(st.floats(0.0, 100.0), min_size=1, max_size=4))
 def test_histogram_statistics_match_numpy(image: np.ndarray, qs: list[float]) -> None:
     hist = grey_histogram(image)

@@ -22,6 +22,7 @@ from daemon.vision.extract import ExtractParams, Prior, _full_scale, _one_pass, 
 from daemon.vision.reconstruct import cap_px
 from daemon.vision.types import CylinderObservation, VisionRejectedError
 from sim_backends.render import RenderParams, render
+from tests.depth import examples
 from tests.vision import reference_extract as ref
 from tests.vision.scenes import D, perturbed_cameras
 
@@ -121,7 +122,7 @@ def _prior(cam, b: Cylinder, du: float, dv: float, dang: float, hw_scale: float,
     )
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=examples(150), deadline=None)
 @given(
     cam_index=st.integers(0, 1),
     tilt_deg=st.floats(0.0, 12.0),
@@ -208,7 +209,7 @@ def test_compiled_pass_matches_the_numpy_pass_in_every_outcome(name: str) -> Non
         assert not isinstance(got, VisionRejectedError), got
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(
     st.integers(1, 300).flatmap(
         lambda n: st.lists(st.floats(-1e6, 1e6, allow_subnormal=False), min_size=n, max_size=n)
@@ -239,7 +240,7 @@ def _profiles(rng: np.random.Generator, m: int, n: int) -> tuple[np.ndarray, ...
     return prof, x0 + rng.normal(0, 1.5, m), s * rng.uniform(0.6, 1.5, m), back
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(1, 40), st.integers(12, 40))
 def test_compiled_crossings_and_fits_are_bit_identical_to_the_previous_ones(seed, m, n) -> None:
     rng = np.random.default_rng(seed)

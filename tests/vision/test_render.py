@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from daemon.geometry.types import Cylinder
 from daemon.vision.camera_model import default_rig_cameras, orthographic_camera
 from sim_backends.render import RenderParams, render
+from tests.depth import examples
 
 D = 985e-6
 
@@ -104,7 +105,7 @@ def test_vignetting_darkens_corners_and_defocus_blurs_edges() -> None:
     assert width[1] > width[0] + 2
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=examples(30), deadline=None)
 @given(
     e0=st.floats(1.0, 300.0),
     ratio=st.floats(0.01, 1.0),

@@ -1,0 +1,93 @@
+"""Suite-wide set-up: the hypothesis depth profiles, the numba cache, the real-time group for
+pytest-xdist, and the loop-sink fixture the tests share."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.depth import register_profiles
+
+REPO = Path(__file__).resolve().parents[1]
+
+# One known numba cache for the suite and the daemons it starts (inherited by subprocesses), so
+# a second run is warm; `make test` exports the same directory. Set before numba is imported.
+os.environ.setdefault("NUMBA_CACHE_DIR", str(REPO / ".venv" / "numba-cache"))
+
+register_profiles()
+
+REALTIME_GROUP = "realtime"
+# Tests whose assertions are about real time (50 Hz, overruns, latency, load, watchdogs, the
+# cycle a fault is first seen in): under `--dist loadgroup` they share one xdist worker, so they
+# never run beside each other (only beside ordinary tests, which is load they must tolerate).
+# By module path, so the test files need no edits; a test elsewhere opts in with the marker.
+REALTIME_MODULES = (
+    "tests/daemon/test_run.py",
+    "tests/daemon/test_run_hardware.py",
+    "tests/daemon/test_loop_stats.py",
+    "tests/deploy/test_notify_daemon.py",
+    "tests/reliability/test_fault_injection.py",
+    "tests/reliability/test_load_zenoh.py",
+    "tests/reliability/test_query_flood.py",
+    "tests/reliability/test_soak_short.py",
+    "tests/reliability/test_local_estop.py",
+    "tests/reliability/test_camera_recovery.py",
+    "tests/telemetry/test_foxglove_live.py",
+)
+
+
+def _is_realtime(item: pytest.Item) -> bool:
+    path = Path(item.path).resolve()
+    try:
+        rel = path.relative_to(REPO).as_posix()
+    except ValueError:
+        return False
+    return rel in REALTIME_MODULES or item.get_closest_marker(REALTIME_GROUP) is not None
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if _is_realtime(item):
+            item.add_marker(pytest.mark.realtime)
+            item.add_marker(pytest.mark.xdist_group(REALTIME_GROUP))
+
+
+class CaptureSink:
+    """The loop's sink in tests (``offer`` / ``event``, called on the loop thread): keeps every
+    snapshot and event. List appends are atomic, so a test thread may read while the loop runs."""
+
+    def __init__(self) -> None:
+        self.snapshots: list[Any] = []
+        self.events: list[Any] = []
+
+    def offer(self, snapshot: Any) -> None:
+        self.snapshots.append(snapshot)
+
+    def event(self, event: Any) -> None:
+        self.events.append(event)
+
+
+@pytest.fixture
+def capture_sink() -> CaptureSink:
+    """A fresh :class:`CaptureSink`."""
+    return CaptureSink()
+
+
+@pytest.fixture(autouse=True)
+def own_daemon_endpoints(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
+    """Every ``microrig run`` a test starts (in process or as a subprocess, which inherits the
+    environment) serves its live Foxglove view on a free port and its local e-stop socket in a
+    directory of the test's own, so daemons of tests running side by side never collide on
+    127.0.0.1:8765 or on the desk's default socket. A test that passes --foxglove or
+    --estop-socket chooses for itself. (A short directory: Unix socket paths hold 107 bytes.)"""
+    directory = tempfile.mkdtemp(prefix="mr-")
+    monkeypatch.setenv("MICRORIG_FOXGLOVE", "127.0.0.1:0")
+    monkeypatch.setenv("MICRORIG_ESTOP_SOCKET", os.path.join(directory, "estop.sock"))
+    yield
+    shutil.rmtree(directory, ignore_errors=True)
