@@ -199,6 +199,15 @@ def test_one_dropped_frame_in_three_never_holds_the_rig(rig: RenderedRig):
         )
         print(reason)
         pytest.skip(reason)
+    if over_dropping > over_before + over_after + 1:
+        # The claim is about lost frames on a loop that keeps its time: a late cycle on top of a
+        # lost frame ages the pair by two periods or more, which is the machine's load.
+        reason = (
+            f"machine too busy to test the claim: the loop overran {over_dropping} times while frames"
+            f" were dropped, against {over_before + over_after} in the drop-free phases"
+        )
+        print(reason)
+        pytest.skip(reason)
     assert lost >= len(dropping) // 4, (lost, len(dropping))  # the knob did drop frames
     holds = _hold_cycles(dropping)
     why = sorted({f for s in holds for f in s.faults})

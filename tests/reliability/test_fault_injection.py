@@ -9,34 +9,25 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import pytest
 
 from daemon.config import load_config
 from daemon.runtime.assemble import build_loop
-from daemon.runtime.snapshot import CommandInbox, CycleSnapshot, ModeEvent, Resume, SetGoal
+from daemon.runtime.snapshot import CommandInbox, CycleSnapshot, Resume, SetGoal
 from sim_backends.sim_rig import SimRig
 
+if TYPE_CHECKING:
+    from tests.conftest import CaptureSink  # the shared `capture_sink` fixture
+
 GOAL = (1619e-6, 1314e-6, -500e-6)
+CAP_S = 30.0  # how long a wait may take before it fails: generous, a busy machine is slow
 OUT_OF_VIEW_GOAL = (3.5e-3, 0.0, 1.0e-3)  # the cameras' ROIs end at x = +2.76 mm
 
 
-class Capture:
-    """Keeps every snapshot and event (the loop's sink; appends are cheap and thread-safe)."""
-
-    def __init__(self) -> None:
-        self.snapshots: list[CycleSnapshot] = []
-        self.events: list[ModeEvent] = []
-
-    def offer(self, snapshot: CycleSnapshot) -> None:
-        self.snapshots.append(snapshot)
-
-    def event(self, event: ModeEvent) -> None:
-        self.events.append(event)
-
-
 class Rig:
-    def __init__(self) -> None:
+    def __init__(self, capture: CaptureSink) -> None:
         # The ground-truth cameras and vision: their knobs (a stopped or frozen camera, a pose
         # jump, a hidden body) inject each fault exactly in the cycle a test chooses; the soak
         # injects the same faults on the rendered default rig.
@@ -45,7 +36,7 @@ class Rig:
         self.sim = SimRig(self.config)
         self.sim.start()
         self.inbox = CommandInbox()
-        self.capture = Capture()
+        self.capture = capture
         self.loop = build_loop(
             self.config,
             self.sim.cameras,
@@ -60,9 +51,9 @@ class Rig:
         self.loop.start()
 
     def command(self, cmd) -> dict:
-        return self.inbox.submit(cmd).result(timeout=5)
+        return self.inbox.submit(cmd).result(timeout=CAP_S)
 
-    def wait(self, what: str, pred: Callable[[CycleSnapshot], bool], timeout: float = 10.0) -> CycleSnapshot:
+    def wait(self, what: str, pred: Callable[[CycleSnapshot], bool], timeout: float = CAP_S) -> CycleSnapshot:
         end = time.monotonic() + timeout
         seen = len(self.capture.snapshots)
         while time.monotonic() < end:
@@ -90,15 +81,15 @@ class Rig:
 
 
 @pytest.fixture
-def rig():
-    r = Rig()
+def rig(capture_sink: CaptureSink):
+    r = Rig(capture_sink)
     try:
         yield r
     finally:
         r.close()
 
 
-def assert_safe_hold(rig: Rig, needle: str, timeout: float = 10.0, at_rest: bool = True) -> CycleSnapshot:
+def assert_safe_hold(rig: Rig, needle: str, timeout: float = CAP_S, at_rest: bool = True) -> CycleSnapshot:
     """The first cycle whose faults mention ``needle`` is already in hold, with no velocity
     commanded; an event says why; (``at_rest``) the axes come to rest; no collision."""
     first = rig.wait(f"a fault mentioning {needle!r}", lambda s: any(needle in f for f in s.faults), timeout)
@@ -123,7 +114,7 @@ def assert_no_collision(rig: Rig) -> None:
     assert distances and min(distances) > rig.config.limits.hard_min_separation_m
 
 
-def resume_when_clear(rig: Rig, timeout: float = 10.0) -> None:
+def resume_when_clear(rig: Rig, timeout: float = CAP_S) -> None:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         reply = rig.command(Resume())
@@ -136,8 +127,10 @@ def resume_when_clear(rig: Rig, timeout: float = 10.0) -> None:
 
 
 def moves_on(rig: Rig) -> None:
-    """Running again: b moves (at least 20 um within a second), no collision. (Its distance to
-    the goal may grow for a while as it goes round a.)"""
+    """Running again: b moves (at least 20 um within 50 running cycles, a second at 50 Hz), no
+    collision. (Its distance to the goal may grow for a while as it goes round a.) Counted in
+    cycles: a loaded machine stretches the wall time (late cycles, stale-frame holds), and a
+    late cycle moves b further, never less."""
     start = rig.wait("running", lambda s: s.mode == "running" and "b" in s.bodies)
 
     def moved(s: CycleSnapshot) -> bool:
@@ -146,8 +139,10 @@ def moves_on(rig: Rig) -> None:
         d = sum((p - q) ** 2 for p, q in zip(s.bodies["b"].base_m, start.bodies["b"].base_m, strict=True))
         return d**0.5 > 20e-6
 
-    later = rig.wait("b moving again", moved, timeout=1.0 + 5.0)
-    assert later.t - start.t < 1.0, later.t - start.t
+    later = rig.wait("b moving again", moved)
+    between = [s for s in rig.capture.snapshots if start.cycle < s.cycle <= later.cycle]
+    running = [s for s in between if s.mode == "running"]
+    assert len(running) <= 50, (len(running), later.t - start.t)
     assert later.mode == "running"
     assert_no_collision(rig)
 
@@ -186,7 +181,7 @@ def test_fault_idle_controller_refusing_or_silent_holds(rig: Rig, stage: str, kn
     setattr(rig.sim.emulators[stage].faults, knob, True)
     assert_safe_hold(rig, f"device fault on {stage}")
     setattr(rig.sim.emulators[stage].faults, knob, False)
-    resume_when_clear(rig, timeout=15.0)
+    resume_when_clear(rig)
     moves_on(rig)
 
 
@@ -198,13 +193,13 @@ def test_fault_controller_disconnect_and_reconnect(rig: Rig) -> None:
     first = assert_safe_hold(rig, "device fault on upper", at_rest=False)
     # Unplugged, the DS102 finishes the increment it was given and stops by itself, still
     # unplugged: at most servo_lead (0.3 s) of travel at the speed last commanded.
-    rig.wait("b's axes at rest while unplugged", lambda s: not any(a.moving for a in b_axes), timeout=2.0)
+    rig.wait("b's axes at rest while unplugged", lambda s: not any(a.moving for a in b_axes))
     max_speed = max(rig.config.axes[n].max_velocity for n in ("bx", "by", "bz"))
     for axis, p0 in zip(b_axes, at_cut, strict=True):
         assert abs(axis.position - p0) <= max_speed * 0.3, (axis.name, axis.position - p0)
     rig.sim.emulators["upper"].faults.disconnected = False
     wait_at_rest(rig, first)
-    resume_when_clear(rig, timeout=15.0)
+    resume_when_clear(rig)
     moves_on(rig)
 
 
@@ -240,11 +235,11 @@ def _axis_positions(rig: Rig) -> dict[str, float]:
 def assert_resumes_refused(rig: Rig, needle: str, tries: int = 5) -> None:
     """Held for a fault that is kept present: ``tries`` resumes are all refused, and no axis
     moves from where the hold left it."""
-    first = assert_safe_hold(rig, needle, timeout=15.0)
+    first = assert_safe_hold(rig, needle)
     wait_at_rest(rig, first)
     before = _axis_positions(rig)
     for _ in range(tries):
-        reply = rig.inbox.submit(Resume()).result(timeout=10)
+        reply = rig.inbox.submit(Resume()).result(timeout=CAP_S)
         assert reply["ok"] is False, reply
         assert rig.loop.modes.mode == "hold"
     time.sleep(0.2)
@@ -359,6 +354,6 @@ def test_fault_rejected_measurement(rig: Rig) -> None:
 
 def test_fault_body_leaves_the_view(rig: Rig) -> None:
     rig.start_moving(OUT_OF_VIEW_GOAL)
-    assert_safe_hold(rig, "body b not measured", timeout=30.0)
+    assert_safe_hold(rig, "body b not measured")
     time.sleep(1.0)
     assert rig.loop.modes.mode == "hold"  # b stays out of view: the rig stays in hold

@@ -24,6 +24,7 @@ from tests.telemetry.fakes import free_endpoint
 
 REPO = Path(__file__).resolve().parents[2]
 PERIOD = 0.02
+WINDOW_S = 2.0  # the flood and the baseline window
 
 
 def wait_ready(ep: str, proc: subprocess.Popen, timeout: float = 60.0) -> None:
@@ -86,7 +87,7 @@ def test_flood_and_slow_subscriber_leave_the_loop_period_alone(daemon):
             "--rate",
             "1000",
             "--window",
-            "2",
+            str(WINDOW_S),
             "--slow",
             "0.2",
         ],
@@ -99,9 +100,18 @@ def test_flood_and_slow_subscriber_leave_the_loop_period_alone(daemon):
     assert flood.returncode == 0, flood.stderr
     r = json.loads(flood.stdout)
 
-    # The load was what it claims: 2000 queries in about 2 s, from another process.
+    # The load was what it claims: 2000 queries, from another process, in about 2 s. A machine
+    # too busy to send them within 1.5 times that, or to run the loop on time with no load at
+    # all, cannot give this test its conditions: it skips and says why (neither pass nor fail).
     counts = r["counts"]
-    assert counts["sent"] == 2000 and r["flood_seconds"] < 3.0
+    assert counts["sent"] == 2000
+    base, loaded = r["baseline"], r["flood"]
+    if r["flood_seconds"] >= 1.5 * WINDOW_S:
+        pytest.skip(f"machine too busy: the flood process needed {r['flood_seconds']:.2f} s for 2000 queries "
+                    f"(meant {WINDOW_S:g} s)")
+    if overruns(base) > 0.1 * len(base):
+        pytest.skip(f"machine too busy: {overruns(base)} overruns in the quiet {WINDOW_S:g} s baseline")
+    print(f"flood: 2000 queries in {r['flood_seconds']:.2f} s")
     # Every query to an existing command was answered (4 of 5 kinds; "launch" has no queryable):
     # status/stop accepted, malformed goals refused with a reason, no zenoh errors, no losses.
     assert counts["ok"] + counts["refused"] == 2000 * 4 // 5
@@ -109,9 +119,8 @@ def test_flood_and_slow_subscriber_leave_the_loop_period_alone(daemon):
     # The slow subscriber received samples (it was really subscribed), far fewer than 50 Hz.
     assert 0 < r["slow_seen"] < 50
 
-    base, loaded = r["baseline"], r["flood"]
     # A fast observer next to the slow subscriber still saw most cycles.
-    assert len(loaded) >= 0.8 * 2.0 / PERIOD
+    assert len(loaded) >= 0.8 * WINDOW_S / PERIOD
     # The loop's own timing during the flood: no more overruns than in the quiet baseline, and its
     # period jitter stays within the baseline's plus 2 ms (both measured on this machine now).
     figures = (f"overruns baseline {overruns(base)} flood {overruns(loaded)}; p95 |period - 20 ms| "

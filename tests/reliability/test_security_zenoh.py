@@ -135,9 +135,11 @@ def test_microrig_run_listens_only_where_told():
     """The same check on the real daemon (`microrig run`, simulated rig)."""
     ep = free_endpoint()
     port = int(ep.rsplit(":", 1)[1])
+    live = int(free_endpoint().rsplit(":", 1)[1])  # the Foxglove view's port, told too
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "daemon", "run", "--duration", "60", "--listen", ep],
+        [sys.executable, "-m", "daemon", "run", "--duration", "60", "--listen", ep,
+         "--foxglove", f"127.0.0.1:{live}"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         cwd=REPO,
@@ -159,7 +161,7 @@ def test_microrig_run_listens_only_where_told():
     finally:
         proc.terminate()
         proc.wait(30)
-    assert sockets == {BoundSocket("tcp", "127.0.0.1", port)}
+    assert sockets == {BoundSocket("tcp", "127.0.0.1", port), BoundSocket("tcp", "127.0.0.1", live)}
 
 
 def _raw_client(ep: str, user: str, password: str) -> zenoh.Session:

@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from daemon.runtime.snapshot import ZERO5, CycleSnapshot, LoopTiming, ModeEvent, PairSeparation
+from tests.depth import examples
 from tests.soak.recorder import SoakSink, Watch, memory_figures
 
 
@@ -39,24 +40,12 @@ def make_snapshot(
     )
 
 
-class _Forward:
-    def __init__(self) -> None:
-        self.snaps: list = []
-        self.events: list = []
-
-    def offer(self, snap) -> None:
-        self.snaps.append(snap)
-
-    def event(self, ev) -> None:
-        self.events.append(ev)
-
-
 def _event(cycle: int, old: str, new: str, reason: str) -> ModeEvent:
     return ModeEvent(cycle * 0.02, 0, cycle, old, new, reason)
 
 
-def test_sink_counts_collisions_and_the_minimum_gap_and_forwards_everything() -> None:
-    fwd = _Forward()
+def test_sink_counts_collisions_and_the_minimum_gap_and_forwards_everything(capture_sink) -> None:
+    fwd = capture_sink
     sink = SoakSink(capacity=8, nominal_period_s=0.02, forward=fwd)
     sink.offer(make_snapshot(1, distance=1.2e-4))
     assert sink.collisions == 0 and sink.min_distance == pytest.approx(1.2e-4)
@@ -66,7 +55,7 @@ def test_sink_counts_collisions_and_the_minimum_gap_and_forwards_everything() ->
     assert sink.collisions == 1 and sink.first_collision.cycle == 3
     sink.offer(make_snapshot(4, distance=0.0, penetration=2e-6))  # overlap reported as depth
     assert sink.collisions == 2 and sink.min_distance == pytest.approx(-2e-6)
-    assert [s.cycle for s in fwd.snaps] == [1, 2, 3, 4]
+    assert [s.cycle for s in fwd.snapshots] == [1, 2, 3, 4]
 
 
 def test_sink_rings_keep_the_latest_cycles_only() -> None:
@@ -92,7 +81,7 @@ def test_watch_finds_the_first_cycle_and_the_hold_event_naming_the_fault() -> No
     assert watch.holds == 1
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=examples(30), deadline=None)
 @given(
     slope_mb_per_h=st.floats(-50.0, 200.0),
     base_mb=st.floats(50.0, 500.0),
