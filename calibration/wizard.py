@@ -134,6 +134,17 @@ class CameraCheck:
     problems: tuple[str, ...]
 
 
+class GridInterruptedError(RuntimeError):
+    """The grid stopped at an error (a device fault, a lost part...); every axis was stopped.
+    ``samples`` holds the points measured before it, so that they are not lost."""
+
+    def __init__(self, samples: list[GridSample], planned: int, cause: BaseException) -> None:
+        super().__init__(f"grid stopped at point {len(samples) + 1} of {planned}: {cause}")
+        self.samples = samples
+        self.planned = planned
+        self.cause = cause
+
+
 @dataclass
 class GridSample:
     q: np.ndarray  #: stage position (rig frame), m
@@ -375,8 +386,11 @@ class Wizard:
                     len(targets),
                     f"grid point {k + 1}/{len(targets)}: part seen in {seen} of {len(obs)} views",
                 )
+        except Exception as err:
+            self.stop_all()  # an error: stop where we are, no further motion
+            raise GridInterruptedError(samples, len(targets), err) from err
         except BaseException:
-            self.stop_all()  # Ctrl-C or an error: stop where we are, no further motion
+            self.stop_all()  # Ctrl-C: the same
             raise
         self._move(dict(zip(names, start_axes, strict=True)))
         return samples

@@ -14,35 +14,43 @@ Ctrl-C or any error stops every axis first.
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
 import sys
 from pathlib import Path
+from typing import Any, TextIO
 
 from daemon.cli.main import CliError
 from daemon.units import LENGTH, UnitError, parse_quantity
 
 
 class ConsoleUi:
-    """Progress on stdout, questions answered on stdin (``assume_yes``: never asks)."""
+    """Progress on stdout (stderr with ``--json``, which keeps stdout for the JSON), questions
+    answered on stdin (``assume_yes``: never asks)."""
 
-    def __init__(self, assume_yes: bool) -> None:
+    def __init__(self, assume_yes: bool, stream: TextIO | None = None) -> None:
         self.assume_yes = assume_yes
+        self.stream = stream
+
+    def _print(self, text: str, end: str = "\n") -> None:
+        print(text, end=end, flush=True, file=self.stream or sys.stdout)
 
     def info(self, message: str) -> None:
-        print(message, flush=True)
+        self._print(message)
 
     def progress(self, done: int, total: int, message: str) -> None:
         if done == total or done % max(1, total // 10) == 0:
-            print(f"[{done:>4}/{total}] {message}", flush=True)
+            self._print(f"[{done:>4}/{total}] {message}")
 
     def confirm(self, question: str) -> bool:
         if self.assume_yes:
-            print(f"{question} [y/N] y (--yes)", flush=True)
+            self._print(f"{question} [y/N] y (--yes)")
             return True
-        print(f"{question} [y/N] ", end="", flush=True)
+        self._print(f"{question} [y/N] ", end="")
         line = sys.stdin.readline()
         if not line:
-            print("(no answer: no)", flush=True)
+            self._print("(no answer: no)")
             return False
         return line.strip().lower() in ("y", "yes")
 
@@ -173,8 +181,40 @@ def _open_rig(args: argparse.Namespace):  # noqa: ANN202 - returns (context, con
     return _Hardware(), controllers, cameras, settings, config.rig_name
 
 
+def check_writable(path: Path) -> None:
+    """Refuse, before anything moves, an output the calibration could not be saved to."""
+    parent = path.resolve().parent
+    if not parent.is_dir():
+        raise CliError(f"--output {path}: no such directory {parent}", 2)
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise CliError(f"--output {path}: not writable by this user", 2)
+
+
+def save_partial(path: Path, err: Any) -> Path:
+    """The grid points measured before an interruption, as JSON beside the output (SI units,
+    rig frame; each camera's observation or null where the part was not found)."""
+    partial = path.with_name(path.name + ".partial.json")
+    points = [
+        {
+            "q_m": [float(v) for v in sample.q],
+            "observations": {
+                name: None
+                if obs is None
+                else {"end_px": [float(v) for v in obs.end_px], "angle_rad": float(obs.angle),
+                      "width_px": float(obs.width_px)}
+                for name, obs in sample.observations.items()
+            },
+        }
+        for sample in err.samples
+    ]
+    body = {"planned_points": err.planned, "measured_points": len(points), "stopped_by": str(err.cause),
+            "points": points}
+    partial.write_text(json.dumps(body, indent=1) + "\n")
+    return partial
+
+
 def _run(args: argparse.Namespace) -> int:
-    from calibration.wizard import CalibrationRefusedError, Wizard
+    from calibration.wizard import CalibrationRefusedError, GridInterruptedError, Wizard
     from daemon.vision.calibration_file import CalibrationFileError, load_calibration, save_calibration
 
     try:
@@ -191,8 +231,12 @@ def _run(args: argparse.Namespace) -> int:
             existing = load_calibration(args.check)
         except CalibrationFileError as e:
             raise CliError(str(e), 2) from None
-    ui = ConsoleUi(args.yes)
+    ui = ConsoleUi(args.yes, sys.stderr if args.json else None)
+    if args.check is None and args.output is not None:
+        check_writable(Path(args.output))  # before the rig opens, let alone moves
     rig, controllers, cameras, settings, rig_name = _open_rig(args)
+    if args.check is None:
+        check_writable(Path(args.output))  # the default the config gave
     try:
         wizard = Wizard(controllers, cameras, settings, ui, rig_name=rig_name)
         if existing is not None:
@@ -202,17 +246,33 @@ def _run(args: argparse.Namespace) -> int:
             ):
                 raise CliError("cancelled", 1)
             report = wizard.check(existing, points_per_axis=min(args.grid, 3))
+            if args.json:
+                print(json.dumps({
+                    "ok": report.ok,
+                    "per_camera_rms_px": report.per_camera_rms_px,
+                    "per_camera_max_px": report.per_camera_max_px,
+                    "position_rms_m": report.position_rms_m,
+                    "position_max_m": report.position_max_m,
+                    "lines": list(report.lines),
+                }))
             return 0 if report.ok else 4
+        out = Path(args.output)
         try:
             result = wizard.run()
         except CalibrationRefusedError as e:
             raise CliError(f"calibration refused: {e}", 3) from None
-        out = Path(args.output)
+        except GridInterruptedError as e:
+            partial = save_partial(out, e)
+            kept = f"the {len(e.samples)} points measured are in {partial}"
+            raise CliError(f"{e}; every axis stopped; {kept}", 1) from None
         if not ui.confirm(f"Save the calibration to {out}?"):
-            print("not saved")
+            print(json.dumps({"ok": False, "saved": None}) if args.json else "not saved")
             return 1
         save_calibration(result.calibration, out)
-        print(f"saved {out}")
+        if args.json:
+            print(json.dumps({"ok": True, "saved": str(out), "summary": list(result.summary)}))
+        else:
+            print(f"saved {out}")
         return 0
     finally:
         rig.close()
@@ -225,6 +285,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # noqa: SLF001
         "--output", help="where to save (default: the config's rig.calibration, else ./calibration.toml)"
     )
     p.add_argument("--yes", action="store_true", help="no questions: move and save")
+    p.add_argument("--json", action="store_true", help="print the outcome as JSON on stdout")
     p.add_argument("--check", metavar="CALIB", help="validate an existing calibration, report drift")
     p.add_argument("--grid", type=int, default=5, help="grid points per axis (default: %(default)s)")
     p.add_argument("--span", default="100 um", help="grid half-span per axis (default: %(default)s)")

@@ -174,3 +174,53 @@ def test_config_naming_a_calibration_not_yet_written_is_calibrated_into_it(tmp_p
     assert res.returncode == 0, res.stdout + res.stderr
     assert (tmp_path / "cal.toml").is_file()  # the default output is the config's rig.calibration
     assert load_config(cfg).calibration == tmp_path / "cal.toml"  # and the config now loads
+
+
+def test_an_unwritable_output_is_refused_before_anything_moves(tmp_path) -> None:
+    res = _cli("--yes", "--grid", "2", "--output", "/nonexistent/c.toml")
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    expected = "microrig calibrate: --output /nonexistent/c.toml: no such directory /nonexistent"
+    assert lines == [expected], lines
+    assert "grid point" not in res.stdout  # refused before the grid (nothing moved)
+
+
+class _FailAt(SilentUi):
+    """A stage controller that drops off the bus after ``at`` grid points."""
+
+    def __init__(self, at: int) -> None:
+        super().__init__()
+        self.at = at
+
+    def progress(self, done: int, total: int, message: str) -> None:
+        if done == self.at:
+            from drivers.errors import DisconnectedError
+
+            raise DisconnectedError("upper", "cable pulled")
+
+
+def test_a_device_error_mid_grid_stops_the_axes_and_keeps_the_points(tmp_path) -> None:
+    import json
+
+    from calibration.wizard import GridInterruptedError
+    from daemon.cli.calibrate_cmd import save_partial
+
+    with CalibrationSimRig(seed=6) as rig:
+        s = _settings(rig, points_per_axis=3)
+        wz = Wizard(rig.controllers, rig.cameras, s, _FailAt(3))
+        start = wz._positions(s.linear_axes)
+        stopped = "grid stopped at point 4 of 27: .*cable pulled"
+        with pytest.raises(GridInterruptedError, match=stopped) as info:
+            wz.run_grid()
+        for ctrl in rig.controllers.values():
+            ctrl.wait_until_idle(5.0)
+        third = wz.grid_targets(start)[2]
+        assert np.allclose(wz._positions(s.linear_axes), third, atol=1e-6)  # stopped there
+    err = info.value
+    assert len(err.samples) == 3 and err.planned == 27
+    partial = save_partial(tmp_path / "cal.toml", err)
+    assert partial == tmp_path / "cal.toml.partial.json"
+    body = json.loads(partial.read_text())
+    assert body["measured_points"] == 3 and body["planned_points"] == 27
+    assert "cable pulled" in body["stopped_by"]
+    assert np.allclose(body["points"][2]["q_m"], err.samples[2].q)
