@@ -238,6 +238,8 @@ def format_status(reply: dict[str, Any]) -> str:
     position = goal.get("position_m")
     posture = goal.get("posture_rad")
     lines = [f"mode: {reply.get('mode', '?')}"]
+    if reply.get("version"):
+        lines.append(f"daemon: microrig {reply['version']}")
     if position:
         text = " ".join(_sig(v * 1e6) for v in position) + " um"
         if posture:
@@ -259,7 +261,7 @@ def format_status(reply: dict[str, Any]) -> str:
         parts.append(f"{loop.get('holds', '?')} holds")
         lines.append("loop: " + ", ".join(parts))
     for key, value in reply.items():
-        if key not in ("ok", "mode", "goal", "faults", "realtime", "loop"):
+        if key not in ("ok", "mode", "goal", "faults", "realtime", "loop", "version"):
             lines.append(f"{key}: {value}")
     return "\n".join(lines)
 

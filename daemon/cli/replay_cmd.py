@@ -11,16 +11,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 from daemon.cli.main import CliError
+from daemon.cli.quantities import quantity
 from daemon.config import ConfigError
 from daemon.config_schema import RigConfig
 from daemon.geometry import body_separations
 from daemon.recording.provenance import recorded_config
 from daemon.recording.reader import RecordingError, iter_records
 from daemon.recording.replay import Replayer, Tolerances, replay_file
+from daemon.units import ANGLE, LENGTH
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,12 +32,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", help="rig config to rebuild vision and control (default: the recorded copy)")
     p.add_argument("--no-control", action="store_true", help="do not replay control")
     p.add_argument("--no-vision", action="store_true", help="do not re-measure recorded camera frames")
-    p.add_argument("--force-tolerance", type=float, default=1e-12, help="m/s or rad/s (default: %(default)g)")
-    p.add_argument("--distance-tolerance", type=float, default=1e-9, help="m (default: %(default)g)")
-    p.add_argument("--pose-tolerance", type=float, default=1e-6,
-                   help="vision: body end-disk centre, m (default: %(default)g)")
-    p.add_argument("--axis-tolerance", type=float, default=0.01,
-                   help="vision: body axis, degrees (default: %(default)g)")
+    p.add_argument(
+        "--force-tolerance",
+        type=float,
+        default=1e-12,
+        help="control outputs, SI (m/s for positions, rad/s for angles; default: %(default)g)",
+    )
+    p.add_argument(
+        "--distance-tolerance",
+        type=quantity(LENGTH, minimum=0.0),
+        default=1e-9,
+        help="distances, e.g. '1 nm' (bare number: m; default: 1 nm)",
+    )
+    p.add_argument(
+        "--pose-tolerance",
+        type=quantity(LENGTH, minimum=0.0),
+        default=None,
+        help="vision: body end-disk centre, e.g. '1 um' (bare number: m; default: per image encoding,"
+        " 1 um for raw/PNG frames, 1.5 um for JPEG)",
+    )
+    p.add_argument(
+        "--axis-tolerance",
+        type=quantity(ANGLE, bare_unit="deg", minimum=0.0),
+        default=None,
+        help="vision: body axis, e.g. '0.01 deg' (bare number: degrees, as before units;"
+        " default: per image encoding, 0.01 deg raw/PNG, 0.05 deg JPEG)",
+    )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
 
@@ -92,12 +113,12 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"{path}: no such file", exit_code=2)
     from drivers.image_channel import ImageMessageError, decode_frame
 
-    tolerances = Tolerances(
-        distance_m=args.distance_tolerance,
-        force=args.force_tolerance,
-        pose_m=args.pose_tolerance,
-        axis_rad=math.radians(args.axis_tolerance),
-    )
+    given: dict[str, float] = {}
+    if args.pose_tolerance is not None:  # one tolerance given holds for every image encoding
+        given.update(pose_m=args.pose_tolerance, jpeg_pose_m=args.pose_tolerance)
+    if args.axis_tolerance is not None:
+        given.update(axis_rad=args.axis_tolerance, jpeg_axis_rad=args.axis_tolerance)
+    tolerances = Tolerances(distance_m=args.distance_tolerance, force=args.force_tolerance, **given)
     control = estimator = None
     try:
         metadata = recorded_metadata(path)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -44,12 +45,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # noqa: SLF001
     mc.add_argument("--runs", type=_positive_int, default=1000, help="number of runs (default 1000)")
     mc.add_argument("--bodies", type=int, choices=(2, 3, 4), default=2, help="K bodies: a, b, K-2 more")
     mc.add_argument("--seed", type=int, default=0, help="seed (default 0)")
-    mc.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
+    mc.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON ('-': stdout)")
     mc.set_defaults(func=_run_monte_carlo)
 
 
 def _outputs(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
+    parser.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON ('-': stdout)")
     parser.add_argument(
         "--plot", type=Path, metavar="PATH", help="write a PNG figure (cf. the paper's Fig. 10)"
     )
@@ -65,25 +66,48 @@ def _positive_int(text: str) -> int:
     return value
 
 
+STDOUT = Path("-")
+
+
 def _check_writable(*paths: Path | None) -> None:
     """Fail before a long run, not after it, when an output cannot be written."""
     for path in paths:
-        if path is not None and not path.parent.is_dir():
+        if path is not None and path != STDOUT and not path.parent.is_dir():
             raise CliError(f"cannot write {path}: directory {path.parent} does not exist")
 
 
 def _write_json(path: Path | None, data: dict[str, Any]) -> None:
     if path is None:
         return
+    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
+    if path == STDOUT:
+        sys.stdout.write(text)
+        return
     try:
-        path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+        path.write_text(text)
     except OSError as err:
         raise CliError(f"cannot write {path}: {err.strerror or err}") from err
 
 
-def _print_summary(data: dict[str, Any]) -> None:
+def _print_summary(data: dict[str, Any], json_path: Path | None = None) -> None:
+    """For a person: SI figures in the units of the scale (um, ms, deg), 4 significant figures.
+    Not when the JSON goes to stdout (``--json -``): stdout is the JSON's alone."""
+    if json_path == STDOUT:
+        return
     for key in sorted(data):
-        print(f"{key:32s} {data[key]}")
+        print(f"{key:32s} {human_value(key, data[key])}")
+
+
+def human_value(key: str, value: Any) -> str:
+    """One summary figure as a person reads it: ``final_position_error_m`` 1.07e-05 -> '10.7 um'."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return str(value)
+    units = (("_m_s", 1e6, "um/s"), ("_m", 1e6, "um"), ("_s", 1.0, "s"), ("_rad", 180 / math.pi, "deg"),
+             ("_hz", 1.0, "Hz"))
+    for suffix, scale, unit in units:
+        if key.endswith(suffix):
+            return f"{value * scale:.4g} {unit}"
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
 def _run_paper(args: argparse.Namespace) -> int:
@@ -110,7 +134,7 @@ def _finish(args: argparse.Namespace, scenario: Any, trace: Any, summary: dict[s
     _write_json(args.json, summary)
     if args.plot is not None:
         _plot(args.plot, scenario, trace)
-    _print_summary(summary)
+    _print_summary(summary, args.json)
     return 1 if summary["collided"] else 0
 
 
@@ -215,5 +239,5 @@ def _run_monte_carlo(args: argparse.Namespace) -> int:
     if progress is not None:
         sys.stderr.write("\n")
     _write_json(args.json, result)
-    _print_summary(result)
+    _print_summary(result, args.json)
     return 1 if result["collisions"] else 0

@@ -63,3 +63,16 @@ def copy_with(src, dst, victim: int) -> None:
                     data = json.dumps(body).encode()
                 w.add_message(channels[r.channel_id], r.log_time, data, r.publish_time)
         w.finish()
+
+
+def test_replay_tolerances_take_units() -> None:
+    import math
+
+    from daemon.cli.main import build_parser
+
+    args = build_parser().parse_args(
+        ["replay", "x.mcap", "--distance-tolerance", "2 nm", "--pose-tolerance", "3 um", "--axis-tolerance",
+         "0.5"]
+    )
+    assert math.isclose(args.distance_tolerance, 2e-9) and math.isclose(args.pose_tolerance, 3e-6)
+    assert math.isclose(args.axis_tolerance, math.radians(0.5))  # a bare number stays degrees here

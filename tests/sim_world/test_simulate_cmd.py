@@ -90,3 +90,12 @@ def test_bad_runs_argument_is_refused(capsys: pytest.CaptureFixture[str]) -> Non
         main(["simulate", "monte-carlo", "--runs", "0"])
     assert exc.value.code == 2
     assert "expected a number > 0" in capsys.readouterr().err
+
+
+def test_json_dash_is_stdout_alone_and_the_human_form_has_units(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["simulate", "paper", "--json", "-"]) == 0
+    data = json.loads(capsys.readouterr().out)  # nothing but the JSON on stdout
+    assert data["collided"] is False and data["scenario"] == "paper"
+    assert main(["simulate", "paper"]) == 0
+    out = capsys.readouterr().out
+    assert "min_clearance_m" in out and " um\n" in out and "{" not in out, out
