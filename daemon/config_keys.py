@@ -119,7 +119,7 @@ STALE_AFTER = Quantity(
     "1 ms",
     "500 ms",
     None,
-    "frames/poses older than this hold the rig (left out: 2 periods; >= 1 period)",
+    "frames/poses older than this hold the rig (left out: 3 periods; >= 1 period)",
     optional=True,
 )
 STAGE_STALE_AFTER = Quantity(

@@ -165,7 +165,8 @@ class TelemetrySettings:
 @dataclass(frozen=True)
 class RecordingSettings:
     """MCAP recording: default ``path`` (``None``: only with ``--record``), camera image rate
-    (Hz, 0 = no images), flush interval (s)."""
+    (Hz, 0 = no images), flush interval (s), the images' encoding (``png`` lossless, ``jpeg``
+    lossy and ~30x smaller, ``raw`` foxglove.RawImage) and the JPEG quality (1-100)."""
 
     path: Path | None
     image_rate_hz: float

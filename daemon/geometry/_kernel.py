@@ -57,8 +57,9 @@ Method (see :mod:`daemon.geometry.cases` for the case table):
   stable for nearly parallel axes) and, for every rim circle of either body,
   the 1-D problem ``min_theta dist(rim(theta), other solid)`` (point to solid
   cylinder is closed form). Each 1-D problem is bracketed by samples and its stationary point
-  converged with an Illinois/bisection root finder on the analytic derivative to ~1 ulp of the
-  angle. The answer is certified by the separating-axis lower bound ``-t(n)`` along the found
+  converged with Newton's method kept inside a bracket (plain regula falsi or bisection
+  when a Newton step leaves it, started at the secant root) on the analytic derivative to
+  ~1 ulp of the angle. The answer is certified by the separating-axis lower bound ``-t(n)`` along the found
   direction; a dense re-search runs when the certificate does not close.
 * overlap is proved by a witness point inside both solids (axis clipping, shell-shell, rims);
   the penetration depth is ``min_n t(n)``, ``t(n) = h_a(n) + h_b(-n)`` (support functions,

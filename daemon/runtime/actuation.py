@@ -449,7 +449,7 @@ class HealthCheck:
             if abs(now_at - stuck) < STUCK_FREED_M:
                 return False, (
                     f"axis {name} was found stuck and has not moved since: free it and jog it "
-                    "(microrig devices move) before resuming"
+                    "with the controller's own jog keys before resuming (the daemon holds its port)"
                 )
         for name, state in self._axes.controller_states().items():
             if state.last_error_at is not None and state.last_error_at >= self.requested_at:

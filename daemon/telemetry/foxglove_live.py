@@ -342,8 +342,12 @@ class FoxgloveLiveServer:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """``--foxglove HOST:PORT`` and ``--no-foxglove`` (mutually exclusive)."""
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--foxglove", metavar="HOST:PORT",
-                       help=f"serve the live Foxglove view here (default: config, {DEFAULT_LISTEN})")
+    group.add_argument(
+        "--foxglove",
+        metavar="HOST:PORT",
+        help="serve the live Foxglove view here, port 0: any free one (default: $MICRORIG_FOXGLOVE,"
+        f" HOST:PORT or off, else the config's, {DEFAULT_LISTEN})",
+    )
     group.add_argument("--no-foxglove", action="store_true", help="no live Foxglove view")
 
 

@@ -50,7 +50,7 @@ CASES = [
     # issue 19: accepted and run silently with safety-weakening values
     (
         "stale-1-min",
-        '# stale_after = "40 ms"',
+        '# stale_after = "60 ms"',
         'stale_after = "1 min"',
         "limits.stale_after",
         "1 ms to 500 ms",
