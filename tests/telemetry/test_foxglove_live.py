@@ -517,3 +517,42 @@ def test_layout_is_current_and_every_topic_and_field_it_names_exists(live):
             assert name in schema.get("properties", {}), (
                 f"layout path {path!r}: {advertised[topic]} has no field {name!r}")
             schema = schema["properties"][name]
+
+
+def test_microrig_run_serves_the_live_view_by_default_on_loopback() -> None:
+    """End to end: `microrig run` on the simulated rig serves the view (the config's [foxglove],
+    on by default; here on a free loopback port through $MICRORIG_FOXGLOVE), a real client
+    subscribes to /scene and one camera and decodes their frames while b moves."""
+    import os
+    import subprocess
+    import sys
+
+    from tests.reliability.test_load_zenoh import wait_ready
+    from tests.telemetry.fakes import free_endpoint
+
+    repo = Path(__file__).resolve().parents[2]
+    ep = free_endpoint()
+    port = int(free_endpoint().rsplit(":", 1)[1])
+    env = {**os.environ, "PYTHONPATH": str(repo), "MICRORIG_FOXGLOVE": f"127.0.0.1:{port}"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "daemon", "run", "--duration", "120", "--listen", ep,
+         "--goal", "1619 1314 -500 um"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=repo, env=env,
+    )
+    try:
+        wait_ready(ep, proc)
+        client = Client(port)
+        try:
+            client.handshake({"/scene", "/camera/i/image"}, timeout=20.0)
+            client.subscribe("/scene", "/camera/i/image")
+            got = client.messages(3.0)
+        finally:
+            client.close()
+    finally:
+        proc.terminate()
+        proc.wait(30)
+    scenes = [json.loads(payload) for topic, _, _, payload in got if topic == "/scene"]
+    images = [payload for topic, _, _, payload in got if topic == "/camera/i/image"]
+    assert len(scenes) >= 10, f"{len(scenes)} scene messages in 3 s"
+    assert images and json.loads(images[-1])["format"] in ("jpeg", "png")
+    assert all(entity["cylinders"] for scene in scenes[-3:] for entity in scene["entities"]), scenes[-1]
