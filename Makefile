@@ -66,7 +66,7 @@ define run_suite
 	@t0=$$EPOCHREALTIME; \
 	$(MAKE) --no-print-directory lint warm || exit $$?; \
 	t1=$$EPOCHREALTIME; \
-	MICRORIG_TEST_DEPTH=$(1) $(PY) -m pytest -q $(PYTEST_XDIST); rc=$$?; \
+	MICRORIG_TEST_DEPTH=$(1) $(PY) -m pytest -q $(PYTEST_XDIST) $(3); rc=$$?; \
 	t2=$$EPOCHREALTIME; \
 	$(PY) -c 'import sys; a, b, c = map(float, sys.argv[1:4]); \
 	print(f"make $(2): pytest {c - b:.0f} s wall, {c - a:.0f} s in all (depth $(1), pytest exit {sys.argv[4]})")' \
@@ -74,7 +74,7 @@ define run_suite
 endef
 
 test: $(STAMP)
-	$(call run_suite,ci,test)
+	$(call run_suite,ci,test,-m "not slow")
 
 test-full: $(STAMP)
 	$(call run_suite,full,test-full)

@@ -155,7 +155,6 @@ def homeless() -> Iterator[tuple[dict[str, str], dict[str, int]]]:
     shutil.rmtree(tmp, ignore_errors=True)
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize(
     "argv",
     [["--version"], ["config", "check"], ["distance", "paper"]],
