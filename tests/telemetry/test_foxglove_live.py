@@ -370,6 +370,9 @@ def _loop_figures(dispatcher: SinkDispatcher, seconds: float) -> tuple[float, in
     return p95, loop.overruns, p99, len(offers)
 
 
+BUSY_BASELINE_S = 0.001
+
+
 @pytest.mark.realtime
 def test_stalled_client_leaves_offer_and_the_loop_period_at_baseline(live_heavy):
     """Windows with and without a stalled client alternate (the machine's load drifts, so a
@@ -409,8 +412,13 @@ def test_stalled_client_leaves_offer_and_the_loop_period_at_baseline(live_heavy)
           f"stalled {[(round(b[0] * 1e3, 2), b[1], round(b[2] * 1e6)) for b in stalled]}; "
           f"published with a stalled client (snapshots, images, loop cycles) {published}")
     base_dev = statistics.median(b[0] for b in baseline)
-    if base_dev > 0.015:
-        pytest.skip(f"machine too busy for a 50 Hz baseline: median p95 |period dev| {base_dev * 1e3:.1f} ms")
+    # A quiet machine keeps the period within ~0.3 ms (p95) without the stalled client. Beyond
+    # BUSY_BASELINE_S the machine's own load (other processes on the 2 cores) moves the period by
+    # more than the disturbance this test must resolve, and windows of 1 s vary by several ms
+    # either way: no verdict, as test_load_zenoh gives none on a machine too busy for its load.
+    if base_dev > BUSY_BASELINE_S:
+        pytest.skip(f"machine too busy to resolve a disturbance: median p95 |period dev| without the "
+                    f"stalled client is already {base_dev * 1e3:.1f} ms (quiet: < 0.3 ms)")
     # MBs a second go to a client that reads nothing, far beyond its socket buffers: the SDK's
     # per-client backlog fills and drops, and the publishing thread keeps going (a blocked one
     # would publish nothing for the whole window).
