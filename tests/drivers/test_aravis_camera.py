@@ -118,6 +118,10 @@ class FakeCamera:
                 self.proc.wait()
 
 
+#: how long a test waits for a frame it expects: an outcome, so generous (a busy machine is only
+#: slower; the fake camera's first frame took over 5 s beside two CPU hogs).
+GRAB_S = 30.0
+
 @pytest.fixture(scope="module")
 def fake_process():
     with fake_camera_lock():
@@ -156,7 +160,7 @@ def test_discovery_lists_the_fake_and_it_opens_by_device_id(fake):
 def test_opens_by_serial_through_discovery(fake):
     cam = AravisCamera("cam0", serial=SERIAL)
     with cam:
-        assert cam.info.address == f"Aravis-Fake-{SERIAL}" and cam.grab(5.0).frame_id > 0
+        assert cam.info.address == f"Aravis-Fake-{SERIAL}" and cam.grab(GRAB_S).frame_id > 0
     with pytest.raises(DisconnectedError, match="no camera with serial 'NOPE'.*found: .*" + SERIAL):
         AravisCamera("cam0", serial="NOPE").configure()
 
@@ -186,7 +190,7 @@ def test_roi_exposure_frame_rate_and_streaming(fake):
         assert dev.get_string_feature_value("GainAuto") == "Off"
         frames = []
         while len(frames) < 8:
-            frames.append(cam.grab(5.0))
+            frames.append(cam.grab(GRAB_S))
         assert cam.latest() is frames[-1] or cam.latest().frame_id > frames[-1].frame_id
     for f in frames:
         assert f.image.shape == (96, 128) and f.image.dtype == np.uint8
@@ -206,12 +210,12 @@ def test_changing_roi_while_streaming_restarts_with_the_new_size(fake):
     cam.set_roi(0, 0, 64, 64)
     cam.set_frame_rate(100.0)
     with cam:
-        assert cam.grab(5.0).image.shape == (64, 64)
+        assert cam.grab(GRAB_S).image.shape == (64, 64)
         cam.set_roi(32, 16, 96, 48)
-        f = cam.grab(5.0)
+        f = cam.grab(GRAB_S)
         assert f.image.shape == (48, 96) and f.offset == (32, 16)
         cam.set_binning(2, 2)
-        f = cam.grab(5.0)
+        f = cam.grab(GRAB_S)
         assert f.image.shape == (24, 48) and f.binning == (2, 2) and f.offset == (32, 16)
         assert cam._dev.get_integer_feature_value("OffsetX") == 16  # binned units on the device
 
@@ -245,22 +249,22 @@ def test_software_trigger_and_grab_timeout(fake):
         with pytest.raises(DeviceTimeoutError, match="no frame within"):
             cam.grab(0.3)
         cam.trigger()
-        first = cam.grab(5.0)
+        first = cam.grab(GRAB_S)
         cam.trigger()
-        second = cam.grab(5.0)
+        second = cam.grab(GRAB_S)
         assert second.frame_id == first.frame_id + 1
         assert second.device_timestamp_ns > first.device_timestamp_ns
         assert cam.dropped_frames == 0
         cam.set_trigger("free-run")
         assert dev.get_string_feature_value("TriggerMode") == "Off"
-        cam.grab(5.0)
+        cam.grab(GRAB_S)
 
 
 def test_mono16(fake):
     cam = open_camera(pixel_format="Mono16")
     cam.set_roi(0, 0, 32, 16)
     with cam:
-        f = cam.grab(5.0)
+        f = cam.grab(GRAB_S)
     assert f.image.dtype == np.uint16 and f.image.shape == (16, 32)
 
 
@@ -273,9 +277,9 @@ def test_lost_packets_count_as_dropped_frames(fake_process):
         cam.set_roi(0, 0, 256, 128)  # ~25 packets per frame: some frames lose one
         cam.set_frame_rate(200.0)
         with cam:
-            first = cam.grab(5.0).frame_id
+            first = cam.grab(GRAB_S).frame_id
             while cam.frames_received + cam.dropped_frames < 200:
-                cam.grab(5.0)
+                cam.grab(GRAB_S)
             cam.stop()  # freeze the counters
             last = cam.latest().frame_id
             stats = cam.stream_statistics()
@@ -299,7 +303,7 @@ def test_stopped_and_restarted_fake_camera_is_reopened(fake):
     cam.set_roi(0, 0, 32, 32)
     cam.set_exposure(1e-3)
     with cam:
-        before = cam.grab(5.0)
+        before = cam.grab(GRAB_S)
         fake.stop()
         assert wait_for(lambda: "reopen" in str(cam.fault)), cam.fault
         assert isinstance(cam.fault, DisconnectedError)
@@ -309,7 +313,7 @@ def test_stopped_and_restarted_fake_camera_is_reopened(fake):
         assert wait_for(lambda: "reopen failed" in str(cam.fault)), cam.fault  # still down
         fake.ensure()
         assert wait_for(lambda: cam.fault is None), cam.fault
-        after = cam.grab(5.0)
+        after = cam.grab(GRAB_S)
         dev = cam._dev
         assert dev.get_integer_feature_value("Width") == 32
         assert dev.get_float_feature_value("ExposureTimeAbs") == pytest.approx(1000.0)

@@ -67,7 +67,7 @@ def rig():
     r.close()
 
 
-def wait_for(predicate, timeout=5.0):
+def wait_for(predicate, timeout=30.0):  # long: it only matters when the test fails
     deadline = time.monotonic() + timeout
     while not predicate():
         if time.monotonic() > deadline:
@@ -240,6 +240,9 @@ def test_following_error_is_latched_and_needs_an_explicit_reset(rig):
     rig.ctl.activate()
     rig.ctl.move_to({"ax5": 0.0015})
     wait_for(lambda: rig.axes[5].moving)
+    # The set-point handshake ends with controlword 0x000F (bit 4 back to 0): wait for it, or on a
+    # busy machine that write of *this* move lands after `sent` below and reads as the next one's.
+    wait_for(lambda: tuple(rig.drives[5].writes[-1][:3]) == (0x6040, 0, 0x000F))
     rig.drives[5].inject_following_error()
     wait_for(lambda: rig.ctl.state().fault is not None)
     fault = rig.ctl.state().fault
