@@ -308,8 +308,9 @@ def test_stopped_and_restarted_fake_camera_is_reopened(fake):
         assert wait_for(lambda: "reopen" in str(cam.fault)), cam.fault
         assert isinstance(cam.fault, DisconnectedError)
         assert "acquisition error: control link lost" in str(cam.fault)
-        with pytest.raises(DisconnectedError):
-            cam.grab(0.5)  # being reopened: the fault at the timeout, not a hang
+        with pytest.raises(DisconnectedError):  # being reopened: the fault at the timeout, not a hang
+            for _ in range(5):  # (a frame the fake sent just before it stopped may still be queued)
+                assert cam.grab(0.5).frame_id > before.frame_id
         assert wait_for(lambda: "reopen failed" in str(cam.fault)), cam.fault  # still down
         fake.ensure()
         assert wait_for(lambda: cam.fault is None), cam.fault
