@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from drivers.camera import Frame
-from drivers.image_channel import ImageMessageError
+from drivers.image_channel import ImageMessageError, _field, _pair  # the same message checks
 from drivers.image_channel import decode_frame as decode_raw_frame
 
 COMPRESSED_SCHEMA_NAME = "foxglove.CompressedImage"
@@ -99,23 +99,6 @@ def encode_compressed(
         "microrig": _meta(frame, encoding, shift),
     }
     return json.dumps(message, separators=(",", ":")).encode()
-
-
-def _field(obj: dict[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
-    if key not in obj:
-        raise ImageMessageError(f"{where}: missing field {key!r}")
-    value = obj[key]
-    if not isinstance(value, kind) or isinstance(value, bool):
-        expected = getattr(kind, "__name__", kind)
-        raise ImageMessageError(f"{where}.{key}: expected {expected}, got {value!r:.40}")
-    return value
-
-
-def _pair(obj: dict[str, Any], key: str, where: str) -> tuple[int, int]:
-    value = _field(obj, key, list, where)
-    if len(value) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
-        raise ImageMessageError(f"{where}.{key}: expected [int, int], got {value!r}")
-    return int(value[0]), int(value[1])
 
 
 def decode_compressed(data: bytes | str) -> Frame:
