@@ -66,4 +66,5 @@ nav:
           - 0006 Config schema by hand + pint: decisions/0006-config-schema-by-hand.md
           - 0007 JPEG recordings: decisions/0007-jpeg-recordings.md
           - 0008 Local e-stop datagram socket: decisions/0008-local-estop-socket.md
+          - 0009 Queries between cycles: decisions/0009-queries-between-cycles.md
   - Performance: performance.md

@@ -761,9 +761,10 @@ class ControlLoop:
         # what was made since (the soak saw 42-118 ms pauses of the loop thread without this).
         gc.collect()
         gc.freeze()
-        # Other Python threads (zenoh's query callbacks, the sinks, the stage workers) hold the
+        # Other Python threads (the sinks, the stage workers, zenoh's e-stop callbacks) hold the
         # GIL for up to the switch interval (5 ms by default) before the loop thread gets it
-        # back: a 1 kHz query flood raised compute p99 2-3x that way. 0.5 ms bounds the wait.
+        # back. 0.5 ms bounds the wait. (Queries are served in the loop's idle time: see
+        # daemon/telemetry/server.py.)
         sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_INTERVAL_S))
         self._thread = threading.Thread(target=self._run, name="microrig-loop", daemon=True)
         self._thread.start()

@@ -6,8 +6,15 @@ return; a thread of its own serialises and puts them, with ``CongestionControl.D
 subscriber can neither block that thread nor, through it, the loop or the other sinks.
 
 Commands arrive on one queryable per name (``microrig/<rig>/cmd/<name>``; one per name so an
-ACL can grant ``status`` to viewers without granting the rest). On the zenoh thread, in this
-order and all without waiting on the loop:
+ACL can grant ``status`` to viewers without granting the rest). ``estop`` and ``stop`` are
+handled on zenoh's own thread the moment they arrive. The others (``status``, ``goal``,
+``resume``) wait in a bounded ring of their own (:attr:`TelemetryOptions.query_ring`; past it the
+oldest is dropped unanswered, in Rust, at no cost to Python) and a server thread serves them
+right after each cycle the loop publishes, in the loop's idle time, for at most
+:attr:`TelemetryOptions.serve_budget_s` per cycle: a flood of queries then takes its Python time
+between cycles instead of interrupting one (a 1 kHz ``status`` flood served on zenoh's thread
+doubled the loop's compute p99; issue 19). Each query, in this order and without waiting on
+the loop:
 
 1. the payload's size is read from the ``ZBytes`` (no copy): more than
    :data:`~daemon.telemetry.commands.MAX_PAYLOAD_BYTES` is refused before a byte is copied;
@@ -61,6 +68,9 @@ from daemon.version import version_string
 
 _logger = logging.getLogger(__name__)
 
+#: Commands answered on zenoh's thread as they arrive (no waiting for the loop's idle time).
+IMMEDIATE_COMMANDS = frozenset({"estop", "stop"})
+
 
 class Inbox(Protocol):
     """What the server needs of the loop: ``CommandInbox.submit`` and ``latest_status`` (``None``
@@ -100,7 +110,10 @@ class TelemetryOptions:
     """``reply_timeout_s``: how long a command waits for the loop's answer; ``max_pending``:
     commands in flight before ``busy``; ``image_period_s`` / ``image_max_side``: live image
     throttle (``None`` period: no images); ``rate_per_s`` / ``rate_burst``: each command name's
-    rate limit, shared by all clients (queries/s, and how many may come at once)."""
+    rate limit, shared by all clients (queries/s, and how many may come at once);
+    ``query_ring``: queries of a served-between-cycles command held before the oldest is
+    dropped; ``serve_budget_s``: the most time (s) serving them may take after one cycle;
+    ``serve_idle_s``: how often (s) they are served while no loop publishes cycles."""
 
     reply_timeout_s: float = 2.0
     max_pending: int = 256
@@ -109,6 +122,9 @@ class TelemetryOptions:
     image_max_side: int | None = 256
     rate_per_s: float = 50.0
     rate_burst: int = 100
+    query_ring: int = 256
+    serve_budget_s: float = 0.005
+    serve_idle_s: float = 0.05
 
 
 @dataclass
@@ -161,6 +177,8 @@ class TelemetryServer:
         self._session: zenoh.Session | None = None
         self._version = version_string()  # once, here: it may run git (status replies carry it)
         self._declared: list[Any] = []
+        self._rings: list[tuple[zenoh.Queryable, Callable[[zenoh.Query], None]]] = []
+        self._cycle_done = threading.Event()
         self._threads: list[threading.Thread] = []
 
     # --- lifecycle ---------------------------------------------------------------------
@@ -193,8 +211,16 @@ class TelemetryServer:
         }
         self._declared = [self._state_pub, self._event_pub, *self._image_pubs.values()]
         for name in COMMAND_NAMES:
-            self._declared.append(s.declare_queryable(self.keys.command(name), self._query_callback(name)))
-        for target, label in ((self._publish_loop, "pub"), (self._reply_loop, "reply")):
+            handle = self._query_callback(name)
+            if name in IMMEDIATE_COMMANDS:
+                self._declared.append(s.declare_queryable(self.keys.command(name), handle))
+            else:
+                ring = s.declare_queryable(self.keys.command(name),
+                                           zenoh.handlers.RingChannel(self.options.query_ring))
+                self._declared.append(ring)
+                self._rings.append((ring, handle))
+        threads = ((self._publish_loop, "pub"), (self._reply_loop, "reply"), (self._serve_loop, "serve"))
+        for target, label in threads:
             t = threading.Thread(target=target, name=f"microrig-zenoh-{label}", daemon=True)
             t.start()
             self._threads.append(t)
@@ -204,6 +230,7 @@ class TelemetryServer:
         with self._cond:
             self._stopping = True
             self._cond.notify_all()
+        self._cycle_done.set()
         for t in self._threads:
             t.join(5.0)
         self._threads.clear()
@@ -214,6 +241,10 @@ class TelemetryServer:
             except queue.Empty:
                 break
             self._answer(item[0], error_reply("daemon is stopping"))
+        for ring, _ in self._rings:
+            while (query := ring.try_recv()) is not None:
+                self._answer(query, error_reply("daemon is stopping"))
+        self._rings.clear()
         if self._session is not None:
             for d in self._declared:
                 try:
@@ -238,6 +269,7 @@ class TelemetryServer:
                 self.stats.states_skipped += 1
             self._slot = snapshot
             self._cond.notify()
+        self._cycle_done.set()  # the loop is idle until its next cycle: serve the queries now
 
     def on_event(self, event: ModeEvent) -> None:
         with self._cond:
@@ -352,6 +384,25 @@ class TelemetryServer:
                 self._answer(query, error_reply("busy: too many commands in flight"))
 
         return on_query
+
+    def _serve_loop(self) -> None:
+        """Serve the ringed commands after each published cycle (or every ``serve_idle_s``
+        without a loop), for at most ``serve_budget_s`` each time; the rest wait for the next."""
+        budget = self.options.serve_budget_s
+        while not self._stopping:
+            self._cycle_done.wait(self.options.serve_idle_s)
+            self._cycle_done.clear()
+            if self._stopping:
+                return
+            end = time.perf_counter() + budget
+            pending = True
+            while pending and time.perf_counter() < end:
+                pending = False
+                for ring, handle in self._rings:
+                    query = ring.try_recv()
+                    if query is not None:
+                        pending = True
+                        handle(query)
 
     def _reply_loop(self) -> None:
         while True:

@@ -126,12 +126,6 @@ def test_status_flood_and_huge_payloads_leave_the_loop_alone(flood):
     assert r["daemon_alive"], figures
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 19 section 5, open: a 1 kHz status flood still raises the loop's compute p99 about "
-    "2-3x on 2 cores (the flood's own process and zenoh's threads share them; 1000 Python callbacks a "
-    "second compete for the GIL). strict: this starts failing the day the p99 holds, to be unmarked.",
-)
 def test_status_flood_leaves_compute_p99_within_1_5x_of_baseline(flood):
     r, figures = flood
     conditions_held(r, figures)

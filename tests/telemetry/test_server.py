@@ -297,3 +297,46 @@ def test_a_taken_port_is_one_line_naming_listen() -> None:
         with pytest.raises(TelemetryConfigError, match=taken_msg) as info:
             TelemetryServer(daemon_config([ep]), "taken", CommandInbox()).start()
     assert "\n" not in str(info.value) and ep in str(info.value)
+
+
+def test_ringed_commands_wait_for_the_loops_idle_time_and_estop_does_not():
+    """``status``, ``goal`` and ``resume`` are served right after a cycle is published (here: no
+    idle serving for 30 s, so nothing else could answer them); ``estop`` and ``stop`` at once."""
+    ep = free_endpoint()
+    inbox = CommandInbox()
+    inbox.post_status(STATUS)
+    options = TelemetryOptions(reply_timeout_s=1.0, serve_idle_s=30.0)
+    with TelemetryServer(daemon_config([ep]), "ring", inbox, options=options) as server:
+        with RigClient(ep, "ring") as client, AnsweringLoop(inbox) as loop:
+            # The idle serving's first pass may still be pending: let it go by.
+            server.publish(make_snapshot(0))
+            time.sleep(0.2)
+            answers: list[dict] = []
+            asking = threading.Thread(target=lambda: answers.append(client.command("status", timeout_s=5.0)))
+            asking.start()
+            assert client.command("estop", timeout_s=2.0) == {"ok": True, "command": "EStop"}
+            asking.join(0.5)
+            assert answers == [] and asking.is_alive()  # no cycle yet, no answer yet
+            server.publish(make_snapshot(1))  # a cycle: its idle time serves the status
+            asking.join(2.0)
+            assert answers and answers[0]["ok"] and answers[0]["mode"] == STATUS.mode
+            assert [type(c) for c in loop.seen] == [EStop]
+
+
+def test_queries_left_in_the_rings_at_close_are_told_the_daemon_stops():
+    ep = free_endpoint()
+    inbox = CommandInbox()
+    inbox.post_status(STATUS)
+    server = TelemetryServer(daemon_config([ep]), "closing", inbox,
+                             options=TelemetryOptions(serve_idle_s=30.0))
+    server.start()
+    with RigClient(ep, "closing") as client:
+        server.publish(make_snapshot(0))
+        time.sleep(0.2)
+        answers: list[dict] = []
+        asking = threading.Thread(target=lambda: answers.append(client.command("status", timeout_s=5.0)))
+        asking.start()
+        time.sleep(0.3)
+        server.close()
+        asking.join(3.0)
+    assert answers == [{"ok": False, "error": "daemon is stopping"}]
