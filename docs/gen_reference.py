@@ -319,6 +319,10 @@ def telemetry_page() -> str:
         (commands.__doc__ or "").strip(),
         "```",
         "",
+        "## How commands are served",
+        "",
+        *_serving_lines(),
+        "",
         "## Replies",
         "",
         "Every reply is a JSON object with a boolean `ok`: `{\"ok\": true, \"mode\": ...}` (goal adds",
@@ -336,6 +340,32 @@ def telemetry_page() -> str:
         lines.append(f"| `{f.name}` | `{_cell(f.type)}` |")
     lines.append("")
     return "\n".join(lines) + "\n"
+
+
+def _serving_lines() -> list[str]:
+    """The serving rules with the defaults of ``TelemetryOptions`` (daemon/telemetry/server.py)."""
+    from daemon.telemetry import commands, keys, server
+
+    o = server.TelemetryOptions()
+    now = sorted(server.IMMEDIATE_COMMANDS)
+    ringed = [n for n in keys.COMMAND_NAMES if n not in server.IMMEDIATE_COMMANDS]
+    return [
+        "Generated from `daemon/telemetry/server.py`, with its defaults:",
+        "",
+        f"- {', '.join(f'`{n}`' for n in now)}: handled the moment they arrive.",
+        f"- {', '.join(f'`{n}`' for n in ringed)}: wait in a ring of {o.query_ring} per command (past it the",
+        "  oldest is dropped unanswered) and are served right after each cycle the loop publishes, in",
+        f"  its idle time, for at most {o.serve_budget_s * 1e3:g} ms per cycle (every "
+        f"{o.serve_idle_s * 1e3:g} ms while no loop runs):",
+        "  a flood of them never interrupts a cycle. `status` is answered from the last cycle's",
+        "  status without waiting for the loop.",
+        f"- A payload over {commands.MAX_PAYLOAD_BYTES} bytes is refused before it is read.",
+        f"- Each command is rate-limited to {o.rate_per_s:g} queries/s with bursts of {o.rate_burst},",
+        "  for all clients together (zenoh gives the daemon no identity of the querier): past it the",
+        "  reply is `rate limited: ...`. A flood of one command never costs another command's answers.",
+        f"- A command the loop has not answered within {o.reply_timeout_s:g} s gets `timeout: ...`; past",
+        f"  {o.max_pending} commands in flight, `busy: ...`.",
+    ]
 
 
 # --- recording -------------------------------------------------------------------------------
