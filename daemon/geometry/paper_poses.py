@@ -18,12 +18,37 @@ Reconstruction (documented choice; the paper does not state its camera model):
 * images show lines, not directions: ``d_a`` is taken pointing down (into a, below its top
   disk), ``d_b`` up (into b, above its bottom disk); a horizontal axis keeps the sign above.
 
-With this reading 10 of the 14 rows get the paper's label from the paper's conditions; row 6
-(II.2) has ``dv_i = 0`` so b's disk centre lies in a's disk plane (a crossing, IV.x), row 8 is
-labelled III.2 (our decoding of the III.1 condition puts a ahead of b's lean), row 11's angles
-(0 deg in one view, 48 deg in the other) are inconsistent for one line (its reconstruction
-overlaps), and row 12 (IV.1) comes out IV.2: a's centre lies beyond the rim normal at one chord
-end only (the paper's camera orientation or handedness may differ from ours).
+With this reading 10 of the 14 rows get the paper's label from the paper's conditions
+(``microrig distance paper`` marks the other four; ``tests/geometry/test_paper_table.py``
+recomputes every figure below):
+
+* Row 6 (II.2): ``dv_i = 0`` puts b's disk centre in a's disk plane (``h = 0``), a crossing,
+  so the paper's own conditions give IV.x, not II.x; C0_a lies beyond the rim normals at both
+  chord ends, so it is IV.1 under either reading of IV.1's condition (row 12).
+* Rows 8 (III.1) and 9 (III.2) contradict each other under every sign convention. Both have a
+  standing a, b's disk 3 mm above a's (``|h| = 3 mm``, more than ``(D_b/2) sin theta`` =
+  2.11 mm and 0.68 mm: wholly above, or wholly below if the image v axis points down), b's
+  angles of opposite sign in the two views and equal size (48/-48, 11.3/-11.3) and the same
+  offset signs with ``|du_i| > |du_j|`` ((-3, 1) and (-5, 1)). III.1 and III.2 differ only in
+  the sign of ``s_0 = p dC0 . p d_b``. A convention (which way each image u and v axis points,
+  the sense of each angle, which camera looks along x, which way d_b points) gives
+  ``p dC0 = (g_i du_i, g_j du_j)`` and ``p d_b`` along ``(g_i f_i tan phi_i, g_j f_j tan phi_j)``
+  with signs ``g, f = +-1``, so ``s_0`` is proportional to ``f_i tan(48) (-3 - f_i f_j)`` in row 8
+  and to ``f_i tan(11.3) (-5 - f_i f_j)`` in row 9: the same sign (negative in ours) whatever
+  the convention. No convention gives row 8 III.1 and row 9 III.2; ours gives both III.2.
+* Row 11 (IV.2): the angles 0 deg and -48 deg do give a valid line, ``d_b = (0, -0.743,
+  0.669)`` (vertical in camera i, leaning 48 deg in camera j). But the pose overlaps: b's disk
+  centre is 4.12 mm from a's axis (radii sum 4.5 mm) and 2.00 mm below a's disk, and the
+  shortest translation that separates the bodies is 2.47 mm; the paper's eleven cases are for
+  bodies apart. By the paper's conditions it is "below" (``h = 2.00 mm > (D_b/2) sin theta =
+  1.86 mm``; II.3 there), not a crossing.
+* Row 12 (IV.1) comes out IV.2. The paper prints IV.1's condition (before eq. 46) with a union,
+  "C0_a below v_1 **or** below v_2": beyond the rim normal at either chord end. We read it as
+  both ends (C0_a in the normal fan of the above-plane arc, where the closest point of b is on
+  its disk). Row 12 is beyond one end only; so are rows 10 and 14, which the paper labels IV.2
+  (row 13 is beyond neither). The union reading would make rows 10, 12 and 14 IV.1, one row
+  right and two wrong; the both-ends reading gets rows 10 and 14 right and row 12 wrong, so we
+  keep it (the paper's camera orientation or handedness may differ from ours).
 """
 
 from __future__ import annotations
