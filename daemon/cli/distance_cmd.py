@@ -7,6 +7,11 @@
   ``"base; axis; length; diameter"``, e.g. ``"0 0 0 mm; 0 0 -1; inf; 985 um"``: base a vector
   with one unit, axis three numbers (any length, normalised), length a quantity or ``inf``
   (semi-infinite), diameter a quantity. Bare numbers are SI (metres).
+* ``microrig distance contours [--case I.1 ... IV.2] [--plot PATH] [--json PATH|-] [--grid N]
+  [--half-width Q]``: the paper's Fig. 9 for the Table I rows the paper labels with those
+  cases (default all 14): per row, b's contours on a's disk plane and the distance map as b
+  moves parallel to that plane (:mod:`daemon.geometry.contours`). ``--plot`` writes one PNG,
+  one panel per row; ``--json`` the grids (SI), ``-`` for stdout.
 """
 
 from __future__ import annotations
@@ -14,13 +19,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 
 from daemon.cli.main import CliError
-from daemon.geometry import Cylinder, Separation, separation
+from daemon.cli.quantities import quantity
+from daemon.geometry import PAPER_CASES, Cylinder, Separation, separation
 from daemon.geometry.paper_poses import paper_poses
 from daemon.units import LENGTH, UnitError, parse_quantity, parse_vector
+
+STDOUT = Path("-")
 
 
 def parse_cylinder(spec: str, where: str) -> Cylinder:
@@ -117,6 +127,63 @@ def _cmd_between(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_contours(args: argparse.Namespace) -> int:
+    from daemon.geometry.contours import distance_map, map_record
+
+    cases = set(args.case or PAPER_CASES)
+    poses = [p for p in paper_poses() if p.paper_case in cases]
+    for path in (args.plot, args.json):
+        if path is not None and path != STDOUT and not path.parent.is_dir():
+            raise CliError(f"cannot write {path}: directory {path.parent} does not exist", 2)
+    if args.plot is None and args.json is None:
+        raise CliError("distance contours: give --plot PATH and/or --json PATH|-", 2)
+    maps = [distance_map(p, args.half_width, args.grid) for p in poses]
+    if args.plot is not None:
+        from daemon.geometry.contours_plot import plot_maps
+
+        try:
+            plot_maps(maps, args.plot)
+        except OSError as err:
+            raise CliError(f"cannot write {args.plot}: {err.strerror or err}") from err
+    if args.json is not None:
+        doc = {
+            "figure": "Fig. 9",
+            "map": "distance from a to b, b's disk centre moved parallel to a's disk plane "
+            "(height and axes kept); grids [iy][ix]",
+            "half_width_m": args.half_width,
+            "grid": args.grid,
+            "panels": [map_record(m) for m in maps],
+        }
+        text = json.dumps(doc) + "\n"
+        if args.json == STDOUT:
+            sys.stdout.write(text)
+        else:
+            try:
+                args.json.write_text(text)
+            except OSError as err:
+                raise CliError(f"cannot write {args.json}: {err.strerror or err}") from err
+    if args.json != STDOUT:
+        for m in maps:
+            print(
+                f"row {m.pose.row:>2} paper {m.pose.paper_case:<5} ours {m.pose_case:<12} "
+                f"distance {m.pose_distance_m * 1e3:6.3f} mm, map {float(m.distance_m.min()) * 1e3:.3f}"
+                f"..{float(m.distance_m.max()) * 1e3:.3f} mm"
+            )
+        if args.plot is not None:
+            print(f"wrote {args.plot} ({len(maps)} panels)")
+    return 0
+
+
+def _grid_points(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 2 <= n <= 1001:
+        raise argparse.ArgumentTypeError(f"expected 2 to 1001 points per side, got {n}")
+    return n
+
+
 def register(sub: argparse._SubParsersAction) -> None:  # noqa: SLF001
     parser = sub.add_parser("distance", help="distance between cylinder poses")
     parser.set_defaults(func=lambda args: parser.print_help() or 2)
@@ -129,3 +196,24 @@ def register(sub: argparse._SubParsersAction) -> None:  # noqa: SLF001
     between.add_argument("--b", required=True, help="other body: 'base; axis; length; diameter'")
     between.add_argument("--json", action="store_true", help="machine-readable output")
     between.set_defaults(func=_cmd_between)
+    contours = dsub.add_parser("contours", help="the paper's Fig. 9: per-case distance maps")
+    contours.add_argument(
+        "--case",
+        nargs="+",
+        choices=PAPER_CASES,
+        metavar="CASE",
+        help="paper cases (I.1 ... IV.2) whose Table I rows to draw (default: all)",
+    )
+    contours.add_argument("--plot", type=Path, metavar="PATH", help="write one PNG, a panel per row")
+    contours.add_argument("--json", type=Path, metavar="PATH|-", help="write the grids (SI); - for stdout")
+    contours.add_argument(
+        "--grid", type=_grid_points, default=121, metavar="N", help="grid points per side (default 121)"
+    )
+    contours.add_argument(
+        "--half-width",
+        type=quantity(LENGTH, positive=True),
+        default=12e-3,
+        metavar="Q",
+        help="half side of the mapped square on a's disk plane (default 12 mm)",
+    )
+    contours.set_defaults(func=_cmd_contours)
