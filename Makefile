@@ -87,8 +87,16 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports
 
+# Every bench; the run (date, commit, machine, each figure with its command) goes to JSON, by
+# default docs/bench.json, and docs/performance.md is written from it. `make bench JSON=PATH`
+# writes the JSON elsewhere and leaves the page alone; QUICK=0 runs the geometry benches at full
+# size (tens of minutes instead of minutes). A bench that raises fails the target, after the
+# page (which lists it) is written.
+JSON ?= docs/bench.json
+QUICK ?= 1
 bench: $(BENCH_STAMP)
-	$(PY) -m tests.bench
+	MICRORIG_BENCH_QUICK=$(QUICK) $(PY) -m tests.bench --json $(JSON); rc=$$?; \
+	if [ "$(JSON)" = docs/bench.json ]; then $(PY) docs/gen_performance.py || rc=1; fi; exit $$rc
 
 soak: $(STAMP)
 	$(PY) -m tests.soak --duration $(DURATION)

@@ -13,6 +13,7 @@ import time
 import numpy as np
 
 from drivers.camera import Frame
+from tests.bench.record import figure
 
 
 def _fmt(values: list[float], unit: str = "ms", scale: float = 1e3) -> str:
@@ -36,6 +37,10 @@ def bench_image_channel() -> None:
             t = time.perf_counter()
             decode_frame(data)
             dec.append(time.perf_counter() - t)
+        size = f"{shape[1]}x{shape[0]}"
+        figure(f"image channel {size} mono8, encode (median)", statistics.median(enc) * 1e3, "ms",
+               f"{len(data) / 1e6:.2f} MB/message")
+        figure(f"image channel {size} mono8, decode (median)", statistics.median(dec) * 1e3, "ms")
         print(f"image channel {shape[1]}x{shape[0]} mono8: {len(data) / 1e6:.2f} MB/message; "
               f"encode {_fmt(enc)}; decode {_fmt(dec)}")
 
@@ -62,6 +67,7 @@ def bench_replay() -> None:
             for _ in range(200):
                 cam.grab(5.0)
             dt = time.perf_counter() - t
+        figure("replay camera, lock-step 640x480", 200 / dt, "frames/s")
         print(f"replay lock-step 640x480: {200 / dt:.0f} frames/s")
 
 
@@ -89,6 +95,7 @@ def bench_sim_camera() -> None:
                 cam.grab(10.0)
                 times.append(time.perf_counter() - t)
         label = f"{roi[2]}x{roi[3]}" if roi else f"full {model.width}x{model.height}"
+        figure(f"sim camera trigger to frame, {label} (median)", statistics.median(times) * 1e3, "ms")
         print(f"sim camera trigger-to-frame {label}: {_fmt(times)}")
 
 
@@ -125,6 +132,8 @@ def _bench_aravis(fake_camera) -> None:  # type: ignore[no-untyped-def]
             dt = time.perf_counter() - t
             got = cam.frames_received - n0
             label = f"{roi[2]}x{roi[3]}" if roi else "full 2048x2048"
+            figure(f"Aravis fake GigE camera {label} at {rate:g} Hz asked", got / dt, "frames/s",
+                   f"{cam.dropped_frames} dropped")
             print(f"aravis fake GigE {label} asked {rate:g} Hz: {got / dt:.1f} frames/s received, "
                   f"{cam.dropped_frames} dropped")
     cam = AravisCamera("cam0", address="127.0.0.1", serial=serial)
@@ -162,6 +171,7 @@ def bench_cia402() -> None:
             t = time.perf_counter()
             ctl._run_on_worker(lambda: ctl.read("az", 0x6041))
             sdo.append(time.perf_counter() - t)
+        figure("CiA 402 SDO upload over virtual CAN (median)", statistics.median(sdo) * 1e3, "ms")
         print(f"cia402 SDO upload via the worker: {_fmt(sdo)}")
         ages = []
         for _ in range(100):

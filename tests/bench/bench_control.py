@@ -9,6 +9,8 @@ import time
 
 import numpy as np
 
+from tests.bench.record import figure
+
 
 def bench_paper_run() -> None:
     from sim_backends.world_scenarios import paper_scenario, run_scenario
@@ -21,6 +23,8 @@ def bench_paper_run() -> None:
         wall.append(time.perf_counter() - t)
         compute.append(float(summary["compute_s"]))
     med = statistics.median(compute)
+    figure("paper V-A run, 500 steps: geometry + control", med * 1e3, "ms",
+           f"median of 5; goal < 25 ms; {med / 500 * 1e6:.0f} µs per step")
     print(
         f"paper V-A, 500 steps: geometry + control {med * 1e3:.1f} ms median "
         f"(min {min(compute) * 1e3:.1f}, max {max(compute) * 1e3:.1f}; goal < 25 ms; the paper: 1.25 s "
@@ -54,6 +58,7 @@ def bench_control_step() -> None:
             for _ in range(2000):
                 fn()
             samples.append((time.perf_counter() - t) / 2000)
+        figure(label, statistics.median(samples) * 1e6, "µs", "median of 5 x 2000 calls")
         print(f"{label}: {statistics.median(samples) * 1e6:.1f} us median of 5 x 2000 calls")
 
 
@@ -64,6 +69,8 @@ def bench_monte_carlo() -> None:
     for bodies in (2, 4):
         result = run_monte_carlo(MonteCarloConfig(runs=500, bodies=bodies, seed=5))
         wall = float(result["wall_s"])
+        figure(f"Monte Carlo K={bodies}, 500 runs of <= 60 s simulated", 500 / wall, "runs/s",
+               f"collisions {result['collisions']}, reached {result['reached']}")
         print(
             f"Monte Carlo K={bodies}, 500 runs (<= 60 s simulated each, 50 Hz): {wall:.1f} s wall, "
             f"{500 / wall:.1f} runs/s; collisions {result['collisions']}, reached {result['reached']}, "

@@ -16,6 +16,7 @@ from drivers.stage import AxisConfig
 from sim_backends.emulators import PtyServer, register_url, unregister_url
 from sim_backends.emulators.catalog import DEFAULT_STEP, build_emulator
 from sim_backends.motion import AxisDynamics, SimAxis
+from tests.bench.record import figure
 
 STEPS_PER_M = {"suruga-ds102": 1e6, "sigma-shot": 1e6, "micos-corvus": 1e9}
 MM = 1e-3
@@ -128,6 +129,17 @@ def bench_driver(driver: str, latency: float, **options: object) -> dict[str, fl
     }
 
 
+# The figures recorded for the JSON: the call costs the loop pays (emulator answering at once)
+# and the latencies with the DS102's measured 56 ms round trip.
+FIGURES_AT_0 = {"state_us": ("`state()` call", "µs"), "velocity_us": ("`command_velocity()` call", "µs")}
+FIGURES_AT_56 = {
+    "cmd_to_world_ms": ("command to motion", "ms"),
+    "estop_ms": ("e-stop to standstill", "ms"),
+    "servo_mean_mm_s": ("servo at 1.000 mm/s commanded", "mm/s"),
+    "reconnect_ms": ("reconnect after unplug", "ms"),
+}
+
+
 def main() -> None:
     logging.getLogger("drivers").setLevel(logging.ERROR)  # the unplug test logs on purpose
     cols = (
@@ -153,6 +165,8 @@ def main() -> None:
             ("micos-corvus", "micos-corvus", {}),
         ):
             row = bench_driver(driver, latency, **options)
+            for col, (what, unit) in (FIGURES_AT_0 if latency == 0 else FIGURES_AT_56).items():
+                figure(f"{label}: {what}", row[col], unit, f"emulated reply latency {latency * 1e3:.0f} ms")
             print(f"{label:14s} " + " ".join(f"{row[c]:15.3f}" for c in cols), flush=True)
 
 

@@ -28,6 +28,7 @@ from collections.abc import Callable
 import numpy as np
 
 from daemon.geometry import Cylinder, separation, separation_batch
+from tests.bench.record import figure
 from tests.geometry.ref_poses import (
     DEGENERATE_FAMILIES,
     HARD_FAMILIES,
@@ -310,10 +311,9 @@ def main() -> None:
     t0 = time.perf_counter()
     refs = {name: [reference(a, b) for a, b in pairs] for name, pairs in fams.items()}
     n_pairs = sum(len(p) for p in fams.values())
-    print(
-        f"reference: {n_pairs} pairs in {time.perf_counter() - t0:.1f} s; "
-        f"uncertified {sum(not r.certified for rs in refs.values() for r in rs)}"
-    )
+    uncertified = sum(not r.certified for rs in refs.values() for r in rs)
+    figure("reference answers not certified", uncertified, "pairs", f"of {n_pairs} pairs")
+    print(f"reference: {n_pairs} pairs in {time.perf_counter() - t0:.1f} s; uncertified {uncertified}")
     inexact = sum(
         not _standin_exact(a, b, r) for name in fams for (a, b), r in zip(fams[name], refs[name], strict=True)
     )
@@ -363,6 +363,8 @@ def main() -> None:
     print("-" * len(header))
     for mname, chunks in overall.items():
         t = np.concatenate(chunks)
+        figure(f"one call, {mname} (median over all pairs)", float(np.median(t)), "µs",
+               f"{len(t)} pairs, best of {REPS} calls each; p99 {np.percentile(t, 99):.2f} µs")
         print(
             f"all pairs            {mname:<13} {len(t):>4} {np.median(t):8.2f} {np.percentile(t, 99):8.2f} "
             f"{np.mean(t):8.2f}"
@@ -380,7 +382,9 @@ def main() -> None:
         (f"random pairs, overlapping only ({len(inside)} seeds)", inside, "2.5e5"),
     ):
         try:
-            rate = f"{_batch_throughput(rng, seeds):,.0f} pairs/s"
+            pairs_s = _batch_throughput(rng, seeds)
+            figure(f"`separation_batch` throughput, {what}", pairs_s / 1e6, "M pairs/s", f"goal >= {goal}")
+            rate = f"{pairs_s:,.0f} pairs/s"
         except Exception as err:  # noqa: BLE001
             rate = f"raised {type(err).__name__}: {err}"
         print(f"separation_batch throughput, one core, {what}: {rate} (goal >= {goal})")
@@ -391,6 +395,7 @@ def main() -> None:
         f"{'faster' if mr < co else 'SLOWER'} by {co / mr:.2f}x"
     )
     for mname, (err, pair, fam) in worst_all.items():
+        figure(f"largest error against the reference, {mname}", err, "D", f"family '{fam}'" if fam else "")
         if pair is not None:
             a, b = pair
             print(

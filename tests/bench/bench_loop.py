@@ -15,6 +15,7 @@ from daemon.config import load_config
 from daemon.runtime.assemble import build_loop
 from daemon.runtime.snapshot import CommandInbox, SetGoal
 from sim_backends.sim_rig import SimRig
+from tests.bench.record import figure
 
 GOAL = (1619e-6, 1314e-6, -500e-6)
 
@@ -66,6 +67,8 @@ def vision_at_roi(config, n: int = 50) -> None:
         k: np.linalg.norm(v.cylinders[0].base - {"a": a, "b": b}[k].cylinders[0].base) * 1e6
         for k, v in m.bodies.items()
     }
+    figure("vision estimate at the ROIs, rendered start pose (p50)", float(np.percentile(ms, 50)), "ms",
+           f"p99 {np.percentile(ms, 99):.1f} ms, {n} calls, tracking")
     print(
         f"daemon.vision at the ROIs ({', '.join(str(c.roi) for c in config.cameras.values())}): "
         f"tracking p50 {np.percentile(ms, 50):.1f} ms, p99 {np.percentile(ms, 99):.1f} ms per cycle; "
@@ -107,6 +110,13 @@ def main() -> None:
     print(f"goal reply: {reply}")
     print(f"cycles {s.cycles}, overruns {s.overruns}, holds {s.holds}, events {sink.events}")
     p50, p99 = np.percentile(compute, [50, 99])
+    run = f"{duration:.0f} s run, {s.cycles} cycles"
+    figure("loop compute per cycle, p50", p50, "ms", run)
+    figure("loop compute per cycle, p99", p99, "ms", run)
+    figure("loop compute per cycle, max", compute.max(), "ms", run)
+    figure("loop period, standard deviation", period.std(), "ms", f"mean {period.mean():.3f} ms; {run}")
+    figure("loop overruns", s.overruns, "cycles", run)
+    figure("holds on the demo goal", s.holds, "holds", run)
     print(f"compute per cycle: p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {compute.max():.2f} ms")
     print(
         f"period: mean {period.mean():.3f} ms, std {period.std():.3f} ms, "
@@ -117,6 +127,10 @@ def main() -> None:
         f"CPU share: loop thread {loop_share:.1f} %, whole process {process_share:.1f} % of one core; "
         f"the simulated cameras' render workers {100 * children / wall:.1f} %"
     )
+    figure("CPU, loop thread", loop_share, "% of a core", run)
+    figure("CPU, daemon process", process_share, "% of a core", run)
+    figure("CPU, simulated cameras' render workers", 100 * children / wall, "% of a core", run)
+    figure("closest approach on the demo goal", s.min_distance_m * 1e6, "µm", run)
     print(f"minimum distance {s.min_distance_m * 1e6:.1f} um")
     vision_at_roi(config)
 

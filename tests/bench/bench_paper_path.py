@@ -21,6 +21,7 @@ import numpy as np
 from daemon.geometry import PAPER_CASES, Cylinder
 from daemon.geometry import _kernel as k
 from daemon.geometry.separation import separation_path
+from tests.bench.record import figure
 from tests.geometry.test_core_paper_path import _pose
 
 QUICK = os.environ.get("MICRORIG_BENCH_QUICK") == "1"
@@ -68,6 +69,8 @@ def main() -> None:
             f" {'paper us':>9} {'general us':>10}"
         )
         tot = Counter()
+        times_p: list[float] = []
+        times_g: list[float] = []
         for case in PAPER_CASES:
             c = paths[case]
             n = sum(c.values())
@@ -77,10 +80,21 @@ def main() -> None:
             t_gen = [_best_of(lambda a=a, b=b: k.solve_one_status(*a, *b, False)) for a, b in poses]
             med_p = 1e6 * float(np.median(t_paper)) if poses else math.nan
             med_g = 1e6 * float(np.median(t_gen)) if poses else math.nan
+            if setting.startswith("paper"):
+                times_p.extend(t_paper)
+                times_g.extend(t_gen)
             print(
                 f"{case:6} {n:6d} {c['paper']:6d} {c['fallback']:6d} "
                 f"{100.0 * c['paper'] / max(n, 1):7.2f}% {worst[case]:14.2e} {med_p:9.2f} {med_g:10.2f}"
             )
         n = sum(tot.values())
         share = 100.0 * tot["paper"] / max(n, 1)
+        low = min(PAPER_CASES, key=lambda c: paths[c]["paper"] / max(sum(paths[c].values()), 1))
+        low_share = 100.0 * paths[low]["paper"] / max(sum(paths[low].values()), 1)
+        figure(f"paper path taken, {setting}", share, "%",
+               f"{n} paper-case poses of {N_POSES}; lowest case {low} {low_share:.2f} %")
         print(f"{'all':6} {n:6d} {tot['paper']:6d} {tot['fallback']:6d} {share:7.2f}%")
+        if times_p:
+            figure("kernel call, paper path (median over the cases' poses)",
+                   1e6 * float(np.median(times_p)), "µs",
+                   f"general method forced: {1e6 * float(np.median(times_g)):.2f} µs")

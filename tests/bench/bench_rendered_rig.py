@@ -15,6 +15,7 @@ import numpy as np
 
 from daemon.config import load_config
 from sim_backends.sim_rig import SimRig
+from tests.bench.record import figure
 
 
 def main() -> None:
@@ -48,6 +49,12 @@ def main() -> None:
     age, comp = np.array(ages) * 1e3, np.array(compute) * 1e3
     err = np.array(errors) * 1e6
     a50, a99, c50, c99 = (*np.percentile(age, [50, 99]), *np.percentile(comp, [50, 99]))
+    run = f"{duration:.0f} s, {len(age)} reads at 50 Hz"
+    figure("rendered cameras, frames delivered (slowest camera)", min(rates.values()), "frames/s",
+           f"dropped {sum(dropped.values())}; {run}")
+    figure("paired frame age at read, p99", a99, "ms", f"p50 {a50:.1f} ms; {run}")
+    figure("vision estimate on rendered frames, p50", c50, "ms", f"p99 {c99:.2f} ms; {run}")
+    figure("pose error against the world, max", err.max(), "µm", f"p50 {np.median(err):.2f} µm; {run}")
     print(f"rendered rig, {duration:.0f} s: frames/s {rates}, dropped {dropped}")
     print(
         f"  paired frame age at read: p50 {a50:.1f} ms, p99 {a99:.1f} ms, max {age.max():.1f} ms, "

@@ -15,6 +15,7 @@ from daemon.runtime.snapshot import CommandInbox, ok_reply
 from daemon.telemetry.client import RigClient
 from daemon.telemetry.server import TelemetryServer
 from daemon.telemetry.session import daemon_config
+from tests.bench.record import figure
 from tests.telemetry.fakes import free_endpoint, make_frame, make_snapshot
 
 
@@ -51,6 +52,12 @@ def bench_commands(n: int = 300) -> None:
                 malformed.append(time.perf_counter() - t0)
         stop.set()
         t.join()
+        q = statistics.quantiles(times, n=100)
+        figure("`status` round trip over zenoh, through a 50 Hz loop, p50", q[49] * 1e3, "ms",
+               f"p99 {q[98] * 1e3:.2f} ms, {n} calls; waits for the next cycle boundary")
+        q = statistics.quantiles(malformed, n=100)
+        figure("malformed command refused by the server, p50", q[49] * 1e3, "ms",
+               f"p99 {q[98] * 1e3:.2f} ms")
         print(f"status round trip through a 50 Hz loop ({n}): {_percentiles(times)}")
         print(f"malformed command refused by the server ({n}): {_percentiles(malformed)}")
         publish = []
@@ -58,6 +65,9 @@ def bench_commands(n: int = 300) -> None:
             t0 = time.perf_counter()
             server.publish(make_snapshot(cycle))
             publish.append(time.perf_counter() - t0)
+        q = statistics.quantiles(publish, n=100)
+        figure("`TelemetryServer.publish()` cost to the loop, p99", q[98] * 1e3, "ms",
+               f"p50 {q[49] * 1e3:.3f} ms")
         print(f"TelemetryServer.publish() cost to the caller: {_percentiles(publish)}")
 
 
@@ -78,6 +88,7 @@ def bench_recording(n: int = 3000) -> None:
         rec.close()
         dt = time.perf_counter() - t0
         size = path.stat().st_size
+        figure("MCAP recorder throughput", n / dt, "cycles/s", f"{n} snapshots, full frames every 0.2 s")
         print(
             f"recorder: {n} snapshots (+ scene, tf) in {dt:.2f} s = {n / dt:.0f} cycles/s; "
             f"{rec.stats.images} full 1040x1200 frames; file {size / 1e6:.1f} MB"
@@ -89,6 +100,8 @@ def bench_recording(n: int = 3000) -> None:
         report = prepare_path(cut)
         dt = time.perf_counter() - t0
         kept = sum(1 for _ in iter_messages(report.moved_to, {"/microrig/state"}))
+        figure("recovery of an unfinished recording", dt, "s",
+               f"{len(data) * 0.9 / 1e6:.1f} MB, {kept}/{n} states kept")
         print(
             f"recovery of a {len(data) * 0.9 / 1e6:.1f} MB unfinished file: {dt:.2f} s, "
             f"{kept}/{n} states kept"
@@ -108,6 +121,8 @@ def bench_frames(n: int = 20) -> None:
     for _ in range(n):
         encode_frame(downsample(frame, 320), "i", 0)
     small = (time.perf_counter() - t0) / n
+    figure("camera frame 1040x1200 to a recorded message", full * 1e3, "ms",
+           f"live image (<= 320 px) {small * 1e3:.1f} ms")
     print(f"camera frame 1040x1200 mono8: recorded message {len(data) / 1e6:.2f} MB in {full * 1e3:.1f} ms; "
           f"live image (<= 320 px) {small * 1e3:.1f} ms")
 

@@ -19,6 +19,7 @@ from daemon.vision.tracker import StereoTracker
 from drivers.camera import Frame
 from sim_backends.render import RenderParams, render
 from sim_backends.sim_rig import SimRig
+from tests.bench.record import figure
 from tests.vision.scenes import HARD, D, angle_between, perturbed_cameras, random_scene, render_views
 
 UP, DOWN = -math.pi / 2, math.pi / 2
@@ -44,6 +45,7 @@ def bench_render() -> None:
     render(scene.objects, cam, None, rng, HARD)
     for label, r in (("640x480 ROI (both ends, jaws)", roi), ("full frame 2448x2050", None)):
         med, p90 = _ms(lambda r=r: render(scene.objects, cam, r, rng, HARD), 30)
+        figure(f"render {label}, median", med, "ms", f"p90 {p90:.2f} ms")
         print(f"render {label}: {med:.2f} ms median, {p90:.2f} ms p90")
 
 
@@ -86,6 +88,11 @@ def bench_extraction_and_accuracy(n_scenes: int = 20) -> None:
     def rms(v):
         return float(np.sqrt(np.mean(np.square(v))))
 
+    figure("extraction per cycle, 2 cylinders x 2 views, 768x1024 ROIs, median",
+           float(np.median(cycle)), "ms", f"p90 {np.percentile(cycle, 90):.2f} ms, tracking")
+    figure(f"3-D end error, {n_scenes} seeded scenes (rms)", rms(pos) * 1e6, "µm",
+           f"max {max(pos) * 1e6:.3f} µm; noise, defocus, vignetting, clutter")
+    figure(f"3-D axis error, {n_scenes} seeded scenes (rms)", rms(ang), "°", f"max {max(ang):.5f}°")
     print(
         f"extraction per cycle (2 cylinders x 2 views, tracking, 768x1024 ROIs): {np.median(cycle):.2f} ms "
         f"median, {np.percentile(cycle, 90):.2f} ms p90, best {min(cycle):.2f} ms"
@@ -134,6 +141,8 @@ def bench_estimate_rendered_rig(n: int = 400) -> None:
         estimator.estimate(frames)
         ts.append((time.perf_counter() - t) * 1e3)
     shape = next(iter(frames.values())).image.shape
+    figure(f"`VisionPoseEstimator.estimate`, 2 parts x 2 views, {shape[1]}x{shape[0]} binned, median",
+           float(np.median(ts)), "ms", f"p90 {np.percentile(ts, 90):.3f} ms, {n} calls, tracking")
     print(
         f"estimate on the rig's frames ({shape[1]}x{shape[0]} binned, 2 parts x 2 views, tracking): "
         f"{np.median(ts):.3f} ms median, {np.percentile(ts, 90):.3f} ms p90, best {min(ts):.3f} ms "
@@ -156,6 +165,8 @@ def bench_heavy_blur(n_scenes: int = 10) -> None:
             ang.append(math.degrees(angle_between(pose.axis, cyl.axis)))
     p_rms = float(np.sqrt(np.mean(np.square(pos))))
     a_rms = float(np.sqrt(np.mean(np.square(ang))))
+    figure("3-D end error under heavy blur and noise (rms)", p_rms * 1e6, "µm",
+           f"max {max(pos) * 1e6:.3f} µm")
     print(
         f"heavy blur + noise, 3-D ({len(pos)} cylinders): end {p_rms * 1e6:.3f} um rms "
         f"(max {max(pos) * 1e6:.3f}), axis {a_rms:.4f} deg rms (max {max(ang):.4f})"
@@ -197,6 +208,9 @@ def bench_calibration_grid() -> None:
         trackers.update(imgs)
         X, _ = triangulate(models, [o.end_px for o in trackers.last_observations])
         errs.append(float(np.linalg.norm(X - q)))
+    held_rms = float(np.sqrt(np.mean(np.square(errs))))
+    figure("calibrated Jacobian, 30 held-out positions (rms)", held_rms * 1e6, "µm",
+           f"max {max(errs) * 1e6:.3f} µm; 5x5x5 rendered grid")
     print(
         f"calibration grid: 125 positions rendered and tracked in {elapsed:.1f} s; held-out 30 positions "
         f"{np.sqrt(np.mean(np.square(errs))) * 1e6:.3f} um rms, {max(errs) * 1e6:.3f} um max"

@@ -224,3 +224,85 @@ def test_the_modules_page_lists_every_module() -> None:
             if "__pycache__" not in path.parts:
                 assert f"`{path.relative_to(ROOT)}`" in page
     assert "| `daemon/runtime/modes.py` | The rig's safety modes" in page
+
+
+# --- the performance page (docs/gen_performance.py from docs/bench.json) ----------------------
+
+
+def _load_performance_generator():
+    spec = importlib.util.spec_from_file_location("gen_performance", DOCS / "gen_performance.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+perf = _load_performance_generator()
+
+
+def _fresh_bench_document(monkeypatch: pytest.MonkeyPatch) -> dict:
+    """What tests/bench/record.py writes for a run of one bench with two figures (no bench run)."""
+    from tests.bench import record
+
+    monkeypatch.setattr(record, "_STATE", record._State())
+    record.begin("2026-12-24T00:00:00+00:00", [])
+    record.start("bench_geometry")
+    record.figure("one call", 1.5, "µs", "median")
+    record.figure("not measured", float("nan"), "ms")
+    return record.document()
+
+
+def test_the_bench_json_schema_is_what_the_page_generator_reads(monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+
+    from tests.bench import record
+
+    assert record.SCHEMA == perf.SCHEMA
+    assert {f.name for f in dataclasses.fields(record.Figure)} == set(perf.FIGURE_KEYS)
+    assert {f.name for f in dataclasses.fields(record.BenchRun)} == set(perf.BENCH_KEYS)
+    doc = _fresh_bench_document(monkeypatch)
+    assert set(doc) == set(perf.TOP_KEYS) and set(doc["machine"]) == set(perf.MACHINE_KEYS)
+    assert perf.problems(doc) == []
+    assert doc["figures"][1]["value"] is None  # NaN is not JSON: written as null
+    page = perf.page(doc)
+    assert f"| geometry | one call | 1.50 µs | median | `{record.bench_command('geometry')}` |" in page
+    assert "not measured" in page
+
+
+def test_the_checked_in_bench_json_is_valid_and_every_figure_names_its_command() -> None:
+    from tests.bench.__main__ import _names, _parser
+
+    doc = perf.load(perf.BENCH_JSON)  # raises naming the field on any schema problem
+    assert doc["figures"], "docs/bench.json has no figures"
+    benches = {n.removeprefix("bench_") for n in _names()}
+    for fig in doc["figures"]:
+        words = fig["command"].split()
+        assert words[words.index("-m") + 1] == "tests.bench", fig
+        args = _parser().parse_args(words[words.index("-m") + 2:])
+        assert args.names == [fig["bench"]] and fig["bench"] in benches, fig
+
+
+def test_the_performance_page_is_what_the_bench_json_gives() -> None:
+    assert (DOCS / "performance.md").read_text() == perf.build(), (
+        "docs/performance.md is stale or edited by hand: run `python docs/gen_performance.py`"
+    )
+
+
+def test_a_bench_json_that_breaks_the_schema_is_refused_naming_the_field(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    import json
+
+    doc = _fresh_bench_document(monkeypatch)
+    doc["figures"][0]["command"] = "sleep 1"
+    del doc["figures"][1]["unit"]
+    doc["machine"]["cores"] = "two"
+    found = perf.problems(doc)
+    assert any(p.startswith("bench.figures[0].command") for p in found), found
+    assert "bench.figures[1].unit: missing" in found, found
+    assert any(p.startswith("bench.machine.cores") for p in found), found
+    path = tmp_path / "bench.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(perf.BenchJsonError, match=r"bench\.json: .*figures\[0\]\.command"):
+        perf.load(path)
