@@ -1,7 +1,8 @@
 """The contract checks of one ``separation`` answer against the independent reference.
 
 Tolerance: ``TOL_REL * max(D_a, D_b)`` (1e-9 D), as issue 2 asks. Never loosened to make an
-answer pass: a failing pose is a finding (tests/geometry/FINDINGS.md).
+answer pass: a failing pose is a finding (add it to tests/geometry/test_findings.py and
+docs/explanation/geometry-findings.md).
 """
 
 from __future__ import annotations

@@ -96,7 +96,7 @@ def test_side_by_side_ulp_axes_are_pushed_sideways() -> None:
 
 
 # Angles between the axes: 0, rounding (renormalised axes), around the parallel cut (1e-14 rad),
-# and nearly parallel (FINDINGS.md F12, F13).
+# and nearly parallel (geometry findings F12, F13: docs/explanation/geometry-findings.md).
 ANGLES = (0.0, 1e-16, 3e-16, 1e-14, 3e-14, 1e-13, 1e-12, 1e-11, 1e-10, 1e-9, 1e-8, 1e-7)
 
 

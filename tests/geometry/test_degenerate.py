@@ -103,7 +103,8 @@ def test_batch_rejects_bad_input_naming_the_field(field: str, value: object, sid
         separation_batch(**args)
 
 
-# Poses of tests/geometry/FINDINGS.md, full precision (metres), kept as regression tests.
+# Poses of the geometry findings (docs/explanation/geometry-findings.md; their claims are checked
+# in test_findings.py), full precision (metres), kept as regression tests.
 FINDING_POSES = {
     "F2 skew semi-infinite overlap (a)": (
         _p([0.00159411341232852, -0.002813579023692567, -0.0019024032830364018],
