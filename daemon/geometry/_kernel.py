@@ -35,31 +35,32 @@ Method (see :mod:`daemon.geometry.cases` for the case table):
         the part of b above the plane meets a's disk)
   ===== =========================================================================== ========
 
-  Iterative ones are Newton on the rim angle (bracketed by 8 samples, safeguarded by
-  bisection, stopped once a step is below 1e-10 rad, i.e. the next error is below 1 ulp;
-  60-100 steps at most). The PDF's equations are garbled; what is implemented is derived
-  from the text and the figures: eq. 11's gap is ``-(dC . d_a) - D_b/2`` along -d_a at the
-  foot of b's half-axis nearest C0_a (taken on b's own axis, not the projected one, so
-  that points stay on b to rounding); eqs. 12-13 merge the "shell if C0_b is under the
-  plane, rim otherwise" alternatives into a foot depth clamped at 0; eqs. 14-15's
-  "projection of C0_a on x_b" is the clamp of -dC . (d_a x d_b) to +-D_b/2; eqs. 32-35
-  (regula falsi on the normal-angle error beta) are replaced by Newton on the equivalent
-  stationarity condition ``g = p . p' = 0`` of the squared distance from a's axis, which
-  is quadratically convergent; eqs. 21-29 and 36-51 (1-D searches along an ellipse arc
-  and a line) are done as the rim searches of the general method, restricted to the
-  rims the case names. Every answer is checked by the separating-axis bound below; an
-  uncertified one (or a pose outside the paper's setting: d_a . d_b > 0 in II.2, II.3,
-  IV.1, where b runs on below the plane and the constructions do not hold) falls back to
-  the general method (``solve_status`` returns ``PAPER_FALLBACK``).
+  Iterative ones are Newton on the rim angle (bracketed by 8 samples, safeguarded by regula
+  falsi and bisection, stopped once a step is below 1e-10 rad, i.e. the next error is below
+  1 ulp; 100 steps at most: :func:`_bracketed_newton`). The PDF's equations are garbled;
+  what is implemented is derived from the text and the figures: eq. 11's gap is
+  ``-(dC . d_a) - D_b/2`` along -d_a at the foot of b's half-axis nearest C0_a (taken on b's
+  own axis, not the projected one, so that points stay on b to rounding); eqs. 12-13 merge
+  the "shell if C0_b is under the plane, rim otherwise" alternatives into a foot depth
+  clamped at 0; eqs. 14-15's "projection of C0_a on x_b" is the clamp of -dC . (d_a x d_b)
+  to +-D_b/2; eqs. 32-35 (regula falsi on the normal-angle error beta) are replaced by
+  Newton on the equivalent stationarity condition ``g = p . p' = 0`` of the squared distance
+  from a's axis, which is quadratically convergent; eqs. 21-29 and 36-51 (1-D searches along
+  an ellipse arc and a line) are done as the rim searches of the general method, restricted
+  to the rims the case names. Every answer is checked by the separating-axis bound below; an
+  uncertified one (or a pose outside the paper's setting: d_a . d_b > 0 in II.2, II.3, IV.1,
+  where b runs on below the plane and the constructions do not hold) falls back to the
+  general method (``solve_status`` returns ``PAPER_FALLBACK``).
 * separated pair, general method (every other pair, and the fallback): the distance is the
   minimum of the shell-shell candidate (``a``'s axis line projected onto ``a``'s disk plane
   against ``b``'s projected axis: the projection method's common-perpendicular, closed form,
   stable for nearly parallel axes) and, for every rim circle of either body,
   the 1-D problem ``min_theta dist(rim(theta), other solid)`` (point to solid
   cylinder is closed form). Each 1-D problem is bracketed by samples and its stationary point
-  converged with Newton's method kept inside a bracket (plain regula falsi or bisection
-  when a Newton step leaves it, started at the secant root) on the analytic derivative to
-  ~1 ulp of the angle. The answer is certified by the separating-axis lower bound ``-t(n)`` along the found
+  converged with Newton's method kept inside the bracket (regula falsi when a Newton step
+  leaves it, bisection when regula falsi stalls; started at the secant root) on the analytic
+  derivative to ~1 ulp of the angle (:func:`_bracketed_newton`, shared by every 1-D
+  search). The answer is certified by the separating-axis lower bound ``-t(n)`` along the found
   direction; a dense re-search runs when the certificate does not close.
 * overlap is proved by a witness point inside both solids (axis clipping, shell-shell, rims);
   the penetration depth is ``min_n t(n)``, ``t(n) = h_a(n) + h_b(-n)`` (support functions,
@@ -77,7 +78,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange, types
+from numba import njit, types
 
 INF = math.inf
 TWO_PI = 2.0 * math.pi
@@ -356,49 +357,120 @@ def _rim_eval(ct, st, cr, u, v, rx, cy, dy, ly, ry, need_gp=True):
     return d2, g, jj - _dot(e, rel), p, q, feat
 
 
+# ------------------------------------------------------------------ the 1-D root finder
+# Every iterative 1-D search of the kernel (rim against a solid, the penetration families,
+# the paper path's rim against an axis) converges a sign change of g = f'/2 bracketed by
+# samples with _bracketed_newton; these are its constants.
+ROOT_MAX_STEPS = 100
+# A Newton step below the tolerance (rad) is taken and ends the search. For the distance
+# searches 1e-10: quadratic convergence puts the next error near step^2, far below 1 ulp of
+# the angle, and each of their steps costs a closest-point search. The penetration families
+# keep the stricter 1e-13 they had: their steps are cheap closed forms, and their minima can
+# be flat (rim-rim), where Newton converges only linearly.
+ROOT_STEP_TOL = 1e-10
+ROOT_STEP_TOL_FAMILY = 1e-13
+# A bracket narrower than this times (|lo| + 1) is ~2 ulp of the angle: nothing left to gain.
+ROOT_BRACKET_REL = 4e-16
+# Regula falsi closer than this fraction of the bracket to the last iterate is stalling
+# (one end stuck): bisect instead.
+ROOT_STALL = 0.1
+# The cap test (a minimum that cannot beat the best so far ends the search early): only once
+# Newton is nearly converged (a step below ROOT_CAP_STEP rad), on f's Newton model minimum
+# less ROOT_CAP_SLACK more of the model's decrease, against the cap plus ROOT_CAP_MARGIN of it.
+ROOT_CAP_STEP = 1e-3
+ROOT_CAP_SLACK = 2.0
+ROOT_CAP_MARGIN = 0.01
+
+# How _bracketed_newton ended.
+ROOT_DONE = 0  # at x, evaluated: g = 0 there, the bracket collapsed or the steps ran out
+ROOT_STEPPED = 1  # x is the last Newton step (below the tolerance), not evaluated
+ROOT_ABOVE_CAP = 2  # the extremum cannot beat the cap (x: the Newton step, not evaluated)
+
+
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _refine(lo, hi, glo, ghi, x, cr, u, v, rx, cy, dy, ly, ry):
-    """Stationary point of the rim distance in [lo, hi] with g(lo) < 0 <= g(hi), from x:
-    Newton steps kept inside the bracket, regula falsi / bisection otherwise; stops once a
-    Newton step is below 1e-10 rad (the next error is then below 1 ulp). Returns the best."""
-    best = INF
-    bp = cr
-    bq = cr
-    bf = FEAT_INSIDE
-    for _ in range(100):
-        d2, g, gp, p, q, feat = _rim_eval(math.cos(x), math.sin(x), cr, u, v, rx, cy, dy, ly, ry)
-        # '<=': later iterates are the converged ones; d2 is flat to rounding there.
-        if d2 <= best:
-            best, bp, bq, bf = d2, p, q, feat
-            if d2 == 0.0:
-                break
+def _secant(lo, hi, glo, ghi):
+    """The secant root of g over the bracket, or its midpoint when rounding puts it outside."""
+    x = lo - glo * (hi - lo) / (ghi - glo)
+    return x if lo < x < hi else 0.5 * (lo + hi)
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _bracketed_newton(ev, args, lo, hi, glo, ghi, x, cap, tol):
+    """Root of ``g`` in [lo, hi], where it changes sign (``glo``, ``ghi``: its end values), of
+    ``ev(x, args) -> (f, g, g', extra)`` with ``g = f'/2`` and ``g' = f''/2`` (so that
+    ``f - g^2 / g'`` is the Newton model's extremum); g from - to + brackets a minimum of f, from
+    + to - a maximum.
+
+    From ``x``: a Newton step where the curvature has the sign the bracket implies and the step
+    stays inside the bracket; otherwise regula falsi on the bracket, or bisection when that
+    stalls. Stops once a Newton step is below ``tol`` (taken, not evaluated), g is 0,
+    the bracket is ~2 ulp wide or ``ROOT_MAX_STEPS`` evaluations are spent; or early, once
+    nearly converged to a value of f that cannot beat ``cap`` (see ``ROOT_CAP_*``; ``cap = inf``:
+    never).
+
+    Returns ``(x, how, f_best, extra_best)``: ``how`` is one of ``ROOT_*``; ``f_best`` is the
+    least f evaluated, with its ``extra`` (ties go to the later, converged iterate).
+    """
+    neg_lo = glo < 0.0
+    f, g, gp, extra = ev(x, args)
+    f_best, e_best = f, extra
+    for it in range(ROOT_MAX_STEPS):
+        if it > 0:
+            f, g, gp, extra = ev(x, args)
+            if f <= f_best:
+                f_best, e_best = f, extra
         if g == 0.0:
-            break
-        if g < 0.0:
+            return x, ROOT_DONE, f_best, e_best
+        if (g < 0.0) == neg_lo:
             lo, glo = x, g
         else:
             hi, ghi = x, g
-        if hi - lo <= 4e-16 * (abs(lo) + 1.0):
-            break
-        newton_ok = False
-        if gp > 0.0:
+        if hi - lo <= ROOT_BRACKET_REL * (abs(lo) + 1.0):
+            return x, ROOT_DONE, f_best, e_best
+        newton = False
+        if (gp > 0.0) if neg_lo else (gp < 0.0):
             step = -g / gp
-            if abs(step) <= 1e-10:
-                # Converged: one last step puts x within ~1 ulp of the root.
-                x = x + step
-                d2, g, gp, p, q, feat = _rim_eval(math.cos(x), math.sin(x), cr, u, v, rx, cy, dy, ly, ry)
-                if d2 <= best:
-                    best, bp, bq, bf = d2, p, q, feat
-                break
             xn = x + step
-            if lo < xn < hi:
-                newton_ok = True
-                x = xn
-        if not newton_ok:
+            inside = lo < xn < hi
+            if (
+                inside
+                and abs(step) < ROOT_CAP_STEP
+                and f - g * g / gp > cap + ROOT_CAP_MARGIN * abs(cap) + ROOT_CAP_SLACK * abs(g * step)
+            ):
+                return xn, ROOT_ABOVE_CAP, f_best, e_best
+            if abs(step) <= tol:
+                return xn, ROOT_STEPPED, f_best, e_best
+            newton = inside
+        if newton:
+            x = xn
+        else:
             xs = lo - glo * (hi - lo) / (ghi - glo)
-            if not (lo < xs < hi) or abs(xs - x) < 0.1 * (hi - lo):
+            if not (lo < xs < hi) or abs(xs - x) < ROOT_STALL * (hi - lo):
                 xs = 0.5 * (lo + hi)
             x = xs
+    return x, ROOT_DONE, f_best, e_best
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rim_at(x, args):
+    """``_rim_eval`` at the angle x in the root finder's form: (d2, g, g', (p, q, feature))."""
+    cr, u, v, rx, cy, dy, ly, ry = args
+    d2, g, gp, p, q, feat = _rim_eval(math.cos(x), math.sin(x), cr, u, v, rx, cy, dy, ly, ry)
+    return d2, g, gp, (p, q, feat)
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _refine(lo, hi, glo, ghi, x, cr, u, v, rx, cy, dy, ly, ry):
+    """Stationary point of the rim distance in [lo, hi] with g(lo) < 0 <= g(hi), from x, by
+    :func:`_bracketed_newton`. Returns the least (squared distance, rim point, point on y,
+    feature) it met."""
+    args = (cr, u, v, rx, cy, dy, ly, ry)
+    x, how, best, (bp, bq, bf) = _bracketed_newton(_rim_at, args, lo, hi, glo, ghi, x, INF, ROOT_STEP_TOL)
+    if how == ROOT_STEPPED:
+        d2, _, _, (p, q, feat) = _rim_at(x, args)
+        # '<=': the converged point; d2 is flat to rounding there.
+        if d2 <= best:
+            best, bp, bq, bf = d2, p, q, feat
     return best, bp, bq, bf
 
 
@@ -546,48 +618,21 @@ def _shell_shell(ca, da, la, ra, cb, db, lb, rb):
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _gc_eval(phi, ak, bb, s2, cc2, ry):
-    """Great-circle family: ``f = ak cos + bb sin + r_y sqrt(sin^2 + cc2 cos^2)`` (t(n) less
-    the constant r_x) and its first two derivatives along phi; ``s2 = 1 - cc2``."""
+def _gc_eval(phi, args):
+    """Great-circle family, in the root finder's form: ``f = ak cos + bb sin + r_y sqrt(sin^2 +
+    cc2 cos^2)`` (t(n) less the constant r_x), half its first and second derivatives along phi,
+    and phi; ``args = (ak, bb, s2, cc2, r_y)`` with ``s2 = 1 - cc2``."""
+    ak, bb, s2, cc2, ry = args
     c = math.cos(phi)
     s = math.sin(phi)
     w2 = s * s + cc2 * c * c
     w = math.sqrt(w2)
     f = ak * c + bb * s + ry * w
     if w == 0.0:
-        return f, 0.0, 0.0  # n = +-d_y: a cone point (a closed-form candidate)
+        return f, 0.0, 0.0, phi  # n = +-d_y: a cone point (a closed-form candidate)
     g = -ak * s + bb * c + ry * s2 * s * c / w
     h = -ak * c - bb * s + ry * s2 * ((c * c - s * s) * w2 - s2 * s * s * c * c) / (w2 * w)
-    return f, g, h
-
-
-@njit(cache=True, fastmath=False, error_model="numpy")
-def _gc_root(lo, hi, glo, ghi, ak, bb, s2, cc2, ry, cap):
-    """The minimum of ``_gc_eval`` in [lo, hi] where g goes from ``glo`` < 0 to ``ghi`` >= 0:
-    from the secant point, Newton kept inside the bracket, bisection otherwise, until a step
-    is below 1e-13 rad. Returns (angle, False), or (angle, True) once Newton has nearly
-    converged (step < 1e-3 rad) to an f 1 % of |cap| above ``cap`` even after twice the
-    model's decrease: that minimum cannot beat the best."""
-    x = lo - glo * (hi - lo) / (ghi - glo)
-    if not (lo < x < hi):
-        x = 0.5 * (lo + hi)
-    for _ in range(60):
-        f, g, gp = _gc_eval(x, ak, bb, s2, cc2, ry)
-        if g == 0.0:
-            return x, False
-        if g < 0.0:
-            lo = x
-        else:
-            hi = x
-        xn = x - g / gp if gp > 0.0 else 0.5 * (lo + hi)
-        if not (lo < xn < hi):
-            xn = 0.5 * (lo + hi)
-        elif abs(xn - x) < 1e-3 and f - 0.5 * g * g / gp > cap + 0.01 * abs(cap) + abs(g * (xn - x)):
-            return xn, True
-        if abs(xn - x) <= 1e-13 or hi - lo <= 1e-15:
-            return xn, False
-        x = xn
-    return x, False
+    return f, 0.5 * g, 0.5 * h, phi
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -650,8 +695,15 @@ def _circle_family(dx, rx, dy, ly, ry, sigma, c0, best, bn, fam, fam_id, ca, da,
             if j > 0 and gp < 0.0 and g >= 0.0:
                 refined = True
                 lo = TWO_PI * (k0 + j - 1) / NFAM
-                phi, above = _gc_root(lo, lo + TWO_PI / NFAM, gp, g, ak, bb, s2, cc2, ry, best - rx)
-                if above:
+                hi = lo + TWO_PI / NFAM
+                # The samples' g is f', _gc_eval's f'/2: halved (exactly) to match its scale.
+                # cap = best - r_x: t >= f + r_x on the circle.
+                glo, ghi = 0.5 * gp, 0.5 * g
+                phi, how, _, _ = _bracketed_newton(
+                    _gc_eval, (ak, bb, s2, cc2, ry), lo, hi, glo, ghi, _secant(lo, hi, glo, ghi), best - rx,
+                    ROOT_STEP_TOL_FAMILY,
+                )
+                if how == ROOT_ABOVE_CAP:
                     gp = g
                     continue
                 n = _axpy(math.sin(phi), e2, _scale(e1, math.cos(phi)))
@@ -669,12 +721,13 @@ def _circle_family(dx, rx, dy, ly, ry, sigma, c0, best, bn, fam, fam_id, ca, da,
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _rr_eval(phi, w0, w1, w2, a0, a1, a2, ra, sigma):
-    """Rim-rim family along b's rim angle phi: y = c_q + r_b u_b(phi) (a point of -b's end rim
-    in the Minkowski difference), a's rim point u_a = sigma P_a y / |P_a y| closed form, x = y +
-    r_a u_a. Returns |P_a y| and half of E = |x|^2 = (y . d_a)^2 + (|P_a y| + sigma r_a)^2 with
-    its first two derivatives (P_a y = w0 + cos w1 + sin w2, y . d_a = a0 + a1 cos + a2 sin):
-    (E, E'/2, E''/2)."""
+def _rr_eval(phi, args):
+    """Rim-rim family along b's rim angle phi, in the root finder's form: y = c_q + r_b u_b(phi)
+    (a point of -b's end rim in the Minkowski difference), a's rim point u_a = sigma P_a y /
+    |P_a y| closed form, x = y + r_a u_a. Returns E = |x|^2 = (y . d_a)^2 + (|P_a y| + sigma
+    r_a)^2, half its first two derivatives (P_a y = w0 + cos w1 + sin w2, y . d_a = a0 + a1 cos
+    + a2 sin) and phi: (E, E'/2, E''/2, phi); ``args = (w0, w1, w2, a0, a1, a2, r_a, sigma)``."""
+    w0, w1, w2, a0, a1, a2, ra, sigma = args
     c = math.cos(phi)
     s = math.sin(phi)
     p = _axpy(s, w2, _axpy(c, w1, w0))
@@ -684,7 +737,7 @@ def _rr_eval(phi, w0, w1, w2, a0, a1, a2, ra, sigma):
     da_ = -a1 * s + a2 * c
     dda = -(a1 * c + a2 * s)
     if rho == 0.0:
-        return INF, 0.0, 0.0
+        return INF, 0.0, 0.0, phi
     pdp = _dot(p, dp)
     drho = pdp / rho
     # p'' = -(p - w0)
@@ -692,37 +745,7 @@ def _rr_eval(phi, w0, w1, w2, a0, a1, a2, ra, sigma):
     m = rho + sigma * ra
     g = a * da_ + m * drho
     gp = da_ * da_ + a * dda + drho * drho + m * ddrho
-    return a * a + m * m, g, gp
-
-
-@njit(cache=True, fastmath=False, error_model="numpy")
-def _rr_root(lo, hi, glo, ghi, w0, w1, w2, a0, a1, a2, ra, sigma, cap):
-    """Root of the rim-rim derivative g in [lo, hi] (g changes sign there: ``glo``, ``ghi``):
-    from the secant point, Newton kept inside the bracket, bisection otherwise, until a step
-    is below 1e-13 rad. Returns (angle, False), or (angle, True) once Newton has nearly
-    converged (step < 1e-3 rad) to an E 1 % above ``cap`` even after twice the model's
-    decrease: the candidate t >= |x| cannot beat the best then."""
-    x = lo - glo * (hi - lo) / (ghi - glo)
-    if not (lo < x < hi):
-        x = 0.5 * (lo + hi)
-    neg_lo = glo < 0.0
-    for _ in range(60):
-        e, g, gp = _rr_eval(x, w0, w1, w2, a0, a1, a2, ra, sigma)
-        if g == 0.0:
-            return x, False
-        if (g < 0.0) == neg_lo:
-            lo = x
-        else:
-            hi = x
-        xn = x - g / gp if gp != 0.0 else 0.5 * (lo + hi)
-        if not (lo < xn < hi):
-            xn = 0.5 * (lo + hi)
-        elif abs(xn - x) < 1e-3 and e - g * g / gp > 1.01 * cap + abs(g * (xn - x)):
-            return xn, True
-        if abs(xn - x) <= 1e-13 or hi - lo <= 1e-15:
-            return xn, False
-        x = xn
-    return x, False
+    return a * a + m * m, g, gp, phi
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -762,8 +785,12 @@ def _rr_candidate(lo, hi, glo, ghi, cap, fp, bodies):
     cannot beat ``cap`` = best^2)."""
     cq, e1, e2, w0, w1, w2, a0, a1, a2, _, sigma, _ = fp
     ca, da, la, ra, cb, db, lb, rb = bodies
-    phi, above = _rr_root(lo, hi, glo, ghi, w0, w1, w2, a0, a1, a2, ra, sigma, cap)
-    if above:
+    # cap = best^2: the candidate's t >= |x| cannot beat the best once E is above it.
+    phi, how, _, _ = _bracketed_newton(
+        _rr_eval, (w0, w1, w2, a0, a1, a2, ra, sigma), lo, hi, glo, ghi, _secant(lo, hi, glo, ghi), cap,
+        ROOT_STEP_TOL_FAMILY,
+    )
+    if how == ROOT_ABOVE_CAP:
         return INF, da
     ub = _axpy(math.sin(phi), e2, _scale(e1, math.cos(phi)))
     y = _add(cq, _scale(ub, rb))
@@ -1274,13 +1301,20 @@ def _ellipse_eval(x, aa, uu, vv):
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
+def _ellipse_at(x, args):
+    """``_ellipse_eval`` in the root finder's form: (f, g, g', x); ``args = (aa, uu, vv)``."""
+    aa, uu, vv = args
+    f, g, gp = _ellipse_eval(x, aa, uu, vv)
+    return f, g, gp, x
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _rim_to_axis(cr, dr, rr, cy, dy):
     """Point of the rim circle (centre cr, normal dr, radius rr) nearest to the axis line of
     y (point cy, unit dy): the projection method's 1-D problem. Projected onto the plane
     normal to dy the rim is the ellipse ``A + cos x U + sin x V`` and the squared distance
     to the line is ``|A + cos x U + sin x V|^2``, smooth in x: 8 samples bracket the
-    minima (sign changes of g), Newton inside the bracket converges each to a step below
-    1e-10 rad (the next error is below 1 ulp), bisection safeguards it; 60 steps at most.
+    minima (sign changes of g), :func:`_bracketed_newton` converges each.
     Returns (squared distance, angle, rim point)."""
     u, v = _basis(dr)
     aa = _perp(_sub(cr, cy), dy)
@@ -1299,29 +1333,15 @@ def _rim_to_axis(cr, dr, rr, cy, dy):
                 best, bx = f, kk * h
         if gprev < 0.0 and g >= 0.0:
             lo, hi = (kk - 1) * h, kk * h
-            x = lo if fprev <= f else hi
-            for _ in range(60):
-                fx, gx, gpx = _ellipse_eval(x, aa, uu, vv)
+            args = (aa, uu, vv)
+            x0 = lo if fprev <= f else hi
+            x, how, fx, xx = _bracketed_newton(_ellipse_at, args, lo, hi, gprev, g, x0, INF, ROOT_STEP_TOL)
+            if fx <= best:
+                best, bx = fx, xx
+            if how == ROOT_STEPPED:
+                fx, _, _, _ = _ellipse_at(x, args)
                 if fx <= best:
                     best, bx = fx, x
-                if gx == 0.0:
-                    break
-                if gx < 0.0:
-                    lo = x
-                else:
-                    hi = x
-                if hi - lo <= 4e-16 * (abs(lo) + 1.0):
-                    break
-                if gpx > 0.0 and lo < x - gx / gpx < hi:
-                    step = -gx / gpx
-                    x = x + step
-                    if abs(step) <= 1e-10:
-                        fx, gx, gpx = _ellipse_eval(x, aa, uu, vv)
-                        if fx <= best:
-                            best, bx = fx, x
-                        break
-                else:
-                    x = 0.5 * (lo + hi)
         fprev, gprev = f, g
     p = _axpy(rr * math.sin(bx), v, _axpy(rr * math.cos(bx), u, cr))
     return best, bx, p
@@ -1721,11 +1741,12 @@ def solve_one_status(ax, ay, az, dax, day, daz, la, ra, bx, by, bz, dbx, dby, db
     return out, st
 
 
-@njit(cache=True, fastmath=False, error_model="numpy", parallel=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def solve_batch(base_a, axis_a, len_a, rad_a, base_b, axis_b, len_b, rad_b, out):
-    """Batch entry point: rows i of (M,3)/(M,) arrays (unit axes) into ``out`` (M, OUT_SIZE)."""
+    """Batch entry point: rows i of (M,3)/(M,) arrays (unit axes) into ``out`` (M, OUT_SIZE),
+    one row after the other (tests and the bench; the daemon's is ``solve_batch_checked``)."""
     m = base_a.shape[0]
-    for i in prange(m):
+    for i in range(m):
         solve_into(
             (base_a[i, 0], base_a[i, 1], base_a[i, 2]),
             (axis_a[i, 0], axis_a[i, 1], axis_a[i, 2]),

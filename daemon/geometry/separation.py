@@ -314,7 +314,7 @@ def separation_batch(
     args = (base_a, axis_a, length_a, diameter_a, base_b, axis_b, length_b, diameter_b)
     ba, da, bb, db = _rows(base_a), _rows(axis_a), _rows(base_b), _rows(axis_b)
     m = ba.shape[0]
-    la, ra, lb, rb = (_column(v, m) for v in (length_a, diameter_a, length_b, diameter_b))
+    la, dia_a, lb, dia_b = (_column(v, m) for v in (length_a, diameter_a, length_b, diameter_b))
     vec_shape = (m, 3)
     if not (
         ba.ndim == 2
@@ -323,9 +323,9 @@ def separation_batch(
         and bb.shape == vec_shape
         and db.shape == vec_shape
         and la.shape == (m,)
-        and ra.shape == (m,)
+        and dia_a.shape == (m,)
         and lb.shape == (m,)
-        and rb.shape == (m,)
+        and dia_b.shape == (m,)
     ):
         _validated(*args)
         raise ValueError("separation_batch: inconsistent argument shapes")  # pragma: no cover
@@ -336,7 +336,7 @@ def separation_batch(
     penetration = np.empty(m)
     case_id = np.empty(m, dtype=np.int64)
     bad = k.solve_batch_checked(
-        ba, da, la, ra, bb, db, lb, rb, distance, point_a, point_b, normal, penetration, case_id
+        ba, da, la, dia_a, bb, db, lb, dia_b, distance, point_a, point_b, normal, penetration, case_id
     )
     if bad:
         _validated(*args)
