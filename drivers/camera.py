@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import enum
 import logging
-import os
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -60,6 +59,7 @@ from drivers.errors import (
     NotConfiguredError,
     WrongDeviceError,
 )
+from drivers.realtime import request_fifo
 
 log = logging.getLogger(__name__)
 
@@ -495,16 +495,7 @@ class Camera(ABC):
                 self._slot.last_id = frame_id
 
     def _set_thread_priority(self) -> None:
-        priority = self.acquisition_priority
-        if priority is None:
-            self.acquisition_scheduling = "normal priority (not requested)"
-            return
-        try:
-            os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(priority))
-        except (OSError, AttributeError) as err:  # no CAP_SYS_NICE, or not Linux
-            self.acquisition_scheduling = f"normal priority (SCHED_FIFO {priority} not permitted: {err!r})"
-            return
-        self.acquisition_scheduling = f"SCHED_FIFO {priority}"
+        self.acquisition_scheduling = request_fifo(self.acquisition_priority)
 
     def _acquisition_loop(self) -> None:
         self._set_thread_priority()

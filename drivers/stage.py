@@ -35,7 +35,6 @@ import collections
 import enum
 import logging
 import math
-import os
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -51,6 +50,7 @@ from drivers.errors import (
     NotConfiguredError,
     StuckAxisError,
 )
+from drivers.realtime import request_fifo
 
 _logger = logging.getLogger(__name__)
 
@@ -750,16 +750,7 @@ class StageController(abc.ABC):
     # ----------------------------------------------------------------- the worker
 
     def _set_thread_priority(self) -> None:
-        priority = self.io_priority
-        if priority is None:
-            self.io_scheduling = "normal priority (not requested)"
-            return
-        try:
-            os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(priority))
-        except (OSError, AttributeError) as err:  # no CAP_SYS_NICE, or not Linux
-            self.io_scheduling = f"normal priority (SCHED_FIFO {priority} not permitted: {err!r})"
-            return
-        self.io_scheduling = f"SCHED_FIFO {priority}"
+        self.io_scheduling = request_fifo(self.io_priority)
 
     def _run(self) -> None:
         self._set_thread_priority()

@@ -30,7 +30,6 @@ from __future__ import annotations
 import gc
 import logging
 import math
-import os
 import sys
 import threading
 import time
@@ -65,6 +64,7 @@ from daemon.runtime.snapshot import (
     ok_reply,
 )
 from drivers.errors import DeviceError
+from drivers.realtime import request_fifo
 
 _logger = logging.getLogger(__name__)
 
@@ -839,13 +839,7 @@ def next_deadline(deadline: float, now: float, period: float) -> tuple[float, in
 
 
 def _try_realtime(priority: int | None) -> str:
-    if priority is None:
-        return "normal priority (not requested)"
-    try:
-        os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError, AttributeError) as err:
-        return f"normal priority (SCHED_FIFO {priority} not permitted: {err.__class__.__name__})"
-    return f"SCHED_FIFO {priority}"
+    return request_fifo(priority, error_type_only=True)
 
 
 def _resolve(future: Future[dict[str, Any]], reply: dict[str, Any]) -> None:
