@@ -34,7 +34,7 @@ from collections.abc import Iterable, Mapping
 from drivers.errors import DeviceError, GarbledReplyError, LimitError, ProtocolError, WrongDeviceError
 from drivers.serial_link import SerialLink
 from drivers.serial_stage import SerialStageController
-from drivers.stage import AxisConfig, AxisReading, ServoIncrements
+from drivers.stage import AxisConfig, AxisReading
 
 DEVICE = "micos-corvus"
 NM_PER_UM = 1000.0
@@ -137,13 +137,11 @@ class MicosCorvus(SerialStageController):
             if not 1 <= cfg.channel <= 3:
                 raise ValueError(f"{self.device}: axis {cfg.name} channel {cfg.channel} not in 1..3")
         self.servo_lead = servo_lead
-        self.servo_increments = True
-        self.servo_lag = servo_lead + 0.05  # an increment waits for the one before to end
+        self._set_servo_form("increment", servo_lead)  # a Corvus has no jog
         self.dim = 3
         self._range_nm: dict[int, tuple[float, float]] = {}
         self._controller_busy = False
         self._last_nm: tuple[float, ...] = ()  # every channel's position at the last poll (nm)
-        self._increments = ServoIncrements(self.axes, servo_lead)
         self.link = SerialLink(
             self.device, port, baudrate=baudrate, tx_terminator=b" ", rx_terminator=b"\r\n", timeout=timeout
         )

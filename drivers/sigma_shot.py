@@ -43,7 +43,7 @@ from dataclasses import dataclass
 from drivers.errors import GarbledReplyError, ProtocolError, WrongDeviceError
 from drivers.serial_link import SerialLink
 from drivers.serial_stage import SerialStageController
-from drivers.stage import AxisConfig, AxisReading, ServoIncrements
+from drivers.stage import AxisConfig, AxisReading
 
 DEVICE = "sigma-shot"
 _POS_FIELD = re.compile(r"[-+ ] *\d+")
@@ -174,13 +174,7 @@ class SigmaShot(SerialStageController):
         **options: float,
     ) -> None:
         super().__init__(port, axes, **options)
-        if servo not in ("jog", "increment"):
-            raise ValueError(f"{self.device}: servo must be 'increment' or 'jog', got {servo!r}")
-        self.servo = servo
-        self._increments = ServoIncrements(self.axes, servo_lead)
-        self.servo_increments = servo == "increment"
-        if servo == "increment":
-            self.servo_lag = servo_lead + 0.05  # an increment waits for the one before to end
+        self._set_servo_form(servo, servo_lead)
         if axis_count not in (2, 4):
             raise ValueError(f"{self.device}: axis_count must be 2 or 4, got {axis_count!r}")
         for cfg in self.axes.values():

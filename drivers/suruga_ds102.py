@@ -42,7 +42,7 @@ from drivers.errors import (
 )
 from drivers.serial_link import SerialLink
 from drivers.serial_stage import SerialStageController
-from drivers.stage import AxisConfig, AxisReading, ServoIncrements
+from drivers.stage import AxisConfig, AxisReading
 
 DEVICE = "suruga-ds102"
 _INT_REPLY = re.compile(rb"[+-]?\d{1,12}(\.0*)?")
@@ -131,14 +131,8 @@ class SurugaDs102(SerialStageController):
         **options: float,
     ) -> None:
         super().__init__(port, axes, **options)
-        if servo not in ("jog", "increment"):
-            raise ValueError(f"{self.device}: servo must be 'increment' or 'jog', got {servo!r}")
-        self.servo = servo
-        self._increments = ServoIncrements(self.axes, servo_lead)
-        self.servo_increments = servo == "increment"
-        if servo == "increment":
-            # The next increment waits for this one to end and for its late busy bit.
-            self.servo_lag = servo_lead + self.busy_grace + 0.05
+        # The next increment waits for this one to end and for its late busy bit.
+        self._set_servo_form(servo, servo_lead, extra_lag=self.busy_grace)
         for cfg in self.axes.values():
             if not 1 <= cfg.channel <= 6:
                 raise ValueError(f"{self.device}: axis {cfg.name} channel {cfg.channel} not in 1..6")
