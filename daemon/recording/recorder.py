@@ -1,12 +1,13 @@
 """The MCAP recorder: a :class:`daemon.runtime.snapshot.Sink` that writes every snapshot and
 event it is given, plus throttled camera frames, from a thread of its own.
 
-``publish`` / ``on_event`` only append to a bounded queue (a full queue drops the oldest
-snapshot and counts it; events are never dropped before snapshots), so the loop and the other
-sinks never wait for the disk. The writer thread closes the current chunk and flushes the file
-(``Writer.flush`` + ``fsync``) at least every ``flush_interval_s``: a daemon killed with SIGKILL
-loses at most that much, and the next start recovers the file (:mod:`.recovery`). ``close()``
-writes what is queued and finishes the file (summary and footer).
+``publish`` / ``on_event`` only append to a bounded queue (a
+:class:`~daemon.runtime.sink_queue.SinkQueue`: a full queue drops the oldest snapshot and
+counts it; events are never dropped), so the loop and the other sinks never wait for the disk.
+The writer thread closes the current chunk and flushes the file (``Writer.flush`` + ``fsync``)
+at least every ``flush_interval_s``: a daemon killed with SIGKILL loses at most that much, and
+the next start recovers the file (:mod:`.recovery`). ``close()`` writes what is queued and
+finishes the file (summary and footer).
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ import logging
 import os
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +27,7 @@ from mcap.writer import CompressionType, Writer
 from daemon.recording import foxglove
 from daemon.recording.recovery import RecoveryReport, prepare_path
 from daemon.recording.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
+from daemon.runtime.sink_queue import SinkQueue
 from daemon.runtime.snapshot import CycleSnapshot, ModeEvent
 from daemon.telemetry.images import FrameSources, FrameThrottle
 from drivers.compressed_image import ImageFormat, check_format, encode_compressed
@@ -121,10 +122,7 @@ class McapRecorder:
         self._clock = clock
         self._throttle = (FrameThrottle(self.options.image_period_s)
                           if self.options.image_period_s is not None and self._sources else None)
-        self._items: deque[CycleSnapshot | ModeEvent] = deque()
-        self._n_snapshots = 0
-        self._cond = threading.Condition()
-        self._stopping = False
+        self._queue: SinkQueue[CycleSnapshot, ModeEvent] = SinkQueue(max_snapshots=self.options.max_queue)
         self._thread: threading.Thread | None = None
         self._file: IO[bytes] | None = None
         self._writer: Writer | None = None
@@ -171,9 +169,7 @@ class McapRecorder:
 
     def close(self) -> None:
         """Write what is queued, finish the file (index + footer) and close it."""
-        with self._cond:
-            self._stopping = True
-            self._cond.notify()
+        self._queue.stop()
         if self._thread is not None:
             self._thread.join(30.0)
             self._thread = None
@@ -196,22 +192,11 @@ class McapRecorder:
     # --- Sink --------------------------------------------------------------------------
 
     def publish(self, snapshot: CycleSnapshot) -> None:
-        with self._cond:
-            if self._n_snapshots >= self.options.max_queue:
-                for i, item in enumerate(self._items):  # drop the oldest snapshot, keep events
-                    if isinstance(item, CycleSnapshot):
-                        del self._items[i]
-                        self._n_snapshots -= 1
-                        self.stats.dropped_snapshots += 1
-                        break
-            self._items.append(snapshot)
-            self._n_snapshots += 1
-            self._cond.notify()
+        if self._queue.put_snapshot(snapshot):  # the oldest snapshot went, events stay
+            self.stats.dropped_snapshots += 1
 
     def on_event(self, event: ModeEvent) -> None:
-        with self._cond:
-            self._items.append(event)
-            self._cond.notify()
+        self._queue.put_event(event)
 
     # --- writer thread -----------------------------------------------------------------
 
@@ -220,15 +205,10 @@ class McapRecorder:
         wake = period if self._throttle is None else min(period, self._throttle.period_s)
         last_flush = self._clock()
         while True:
-            with self._cond:
-                if not self._items and not self._stopping:
-                    self._cond.wait(wake)
-                items = list(self._items)
-                self._items.clear()
-                self._n_snapshots = 0
-                stopping = self._stopping
+            batch = self._queue.take(wake)
+            stopping = batch.stopping
             try:
-                for item in items:
+                for item in batch.items:
                     if isinstance(item, CycleSnapshot):
                         self._record_snapshot(item)
                     else:

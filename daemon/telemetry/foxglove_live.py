@@ -8,7 +8,8 @@ and message builders), plus ``/camera/<name>/image`` (``foxglove.CompressedImage
 downsampled) and, when the cameras' projections are given, ``/camera/<name>/ends``
 (``foxglove.ImageAnnotations``: each body's detected end and axis drawn on that image).
 
-``publish`` / ``on_event`` only store the item (a latest-wins slot, a bounded deque) and return;
+``publish`` / ``on_event`` only store the item (a :class:`~daemon.runtime.sink_queue.SinkQueue`:
+latest-wins for snapshots, bounded for events) and return;
 a thread of its own builds and logs the messages. The SDK queues at most
 ``message_backlog_size`` messages per client and drops the oldest for a client that does not
 read, so a stalled client costs neither this thread nor the loop anything.
@@ -25,7 +26,6 @@ import json
 import logging
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -43,6 +43,7 @@ from daemon.recording.recorder import (
     frame_wall_time_ns,
 )
 from daemon.recording.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
+from daemon.runtime.sink_queue import SinkQueue
 from daemon.runtime.snapshot import CycleSnapshot, ModeEvent
 from daemon.telemetry.images import FrameSources, FrameThrottle, downsample
 from drivers.compressed_image import encode_compressed
@@ -170,11 +171,8 @@ class FoxgloveLiveServer:
         self._name = name
         period = self.options.image_period_s
         self._throttle = FrameThrottle(period) if period is not None and self._sources else None
-        self._cond = threading.Condition()
-        self._slot: CycleSnapshot | None = None
+        self._queue: SinkQueue[CycleSnapshot, ModeEvent] = SinkQueue(1, self.options.max_events)
         self._latest: CycleSnapshot | None = None  # for the overlays of the next images
-        self._events: deque[ModeEvent] = deque()
-        self._stopping = False
         self._thread: threading.Thread | None = None
         self._server: Any = None
         self._context: Any = None
@@ -229,9 +227,7 @@ class FoxgloveLiveServer:
         return topics
 
     def close(self) -> None:
-        with self._cond:
-            self._stopping = True
-            self._cond.notify_all()
+        self._queue.stop()
         if self._thread is not None:
             self._thread.join(5.0)
             self._thread = None
@@ -252,36 +248,24 @@ class FoxgloveLiveServer:
     # --- Sink --------------------------------------------------------------------------
 
     def publish(self, snapshot: CycleSnapshot) -> None:
-        with self._cond:
-            if self._slot is not None:
-                self.stats.snapshots_skipped += 1
-            self._slot = snapshot
-            self._cond.notify()
+        if self._queue.put_snapshot(snapshot):
+            self.stats.snapshots_skipped += 1
 
     def on_event(self, event: ModeEvent) -> None:
-        with self._cond:
-            if len(self._events) >= self.options.max_events:
-                self._events.popleft()
-                self.stats.events_dropped += 1
-            self._events.append(event)
-            self._cond.notify()
+        if self._queue.put_event(event):
+            self.stats.events_dropped += 1
 
     # --- publishing thread -------------------------------------------------------------
 
     def _run(self) -> None:
         wait = self._throttle.period_s if self._throttle is not None else None
         while True:
-            with self._cond:
-                if self._slot is None and not self._events and not self._stopping:
-                    self._cond.wait(wait)
-                snapshot, self._slot = self._slot, None
-                events = list(self._events)
-                self._events.clear()
-                stopping = self._stopping
-            if stopping:
+            batch = self._queue.take(wait)
+            if batch.stopping:
                 return
+            snapshot = batch.latest
             try:
-                for event in events:
+                for event in batch.events:
                     self._log(EVENT_TOPIC, event.wall_time_ns, event.to_json_dict())
                     self._log(LOG_TOPIC, event.wall_time_ns, fx.log_for_event(event))
                     self.stats.events_published += 1

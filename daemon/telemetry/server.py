@@ -1,9 +1,10 @@
 """The daemon side of zenoh: publishes state, events and images, and serves commands.
 
 :class:`TelemetryServer` is a :class:`daemon.runtime.snapshot.Sink`. ``publish`` and
-``on_event`` only store the item (latest-wins slot for snapshots, bounded deque for events) and
-return; a thread of its own serialises and puts them, with ``CongestionControl.DROP`` so a slow
-subscriber can neither block that thread nor, through it, the loop or the other sinks.
+``on_event`` only store the item (a :class:`~daemon.runtime.sink_queue.SinkQueue`: latest-wins
+for snapshots, bounded for events) and return; a thread of its own serialises and puts them,
+with ``CongestionControl.DROP`` so a slow subscriber can neither block that thread nor, through
+it, the loop or the other sinks.
 
 Commands arrive on one queryable per name (``microrig/<rig>/cmd/<name>``; one per name so an
 ACL can grant ``status`` to viewers without granting the rest). ``estop`` and ``stop`` are
@@ -42,7 +43,6 @@ import logging
 import queue
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
@@ -51,6 +51,7 @@ from typing import Any, Protocol
 
 import zenoh
 
+from daemon.runtime.sink_queue import SinkQueue
 from daemon.runtime.snapshot import (
     Command,
     CycleSnapshot,
@@ -168,12 +169,9 @@ class TelemetryServer:
         self._status_cache: tuple[LoopStatus, bytes] | None = None
         self._limits = {name: RateLimit(self.options.rate_per_s, self.options.rate_burst, clock())
                         for name in COMMAND_NAMES}
-        self._cond = threading.Condition()
-        self._slot: CycleSnapshot | None = None
-        self._events: deque[ModeEvent] = deque()
+        self._queue: SinkQueue[CycleSnapshot, ModeEvent] = SinkQueue(1, self.options.max_events)
         self._pending: queue.Queue[tuple[zenoh.Query, Future[dict[str, Any]], float]] = queue.Queue(
             self.options.max_pending)
-        self._stopping = False
         self._session: zenoh.Session | None = None
         self._version = version_string()  # once, here: it may run git (status replies carry it)
         self._declared: list[Any] = []
@@ -226,10 +224,12 @@ class TelemetryServer:
             self._threads.append(t)
         _logger.info("telemetry on %s (rig %s)", self._config.get_json("listen/endpoints"), self.keys.rig)
 
+    @property
+    def _stopping(self) -> bool:
+        return self._queue.stopping
+
     def close(self) -> None:
-        with self._cond:
-            self._stopping = True
-            self._cond.notify_all()
+        self._queue.stop()
         self._cycle_done.set()
         for t in self._threads:
             t.join(5.0)
@@ -264,32 +264,20 @@ class TelemetryServer:
     # --- Sink --------------------------------------------------------------------------
 
     def publish(self, snapshot: CycleSnapshot) -> None:
-        with self._cond:
-            if self._slot is not None:
-                self.stats.states_skipped += 1
-            self._slot = snapshot
-            self._cond.notify()
+        if self._queue.put_snapshot(snapshot):
+            self.stats.states_skipped += 1
         self._cycle_done.set()  # the loop is idle until its next cycle: serve the queries now
 
     def on_event(self, event: ModeEvent) -> None:
-        with self._cond:
-            if len(self._events) >= self.options.max_events:
-                self._events.popleft()
-                self.stats.events_dropped += 1
-            self._events.append(event)
-            self._cond.notify()
+        if self._queue.put_event(event):
+            self.stats.events_dropped += 1
 
     def _publish_loop(self) -> None:
         wait = self.options.image_period_s if self._sources and self.options.image_period_s else None
         while True:
-            with self._cond:
-                if self._slot is None and not self._events and not self._stopping:
-                    self._cond.wait(wait)
-                snapshot, self._slot = self._slot, None
-                events = list(self._events)
-                self._events.clear()
-                stopping = self._stopping
-            for event in events:
+            batch = self._queue.take(wait)
+            snapshot, stopping = batch.latest, batch.stopping
+            for event in batch.events:
                 if self._put(self._event_pub, event.to_json_dict()):
                     self.stats.events_published += 1
             if snapshot is not None and self._put(self._state_pub, snapshot.to_json_dict()):

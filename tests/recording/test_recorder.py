@@ -159,6 +159,6 @@ def test_full_queue_drops_oldest_snapshots_but_keeps_events(tmp_path):
     for cycle in range(10):
         rec.publish(make_snapshot(cycle))
     assert rec.stats.dropped_snapshots == 7
-    kinds = [type(i).__name__ for i in rec._items]
+    kinds = [type(i).__name__ for i in rec._queue.pending()]
     assert kinds == ["ModeEvent", "CycleSnapshot", "CycleSnapshot", "CycleSnapshot"]
-    assert [i.cycle for i in list(rec._items)[1:]] == [7, 8, 9]
+    assert [i.cycle for i in rec._queue.pending()[1:]] == [7, 8, 9]
