@@ -279,4 +279,7 @@ def run_monte_carlo(
         "max_time_s": cfg.max_time,
         "compute_s": compute_s,
         "wall_s": time.perf_counter() - wall,
+        # Not yet the shipped step (daemon.control.step.rig_step): the law's batch over a
+        # state-space world, with its own unfiltered rate and no rig kinematics.
+        "pipeline": "daemon.control.law.control_batch",
     }

@@ -1,32 +1,37 @@
 """A closed loop in the simulated world, stepped in lockstep with a :class:`SimClock`:
-measure -> platform frame -> separations -> control law -> kinematics -> stage velocities.
+measure -> :func:`daemon.control.step.rig_step` (the daemon's own step: separations,
+obstacle choice, platform frame, rate filter, law, kinematics, caps) -> stage velocities.
 
-The same sequence as the daemon's 50 Hz loop, minus cameras and threads. The control law sees
-only measurements (noisy if the world's noise is on); the figures of merit use the true poses.
-Frames: the lower platform's (see :mod:`daemon.kinematics`), metres, radians, seconds.
+The same step as the daemon's 50 Hz loop, with the simulated world in place of cameras and
+stages. The step sees only measurements (noisy if the world's noise is on); the figures of
+merit use the true poses. Frames: the goal and the trace in the lower platform's (see
+:mod:`daemon.kinematics`); metres, radians, seconds.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from daemon.control import (
-    ControlGains,
-    ControlMemory,
-    Obstacle,
-    angles_from_axis,
-    axis_from_angles,
-    control_step,
-    wrap_angle,
+from daemon.control import ControlGains, angles_from_axis, axis_from_angles, wrap_angle
+from daemon.control.step import (
+    DEFAULT_RATE_FILTER_S,
+    PIPELINE,
+    AxisLimit,
+    StepMemory,
+    StepSettings,
+    rig_step,
 )
-from daemon.geometry import separation
+from daemon.geometry.bodies import body_separations
 from daemon.geometry.types import Body, Cylinder, Separation
+from sim_backends.motion import AxisDynamics
 from sim_backends.world import SimClock, SimWorld
+
+__all__ = ["PIPELINE", "LoopTrace", "closest_pair", "min_clearance", "run_closed_loop", "summarise"]
 
 
 def _clearance(sep: Separation) -> float:
@@ -35,15 +40,9 @@ def _clearance(sep: Separation) -> float:
 
 def closest_pair(obstacle: Body, b: Body) -> tuple[Separation, Cylinder]:
     """The separation (obstacle as a, b as b) of the closest cylinder pair, and the obstacle's
-    cylinder in it."""
-    best: tuple[Separation, Cylinder] | None = None
-    for ca in obstacle.cylinders:
-        for cb in b.cylinders:
-            sep = separation(ca, cb)
-            if best is None or _clearance(sep) < _clearance(best[0]):
-                best = (sep, ca)
-    assert best is not None
-    return best
+    cylinder in it (the geometry's :func:`body_separations`, the choice the step makes)."""
+    pair = body_separations([obstacle, b])[0]
+    return pair.separation, obstacle.cylinders[pair.cylinder_a]
 
 
 def state_of_body(body: Body) -> np.ndarray:
@@ -53,6 +52,11 @@ def state_of_body(body: Body) -> np.ndarray:
 
 def min_clearance(obstacles: Sequence[Body], b: Body) -> float:
     return min(_clearance(closest_pair(o, b)[0]) for o in obstacles)
+
+
+def axis_limits(dynamics: Mapping[str, AxisDynamics]) -> dict[str, AxisLimit]:
+    """The step's caps for simulated stages: their top speed, their travel as soft limits."""
+    return {name: AxisLimit(d.hard_min, d.hard_max, d.max_velocity) for name, d in dynamics.items()}
 
 
 def straight_line_min_clearance(
@@ -95,16 +99,23 @@ def run_closed_loop(
     steps: int,
     moving: str = "b",
     before_step: Callable[[int, float], None] | None = None,
+    rate_filter_s: float = DEFAULT_RATE_FILTER_S,
+    until: Callable[[np.ndarray], bool] | None = None,
 ) -> LoopTrace:
-    """Run ``steps`` control periods of ``dt`` s toward ``goal`` (5,) (platform frame).
+    """Run ``steps`` control periods of ``dt`` s toward ``goal`` (5,) (platform frame), with
+    posture control (the simulated rig has its goniometers).
 
-    ``before_step(k, t)`` is called first in every period (disturbances are injected there).
-    ``compute_s`` of the trace is the wall time spent in geometry + control law only.
+    ``before_step(k, t)`` is called first in every period (disturbances are injected there);
+    ``until(true_state)`` ends the run early when it returns True (after that step's record).
+    ``compute_s`` of the trace is the wall time spent in the step only.
     """
     kin = world.kinematics
+    settings = StepSettings(
+        kin, gains, moving, control_posture=True, rate_filter_s=rate_filter_s,
+        axis_limits=axis_limits({name: axis.limits for name, axis in world.axes.items()}),
+    )  # fmt: skip
     trace = LoopTrace()
-    memory = ControlMemory.initial(1)
-    previous: np.ndarray | None = None
+    memory = StepMemory()
     goal = np.asarray(goal, dtype=float)
     for k in range(steps):
         t = clock()
@@ -113,38 +124,27 @@ def run_closed_loop(
         q = world.axis_positions()
         measured = world.measure()
         truth = world.true_bodies(q)
-        b_meas = kin.to_platform(measured[moving], q)
-        others_meas = [kin.to_platform(body, q) for name, body in measured.items() if name != moving]
-        state = state_of_body(b_meas)
-        if previous is None:
-            rate = np.zeros(5)
-        else:
-            rate = state - previous
-            rate[3:5] = wrap_angle(rate[3:5])
-            rate /= dt
-        previous = state
 
         start = time.perf_counter()
-        obstacles = []
-        for body in others_meas:
-            sep, cyl = closest_pair(body, b_meas)
-            obstacles.append(Obstacle(sep, cyl.axis, cyl.base))
-        out, memory = control_step(state, rate, goal, obstacles, gains, memory, dt)
+        out, memory = rig_step(settings, measured, q, goal, dt, memory)
         trace.compute_s += time.perf_counter() - start
 
-        world.command_velocity(kin.axis_velocities(out.u, q))
+        world.command_velocity(out.axis_velocities)
 
         b_true = kin.to_platform(truth[moving], q)
         others_true = [kin.to_platform(body, q) for name, body in truth.items() if name != moving]
+        true_state = state_of_body(b_true)
         trace.t.append(t)
-        trace.state.append(state_of_body(b_true))
+        trace.state.append(true_state)
         trace.clearance.append(min_clearance(others_true, b_true))
-        trace.measured_clearance.append(min(_clearance(o.separation) for o in obstacles))
+        trace.measured_clearance.append(min(_clearance(o.separation) for o in out.obstacles))
         trace.parts.append(np.stack([out.u_a, out.u_r, out.u_s, out.u_d]))
         trace.repulsion.append(out.repulsion_active)
         trace.stuck.append(out.stuck)
         trace.contact.append(out.contact)
         clock.advance(dt)
+        if until is not None and until(true_state):
+            break
     return trace
 
 
@@ -167,4 +167,5 @@ def summarise(trace: LoopTrace, goal: np.ndarray, straight_min: float) -> dict[s
         "contact_steps": int(sum(trace.contact)),
         "steps": len(trace.t),
         "compute_s": float(trace.compute_s),
+        "pipeline": PIPELINE,
     }

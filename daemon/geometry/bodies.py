@@ -21,13 +21,17 @@ from daemon.geometry.types import Body, Separation
 @dataclass(frozen=True)
 class BodyPairSeparation:
     """The separation of bodies ``i < j`` (indices into the sequence given), named
-    ``body_a``/``body_b``; ``separation`` has body i as ``a`` (the reference body)."""
+    ``body_a``/``body_b``; ``separation`` has body i as ``a`` (the reference body). It came
+    from cylinder ``cylinder_a`` of body i and ``cylinder_b`` of body j (indices into each
+    body's ``cylinders``)."""
 
     i: int
     j: int
     body_a: str
     body_b: str
     separation: Separation
+    cylinder_a: int
+    cylinder_b: int
 
 
 def _key(sep_distance: float, sep_penetration: float) -> float:
@@ -46,14 +50,15 @@ def body_separations(bodies: Sequence[Body]) -> list[BodyPairSeparation]:
         for j in range(i + 1, len(bodies)):
             best: Separation | None = None
             best_key = np.inf
-            for ca in bodies[i].cylinders:
-                for cb in bodies[j].cylinders:
+            which = (0, 0)
+            for p, ca in enumerate(bodies[i].cylinders):
+                for q, cb in enumerate(bodies[j].cylinders):
                     sep = separation(ca, cb)
                     key = _key(sep.distance, sep.penetration)
                     if best is None or key < best_key:
-                        best, best_key = sep, key
+                        best, best_key, which = sep, key, (p, q)
             assert best is not None  # a Body has at least one cylinder
-            result.append(BodyPairSeparation(i, j, bodies[i].name, bodies[j].name, best))
+            result.append(BodyPairSeparation(i, j, bodies[i].name, bodies[j].name, best, *which))
     return result
 
 

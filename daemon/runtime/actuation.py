@@ -15,6 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
+from daemon.control.step import AxisLimit, cap_velocity
 from daemon.runtime.modes import Hazard
 from daemon.runtime.snapshot import AxisSample
 from drivers.errors import StuckAxisError
@@ -270,17 +271,10 @@ class RigAxes:
 
     def limit(self, name: str, velocity: float) -> tuple[float, bool]:
         """``velocity`` for axis ``name`` after the velocity and soft limits; ``True`` when
-        clipped. A non-finite velocity becomes 0 (and counts as clipped)."""
+        clipped (:func:`daemon.control.step.cap_velocity`, the one cap simulate uses too)."""
         b = self.bindings[name]
-        if not math.isfinite(velocity):
-            return 0.0, True
-        v = max(-b.max_velocity, min(b.max_velocity, velocity))
-        pos = self._positions.get(name)
-        if pos is not None:
-            v_up = max(0.0, (b.soft_max - pos) / self.approach_time_s)
-            v_down = min(0.0, (b.soft_min - pos) / self.approach_time_s)
-            v = max(v_down, min(v_up, v))
-        return v, v != velocity
+        return cap_velocity(velocity, self._positions.get(name),
+                            AxisLimit(b.soft_min, b.soft_max, b.max_velocity), self.approach_time_s)
 
     def command(self, velocities: Mapping[str, float]) -> dict[str, AxisSample]:
         """Send one velocity command per controller (axes not named get 0). Returns per axis

@@ -6,9 +6,11 @@ lower arm (a is static there), so bodies, separations and the goal are moved int
 current axis positions, and the controller's output ``u`` (platform frame, 5-D: m/s then
 rad/s) goes back to axis velocities through :meth:`RigKinematics.axis_velocities`.
 
-The state rate the PD and the repulsion damper need is the finite difference of the measured
-state over the measured period, low-pass filtered with time constant ``rate_filter_s``
-(vision noise would otherwise reach the stages amplified by 1/period).
+The step itself (separations, obstacle choice, rate filter, law, kinematics) is
+:func:`daemon.control.step.rig_step`, the one every ``simulate`` command runs too; this
+adapter adds what only the loop needs: goals (checked, held in the platform frame), their
+poses, and the memory between cycles. The velocity and soft-limit caps are applied by the
+loop's :class:`~daemon.runtime.actuation.RigAxes` when it sends the command.
 
 Goal: ``Goal.position_m`` is b's end-disk centre in the rig frame; ``Goal.posture_rad`` the
 two axis angles (alpha, beta of :mod:`daemon.control.pose`) of b in the platform frame, or
@@ -20,18 +22,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
 
 import numpy as np
 
-from daemon.control import ControlGains, ControlMemory, Obstacle, angles_from_axis, check_goal, control_step
+from daemon.control import ControlGains, angles_from_axis, check_goal
 from daemon.control.errors import PostureRefusedError
-from daemon.geometry.types import Body, Cylinder, Separation
-from daemon.kinematics import RIG_AXES, RigKinematics
+from daemon.control.step import DEFAULT_RATE_FILTER_S, StepMemory, StepSettings, full_positions, rig_step
+from daemon.geometry.bodies import BodyPairSeparation
+from daemon.geometry.types import Body
+from daemon.kinematics import RigKinematics
 from daemon.runtime.ports import ControlStep
 from daemon.runtime.snapshot import Goal
-
-_ZERO3 = np.zeros(3)
 
 
 class PaperControl:
@@ -53,7 +54,7 @@ class PaperControl:
         gains: ControlGains,
         controlled: str = "b",
         control_posture: bool = False,
-        rate_filter_s: float = 0.05,
+        rate_filter_s: float = DEFAULT_RATE_FILTER_S,
         posture_limits: Mapping[str, tuple[float, float]] | None = None,
     ) -> None:
         self.kinematics = kinematics
@@ -62,11 +63,16 @@ class PaperControl:
         self.controlled = controlled
         self.control_posture = control_posture
         self.rate_filter_s = rate_filter_s
-        self._memory: ControlMemory | None = None
-        self._prev_state: np.ndarray | None = None
-        self._rate = np.zeros(5)
+        self._memory = StepMemory()
         self._goal_key: Goal | None = None
         self._goal_state: np.ndarray | None = None
+
+    @property
+    def settings(self) -> StepSettings:
+        """The step's settings (from the attributes, which tests and replay may change)."""
+        return StepSettings(
+            self.kinematics, self.gains, self.controlled, self.control_posture, self.rate_filter_s
+        )
 
     # --- the ControlLaw protocol ------------------------------------------------------------
 
@@ -130,46 +136,28 @@ class PaperControl:
     def step(
         self,
         bodies: Mapping[str, Body],
-        separations: Sequence[Any],
+        separations: Sequence[BodyPairSeparation],
         goal: Goal,
         period_s: float,
         axis_positions: Mapping[str, float],
     ) -> ControlStep:
+        """:func:`daemon.control.step.rig_step` with the loop's pairs (it has them already, for
+        its hazard check) and the goal held in the platform frame from when it was set."""
         q = _full(axis_positions)
-        b_rig = bodies[self.controlled]
-        state = self.kinematics.state_of(b_rig, q)
-        self._update_rate(state, period_s)
         if self._goal_key is not goal:
             b, _ = self._split(bodies, q)
             self._goal_state = self._goal_state_for(goal, b, q)
             self._goal_key = goal
         assert self._goal_state is not None
-        obstacles = self._obstacles(bodies, separations, q)
-        out, self._memory = control_step(
-            state, self._rate, self._goal_state, obstacles, self.gains, self._memory, period_s
+        out, self._memory = rig_step(
+            self.settings, bodies, q, self._goal_state, period_s, self._memory, separations
         )
-        parts = [out.u_a, out.u_r, out.u_s, out.u_d]
-        if not self.control_posture:
-            parts = [np.concatenate([p[:3], np.zeros(2)]) for p in parts]
-        u = parts[0] + parts[1] + parts[2] + parts[3]
-        velocities = self.kinematics.axis_velocities(u, q)
-        return ControlStep(parts[0], parts[1], parts[2], parts[3], u, velocities)
+        return ControlStep(out.u_a, out.u_r, out.u_s, out.u_d, out.u, out.axis_velocities)
 
     def reset(self) -> None:
-        self._memory = None
-        self._prev_state = None
-        self._rate = np.zeros(5)
+        self._memory = StepMemory()
 
     # --- helpers ----------------------------------------------------------------------------
-
-    def _update_rate(self, state: np.ndarray, period_s: float) -> None:
-        if self._prev_state is not None and period_s > 0:
-            diff = state - self._prev_state
-            diff[3:5] = (diff[3:5] + math.pi) % (2 * math.pi) - math.pi
-            raw = diff / period_s
-            alpha = period_s / (self.rate_filter_s + period_s)
-            self._rate = self._rate + alpha * (raw - self._rate)
-        self._prev_state = state
 
     def _goal_state_for(self, goal: Goal, b_platform: Body, q: Mapping[str, float]) -> np.ndarray:
         R = self.kinematics.platform_rotation(q)
@@ -187,45 +175,5 @@ class PaperControl:
         b = to_platform(bodies[self.controlled], q)
         return b, [to_platform(body, q) for name, body in bodies.items() if name != self.controlled]
 
-    def _obstacles(
-        self, bodies: Mapping[str, Body], separations: Sequence[Any], q: Mapping[str, float]
-    ) -> list[Obstacle]:
-        R = self.kinematics.platform_rotation(q)
-        P = self.kinematics.platform_origin(q)
-        out = []
-        for pair in separations:
-            if self.controlled not in (pair.body_a, pair.body_b):
-                continue
-            sep: Separation = pair.separation
-            if pair.body_b == self.controlled:
-                other, p_obstacle, p_b, normal = pair.body_a, sep.point_a, sep.point_b, sep.normal
-            else:  # flip so that the obstacle is "a" and b is "b"
-                other, p_obstacle, p_b, normal = pair.body_b, sep.point_b, sep.point_a, -sep.normal
-            cyl = _nearest_cylinder(bodies[other].cylinders, p_obstacle)
-            flipped = Separation(
-                sep.distance, R.T @ (p_obstacle - P), R.T @ (p_b - P), R.T @ normal, sep.penetration, sep.case
-            )
-            out.append(Obstacle(flipped, R.T @ cyl.axis, R.T @ (cyl.base - P), _ZERO3))
-        return out
 
-
-def _nearest_cylinder(cylinders: Sequence[Cylinder], point: np.ndarray) -> Cylinder:
-    """The cylinder whose axis passes closest to ``point`` (the one that gave the separation)."""
-    if len(cylinders) == 1:
-        return cylinders[0]
-
-    def axis_distance(c: Cylinder) -> float:
-        t = max(0.0, float((point - c.base) @ c.axis))
-        if math.isfinite(c.length):
-            t = min(t, c.length)
-        return float(np.linalg.norm(point - (c.base + t * c.axis))) - c.radius
-
-    return min(cylinders, key=axis_distance)
-
-
-def _full(axis_positions: Mapping[str, float] | None) -> dict[str, float]:
-    """Every rig axis (the kinematics needs all seven); axes the rig does not have are at 0."""
-    q = dict.fromkeys(RIG_AXES, 0.0)
-    if axis_positions:
-        q.update({k: float(v) for k, v in axis_positions.items() if k in q})
-    return q
+_full = full_positions
