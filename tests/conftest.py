@@ -79,6 +79,17 @@ def capture_sink() -> CaptureSink:
     return CaptureSink()
 
 
+def own_endpoint_env(directory: str) -> dict[str, str]:
+    """The environment entries that give a daemon started now its own live-view port (any free
+    one) and its own local e-stop socket in ``directory``: for a module- or session-scoped
+    fixture that starts ``microrig run``, which runs before the per-test
+    :func:`own_daemon_endpoints` has set them (a short directory: socket paths hold 107 bytes)."""
+    return {
+        "MICRORIG_FOXGLOVE": "127.0.0.1:0",
+        "MICRORIG_ESTOP_SOCKET": os.path.join(directory, "estop.sock"),
+    }
+
+
 @pytest.fixture(autouse=True)
 def own_daemon_endpoints(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
     """Every ``microrig run`` a test starts (in process or as a subprocess, which inherits the
@@ -87,7 +98,7 @@ def own_daemon_endpoints(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
     127.0.0.1:8765 or on the desk's default socket. A test that passes --foxglove or
     --estop-socket chooses for itself. (A short directory: Unix socket paths hold 107 bytes.)"""
     directory = tempfile.mkdtemp(prefix="mr-")
-    monkeypatch.setenv("MICRORIG_FOXGLOVE", "127.0.0.1:0")
-    monkeypatch.setenv("MICRORIG_ESTOP_SOCKET", os.path.join(directory, "estop.sock"))
+    for name, value in own_endpoint_env(directory).items():
+        monkeypatch.setenv(name, value)
     yield
     shutil.rmtree(directory, ignore_errors=True)

@@ -4,7 +4,10 @@
 A test asks for ``@settings(max_examples=examples(N))``: N examples under ``full``, about an
 eighth (never fewer than one) under ``ci``. Every test still runs under ``ci``; a property whose
 cases must each be seen (families, finiteness) adds :func:`every`'s explicit examples, so the
-reduced count cannot skip one. The two hypothesis profiles (for tests with no explicit count)
+reduced count cannot skip one. A parametrization over interchangeable instances (camera i and
+camera j) takes :func:`cases`: every value under ``full``, the first under ``ci``. Fixed
+real-time windows that ``ci`` shortens say so, and why the shorter one still has power, where
+they are set (``full()`` picks). The two hypothesis profiles (for tests with no explicit count)
 are registered and loaded by ``tests/conftest.py``.
 """
 
@@ -48,6 +51,15 @@ def examples(n: int) -> int:
     if n < 1:
         raise ValueError(f"examples({n}): a test needs at least one example")
     return n if full() else max(1, math.ceil(n / CI_SHARE))
+
+
+def cases(values: list[Any] | tuple[Any, ...], ci: int = 1) -> list[Any]:
+    """A parametrization's values: all under ``full``, the first ``ci`` under ``ci`` (for cases
+    that run the same code on another instance, e.g. camera i and camera j, each taking seconds
+    of real time)."""
+    if ci < 1 or not values:
+        raise ValueError(f"cases({values!r}, ci={ci}): keep at least one case")
+    return list(values) if full() else list(values)[:ci]
 
 
 HYPOTHESIS_DEFAULT_EXAMPLES = 100  # hypothesis's own default, today's count for tests that set none

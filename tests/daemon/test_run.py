@@ -1,5 +1,10 @@
 """``microrig run`` end to end on the embedded simulated rig (real drivers over the
-emulators, the loop, zenoh on a free loopback port, the MCAP recorder), in a subprocess."""
+emulators, the loop, zenoh on a free loopback port, the MCAP recorder), in a subprocess.
+
+One daemon serves the module (:func:`goal_run`): it runs the demo goal under a fake systemd
+notify socket until b has settled, then gets SIGTERM. The tests only observe that run (its
+summary, its recording, the notify datagrams), so a second daemon start would test nothing more.
+"""
 
 from __future__ import annotations
 
@@ -10,12 +15,17 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+
+import pytest
 
 from daemon.recording.reader import is_finished, iter_messages
 from daemon.telemetry.client import ClientError, RigClient
+from tests.conftest import own_endpoint_env
 
 GOAL = "1619 1314 -500 um"  # b's disk centre beside a, 500 um below a's top disk
 
@@ -26,26 +36,69 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def run_args(*extra: str) -> list[str]:
-    return [sys.executable, "-m", "daemon", "run", "--listen", f"tcp/127.0.0.1:{free_port()}", *extra]
-
-
 GOAL_M = (1619e-6, 1314e-6, -500e-6)
 SETTLED_M = 30e-6  # stop once b stays this close (the summary must then say < 40 um)
 SETTLED_STATES = 25  # consecutive state messages (~0.5 s at 50 Hz)
 CAP_S = 200.0  # a generous cap: a slow machine only makes the run longer (pytest-timeout is 300 s)
 
 
-def run_until_settled(record: Path) -> tuple[dict, float]:
+class NotifyListener:
+    """A fake systemd notify socket (``NOTIFY_SOCKET``): keeps every datagram, in a thread."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.messages: list[str] = []
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self._sock.bind(str(path))
+        self._sock.settimeout(0.2)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="notify-listener", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.messages.append(self._sock.recv(4096).decode())
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+
+    def ready(self) -> bool:
+        return any("READY=1" in m.split("\n") for m in list(self.messages))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self._sock.close()
+
+
+@dataclass
+class GoalRun:
+    """What the module's one ``microrig run`` left: its --json summary, wall time, recording,
+    the notify datagrams received before SIGTERM was sent, and its exit code."""
+
+    summary: dict
+    wall_s: float
+    record: Path
+    notify_before_term: list[str]
+    returncode: int
+
+
+def run_until_settled(record: Path, notify: NotifyListener, env: dict[str, str]) -> GoalRun:
     """``microrig run`` (no --duration) with the demo goal; watch b on the state stream and send
     SIGTERM once it has settled at the goal, however long the machine takes to get it there
-    (stale-frame holds on a loaded machine pause b). Returns the summary and the wall time."""
+    (stale-frame holds on a loaded machine pause b)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     args = ["--listen", ep, "--goal", GOAL, "--record", str(record), "--json"]
     log = record.with_suffix(".stderr")  # a file, not a pipe: a long run must never block on it
     with open(log, "w") as stderr:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "daemon", "run", *args], stdout=subprocess.PIPE, stderr=stderr, text=True
+            [sys.executable, "-m", "daemon", "run", *args],
+            stdout=subprocess.PIPE,
+            stderr=stderr,
+            text=True,
+            env=env,
         )
     start = time.monotonic()
     near = [0]
@@ -67,6 +120,7 @@ def run_until_settled(record: Path) -> tuple[dict, float]:
             settled.wait(max(1.0, CAP_S - (time.monotonic() - start)))
             sub.undeclare()
         assert proc.poll() is None, log.read_text()
+        before_term = list(notify.messages)
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=60)
     finally:
@@ -75,7 +129,21 @@ def run_until_settled(record: Path) -> tuple[dict, float]:
             proc.communicate()
     assert proc.returncode == 0, log.read_text()
     assert settled.is_set(), f"b not settled at the goal within {CAP_S:g} s: {out[-2000:]}"
-    return json.loads(out), time.monotonic() - start
+    return GoalRun(json.loads(out), time.monotonic() - start, record, before_term, proc.returncode)
+
+
+@pytest.fixture(scope="module")
+def goal_run(tmp_path_factory: pytest.TempPathFactory) -> GoalRun:
+    """The module's one daemon run (see the module docstring), with its own live-view port and
+    e-stop socket (the per-test :func:`tests.conftest.own_daemon_endpoints` runs after a module
+    fixture)."""
+    directory = tempfile.mkdtemp(prefix="mr-")
+    notify = NotifyListener(Path(directory) / "notify.sock")
+    env = {**os.environ, **own_endpoint_env(directory), "NOTIFY_SOCKET": str(notify.path)}
+    try:
+        return run_until_settled(tmp_path_factory.mktemp("run") / "demo.mcap", notify, env)
+    finally:
+        notify.close()
 
 
 def connect(ep: str, proc: subprocess.Popen, log: Path, timeout: float = 90.0) -> RigClient:
@@ -89,9 +157,8 @@ def connect(ep: str, proc: subprocess.Popen, log: Path, timeout: float = 90.0) -
     raise AssertionError(f"no zenoh session to the daemon at {ep} within {timeout:g} s")
 
 
-def test_run_reaches_the_goal_around_a_and_records(tmp_path: Path) -> None:
-    record = tmp_path / "demo.mcap"
-    summary, wall_s = run_until_settled(record)
+def test_run_reaches_the_goal_around_a_and_records(goal_run: GoalRun) -> None:
+    summary, wall_s, record = goal_run.summary, goal_run.wall_s, goal_run.record
     assert "rendered" in summary["vision"]  # the default rig measures rendered frames
     assert summary["goal_reply"]["ok"] is True
     # Running at the end, or in a stale-frame hold that ends by itself (every event is checked
@@ -119,34 +186,10 @@ def test_run_reaches_the_goal_around_a_and_records(tmp_path: Path) -> None:
         ), e
 
 
-def test_sigterm_stops_cleanly_and_finishes_the_recording(tmp_path: Path) -> None:
-    record = tmp_path / "term.mcap"
-    notify = tmp_path / "notify.sock"
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    sock.bind(str(notify))
-    sock.settimeout(60)
-    env = {**os.environ, "NOTIFY_SOCKET": str(notify)}
-    proc = subprocess.Popen(
-        run_args("--goal", GOAL, "--record", str(record), "--json"),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-    try:
-        # READY=1 comes after the first healthy cycle (STATUS / EXTEND_TIMEOUT lines may precede it).
-        messages = [sock.recv(4096).decode()]
-        while "READY=1" not in messages[-1].split("\n") and len(messages) < 100:
-            messages.append(sock.recv(4096).decode())
-        assert "READY=1" in messages[-1].split("\n"), messages
-        time.sleep(1.0)
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        sock.close()
-    assert proc.returncode == 0, err
-    summary = json.loads(out)
-    assert summary["cycles"] > 10
-    assert is_finished(record)
+def test_sigterm_stops_cleanly_and_finishes_the_recording(goal_run: GoalRun) -> None:
+    # READY=1 came after the first healthy cycle, before the SIGTERM (STATUS / EXTEND_TIMEOUT
+    # lines may precede it); on SIGTERM the daemon exits 0 with its summary and a finished file.
+    assert any("READY=1" in m.split("\n") for m in goal_run.notify_before_term), goal_run.notify_before_term
+    assert goal_run.returncode == 0
+    assert goal_run.summary["cycles"] > 10
+    assert is_finished(goal_run.record)
