@@ -1,8 +1,14 @@
 """The calibration wizard on the simulated rig: recovery of a perturbed ground truth through
-the CLI driven by its prompts, drift checks, refusals, limits and Ctrl-C."""
+the CLI driven by its prompts, drift checks, refusals, limits and Ctrl-C.
+
+The interactive run (:func:`calibrated`) is ``microrig calibrate`` in a process of its own,
+answering its prompts through a pipe; the other CLI tests call the same ``main()`` in this
+process (:func:`_cli`), which spares each an interpreter start and the import of every command."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import subprocess
 import sys
@@ -14,22 +20,45 @@ from calibration.fit import angle_between_views, camera_roll
 from calibration.wizard import CalibrationRefusedError, SilentUi, Wizard, WizardSettings
 from daemon.vision.calibration_file import load_calibration
 from sim_backends.calibration_rig import CalibrationSimRig
+from tests.depth import full
 
 UP = -math.pi / 2
 MAIN = [sys.executable, "-c", "import sys; from daemon.cli.main import main; sys.exit(main())"]
 
 
-def _cli(*args: str, stdin: str = "") -> subprocess.CompletedProcess:
+def _cli_process(*args: str, stdin: str = "") -> subprocess.CompletedProcess:
     return subprocess.run(
         [*MAIN, "calibrate", *args], input=stdin, capture_output=True, text=True, timeout=240
     )
 
 
+def _cli(*args: str, stdin: str = "") -> subprocess.CompletedProcess:
+    """``microrig calibrate ARGS`` through ``daemon.cli.main.main`` in this process: its exit
+    code, stdout and stderr, stdin read from ``stdin``."""
+    from daemon.cli.main import main
+
+    out, err = io.StringIO(), io.StringIO()
+    saved_stdin = sys.stdin
+    sys.stdin = io.StringIO(stdin)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main(["calibrate", *args])
+    finally:
+        sys.stdin = saved_stdin
+    return subprocess.CompletedProcess(["calibrate", *args], code, out.getvalue(), err.getvalue())
+
+
+#: Grid points per axis of the interactive run: 3 (27 points) at full depth, 2 (8) under ci.
+#: The seeded 8-point fit is still well inside every bound below (seed 7: J 1.0e-3 of its
+#: size, 0.03 px at the part, roll 0.010 deg, 0.02 px rms, angle 0.005 deg).
+CAL_GRID = "3" if full() else "2"
+
+
 @pytest.fixture(scope="module")
 def calibrated(tmp_path_factory):
-    """One interactive run: answers 'y' to "move?" and "save?" on stdin."""
+    """One interactive run, a process of its own: answers 'y' to "move?" and "save?" on stdin."""
     out = tmp_path_factory.mktemp("cal") / "cal.toml"
-    res = _cli("--grid", "3", "--seed", "7", "--output", str(out), stdin="y\ny\n")
+    res = _cli_process("--grid", CAL_GRID, "--seed", "7", "--output", str(out), stdin="y\ny\n")
     return res, out
 
 
@@ -49,7 +78,7 @@ def test_recovers_the_perturbed_ground_truth(calibrated) -> None:
     centre_q = CalibrationSimRig(seed=7).rig.true_poses()[1].cylinders[0].base
     for name, model in truth.items():
         fit = cal.camera(name)
-        # Scale, roll and skew are all in J: 0.2 % of its size, element by element (27 points).
+        # Scale, roll and skew are all in J: 0.2 % of its size, element by element.
         assert np.abs(fit.J - model.J).max() / np.abs(model.J).max() < 2e-3
         assert np.linalg.norm(fit.project(centre_q) - model.project(centre_q)) < 0.1  # px at the part
         assert abs(math.degrees(camera_roll(fit.J) - camera_roll(model.J))) < 0.02

@@ -73,6 +73,19 @@ def fake_camera_lock(wait: float = 900.0) -> Iterator[None]:
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
+GVCP_PORT_HEX = f"{3956:04X}"  # the fake's GVCP control port, as /proc/net/udp writes it
+
+
+def _gvcp_port_bound() -> bool:
+    """Something listens on UDP port 3956 (a cheap look before asking Aravis, whose probe of an
+    address nobody answers on takes its full ~2.6 s discovery timeout)."""
+    try:
+        with open("/proc/net/udp") as table:
+            return any(line.split()[1].endswith(":" + GVCP_PORT_HEX) for line in list(table)[1:])
+    except OSError:
+        return True  # no /proc: let Aravis tell
+
+
 def _serial_at_address() -> str | None:
     from gi.repository import GLib
 
@@ -100,9 +113,9 @@ class FakeCamera:
             self.proc = subprocess.Popen([path, "-i", ADDRESS, "-s", self.serial, *self.extra],
                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             while self.proc.poll() is None and time.monotonic() < deadline:
-                if _serial_at_address() == self.serial:
+                if _gvcp_port_bound() and _serial_at_address() == self.serial:
                     return
-                time.sleep(0.1)
+                time.sleep(0.05)
             self.stop()
             if time.monotonic() >= deadline:
                 raise RuntimeError(f"{FAKE} did not come up on {ADDRESS} in {wait} s (port 3956 busy?)")

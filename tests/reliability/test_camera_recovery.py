@@ -25,6 +25,7 @@ from daemon.runtime.assemble import build_loop
 from daemon.runtime.snapshot import CommandInbox, CycleSnapshot, ModeEvent, Resume, SetGoal
 from sim_backends.render_worker import ProcessRenderer
 from sim_backends.sim_rig import SimRig
+from tests.depth import cases, full
 
 ROOT = Path(__file__).resolve().parents[2]
 GOAL = (1619e-6, 1314e-6, -500e-6)
@@ -118,7 +119,9 @@ def _b_moved(rig: RenderedRig, start: CycleSnapshot, metres: float) -> Callable[
 
 
 # ------------------------------------------------------------------ §4: a killed render worker
-@pytest.mark.parametrize("name", ["i", "j"])
+# The same code for either camera: both at full depth, camera i under ci (each case is a rig of
+# its own and a kill-and-respawn in real time).
+@pytest.mark.parametrize("name", cases(["i", "j"]))
 def test_a_killed_render_worker_is_respawned_and_the_rig_runs_again_after_resume(rig: RenderedRig, name: str):
     """Before: the camera's acquisition thread ended with the worker; the rig held, and every
     resume was refused until a restart."""
@@ -177,7 +180,9 @@ def test_one_dropped_frame_in_three_never_holds_the_rig(rig: RenderedRig):
     tested here and the test skips, saying so."""
     rig.start_moving()
     camera = rig.sim.sensors["i"]
-    phase_s = 4.0
+    # Each phase is ~phase_s x 50 cycles. At ci 2.5 s: ~40 frames lost one at a time in the drop
+    # phase, each a chance for the hold the claim rules out (4 s, ~65 lost, at full depth).
+    phase_s = 4.0 if full() else 2.5
 
     def run_phase(drop_every: int) -> tuple[list[CycleSnapshot], int]:
         camera.drop_every = drop_every
