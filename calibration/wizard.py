@@ -102,6 +102,8 @@ class WizardSettings:
             arm) and its image direction per camera (a stands up from below: +pi/2).
         max_rotation_residual: refuse a rotation axis fit worse than this (m).
         move_timeout: s per move.
+        frame_timeout: s to wait for one camera's next frame; a camera whose acquisition
+            ended raises at once, so this only bounds a slow one (a loaded PC, a first render).
     """
 
     linear_axes: tuple[str, str, str] = ("bx", "by", "bz")
@@ -119,6 +121,7 @@ class WizardSettings:
     rotation_part_angles: Mapping[str, float] = field(default_factory=dict)
     max_rotation_residual: float = 2e-6
     move_timeout: float = 30.0
+    frame_timeout: float = 30.0
     max_exposure_fraction_saturated: float = 0.001
     max_blur_px: float = 4.0
 
@@ -255,10 +258,10 @@ class Wizard:
         for name, cam in self.cameras.items():
             if cam.settings.trigger is TriggerMode.SOFTWARE:
                 cam.trigger()
-                out[name] = cam.grab(5.0)
+                out[name] = cam.grab(self.settings.frame_timeout)
             else:
                 for _ in range(20):
-                    f = cam.grab(5.0)
+                    f = cam.grab(self.settings.frame_timeout)
                     if f.host_timestamp >= t0:
                         break
                 out[name] = f
