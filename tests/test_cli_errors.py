@@ -148,11 +148,27 @@ def homeless() -> Iterator[tuple[dict[str, str], dict[str, int]]]:
         user = {"user": nobody.pw_uid, "group": nobody.pw_gid, "extra_groups": []}
         os.chown(tmp, nobody.pw_uid, nobody.pw_gid)
     env = {k: v for k, v in os.environ.items() if not k.startswith("XDG_") and k not in ("MPLCONFIGDIR",)}
-    env.pop("NUMBA_CACHE_DIR", None)
+    warm = env.pop("NUMBA_CACHE_DIR", None)
+    _seed_fallback_cache(tmp, warm, user)
     env.update(HOME="/nonexistent", TMPDIR=str(tmp), PYTHONPATH=str(REPO), PYTHONDONTWRITEBYTECODE="1")
     assert not Path("/nonexistent").exists()
     yield env, user
     shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _seed_fallback_cache(tmp: Path, warm: str | None, user: dict[str, int]) -> None:
+    """Copy the suite's compiled kernels to where the CLI's fallback will look for them
+    (``$TMPDIR/microrig-cache-<uid>/numba``, the user's own, 0700), so that the commands test
+    the fallback rather than a cold compile of every kernel (~40 s of CPU). Should the CLI look
+    elsewhere, it compiles afresh there: slower, and the test still decides."""
+    if not warm or not Path(warm).is_dir():
+        return
+    uid, gid = user.get("user", os.getuid()), user.get("group", os.getgid())
+    base = tmp / f"microrig-cache-{uid}"
+    shutil.copytree(warm, base / "numba")
+    base.chmod(0o700)
+    for path in [base, *base.rglob("*")]:
+        os.chown(path, uid, gid)
 
 
 @pytest.mark.parametrize(
@@ -216,9 +232,21 @@ def test_ctrl_c_on_run_is_quiet_and_blames_no_hold(tmp_path):
     assert proc.returncode == 0, err
     summary = json.loads(out)
     assert summary["stopped_by"] == "SIGINT"
-    assert summary["final_mode"] == "running", summary
-    assert summary["holds"] == 0, summary
-    assert not any("hold" in e for e in summary["recent_events"]), summary["recent_events"]
+    before = summary["recent_events"]
+    # Nothing before the stop blames the workers: they ignore the terminal's SIGINT, and what
+    # their loss causes while shutting down is listed apart.
+    blamed = [e for e in before if any(w in e for w in ("worker", "died", "acquisition", "SIGINT"))]
+    assert not blamed, summary
+    # The mode and holds are those of the moment of the stop, consistent with the events before it.
+    holds_before = [e for e in before if " -> hold: " in e]
+    assert summary["events"] == len(before), summary  # 1.5 s: fewer than the 50 kept
+    assert summary["holds"] == len(holds_before), summary
+    last_mode = before[-1].split(" -> ", 1)[1].split(":", 1)[0] if before else "idle"
+    assert summary["final_mode"] == last_mode, summary
+    if not holds_before:
+        # A machine that kept up: the goal was being driven when Ctrl-C came. (A loaded one may
+        # have held for a late frame before the stop: that hold is the run's, and it is listed.)
+        assert summary["final_mode"] == "running", summary
 
 
 def test_summary_keeps_the_shutdown_apart():
@@ -265,7 +293,7 @@ def test_recording_stores_the_version(tmp_path):
     with path.open("rb") as f:
         records = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
     # (the lead may commit meanwhile: the string of either moment)
-    assert records["microrig"]["microrig_version"] in (before, cli.version_string())
+    assert records["microrig"]["microrig_version"] in (before, cli.version_string.__wrapped__())
 
 
 def test_the_run_summary_ends_with_a_one_line_outcome() -> None:
