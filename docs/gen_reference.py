@@ -565,6 +565,9 @@ DEVICE_ERRORS: dict[str, tuple[str, str]] = {
     "LimitError": ("a move beyond `soft_min`/`soft_max` or `max_velocity`, or a limit switch",
                    "stay within the soft limits; jog off a switch"),
     "NotConfiguredError": ("a call in the wrong lifecycle state (a bug in the caller)", "report it"),
+    "LifecycleError": ("a transition (configure, activate, deactivate) asked for in a state "
+                       "without it; nothing was done",
+                       "close the device and build a new one; if the daemon did it, report it"),
     "WrongDeviceError": ("the device on the port is not the configured one (identity check)",
                          "fix the udev link or `port`; `microrig devices probe` prints the identity"),
     "DisconnectedError": ("port, bus or camera went away", "replug; the driver reconnects by itself"),

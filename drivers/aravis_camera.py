@@ -175,8 +175,12 @@ class _Layout:
     binning: tuple[int, int]
 
 
-_PIXEL_FORMATS = {"Mono8": np.dtype(np.uint8), "Mono10": np.dtype("<u2"), "Mono12": np.dtype("<u2"),
-                  "Mono16": np.dtype("<u2")}
+_PIXEL_FORMATS = {
+    "Mono8": np.dtype(np.uint8),
+    "Mono10": np.dtype("<u2"),
+    "Mono12": np.dtype("<u2"),
+    "Mono16": np.dtype("<u2"),
+}
 
 
 class AravisCamera(Camera):
@@ -207,8 +211,9 @@ class AravisCamera(Camera):
         if not (address or device_id or serial):
             raise ValueError(f"camera {name}: give an address, a device_id or a serial to open")
         if pixel_format not in _PIXEL_FORMATS:
-            raise ValueError(f"camera {name}: pixel_format expected one of {sorted(_PIXEL_FORMATS)}, "
-                             f"got {pixel_format!r}")
+            raise ValueError(
+                f"camera {name}: pixel_format expected one of {sorted(_PIXEL_FORMATS)}, got {pixel_format!r}"
+            )
         if n_buffers < 2:
             raise ValueError(f"camera {name}: n_buffers must be >= 2, got {n_buffers}")
         self.address, self.device_id, self.serial = address, device_id, serial
@@ -280,7 +285,7 @@ class AravisCamera(Camera):
             raise LimitError(self.device_label, f"{what} {value:g} {unit} outside [{low:g}, {high:g}] {unit}")
 
     # ------------------------------------------------------------------ Camera hooks
-    def _open(self) -> tuple[CameraInfo, tuple[int, int]]:
+    def _do_open(self) -> tuple[CameraInfo, tuple[int, int]]:
         arv = aravis()
         target = self.address or self.device_id
         if target is None:
@@ -300,13 +305,17 @@ class AravisCamera(Camera):
                 vendor=self._call("read DeviceVendorName", cam.get_vendor_name) or "",
                 model=self._call("read DeviceModelName", cam.get_model_name) or "",
                 serial=self._call("read DeviceSerialNumber", cam.get_device_serial_number) or "",
-                protocol="GigEVision" if self._cam.is_gv_device() else (
-                    "USB3Vision" if self._cam.is_uv_device() else "other"),
+                protocol="GigEVision"
+                if self._cam.is_gv_device()
+                else ("USB3Vision" if self._cam.is_uv_device() else "other"),
                 address=target,
                 device_id=self._call("read DeviceID", cam.get_device_id) or "",
             )
-            for field, expected in (("serial", self.serial), ("vendor", self.expected_vendor),
-                                    ("model", self.expected_model)):
+            for field, expected in (
+                ("serial", self.serial),
+                ("vendor", self.expected_vendor),
+                ("model", self.expected_model),
+            ):
                 actual = getattr(info, field)
                 if expected is not None and actual != expected:
                     raise WrongDeviceError(
@@ -325,8 +334,14 @@ class AravisCamera(Camera):
         except BaseException:
             self._release()
             raise
-        log.info("%s: opened %s %s serial %s over %s", self.device_label, info.vendor, info.model,
-                 info.serial, info.protocol)
+        log.info(
+            "%s: opened %s %s serial %s over %s",
+            self.device_label,
+            info.vendor,
+            info.model,
+            info.serial,
+            info.protocol,
+        )
         return info, size
 
     def _release(self) -> None:
@@ -337,10 +352,10 @@ class AravisCamera(Camera):
         self._dev = None
         self._cam = None
 
-    def _close(self) -> None:
+    def _do_close(self) -> None:
         self._release()
 
-    def _apply(self, settings: CameraSettings, changed: frozenset[str]) -> None:
+    def _do_apply(self, settings: CameraSettings, changed: frozenset[str]) -> None:
         if changed & {"roi", "binning"}:
             self._apply_region(settings)
         if "exposure" in changed:
@@ -416,7 +431,7 @@ class AravisCamera(Camera):
             raise LimitError(self.device_label, f"trigger source {source} not offered (has {available})")
         self._call(f"set trigger {source}", self._cam.set_trigger, source)
 
-    def _start_stream(self) -> None:
+    def _do_activate(self) -> None:
         arv = aravis()
         if self._cam.is_gv_device():
             try:
@@ -434,7 +449,7 @@ class AravisCamera(Camera):
         self._unwrap.reset()
         self._call("start acquisition", self._cam.start_acquisition)
 
-    def _stop_stream(self) -> None:
+    def _do_deactivate(self) -> None:
         if self._cam is not None and not self._control_lost.is_set():
             try:
                 self._call("stop acquisition", self._cam.stop_acquisition)
@@ -444,10 +459,10 @@ class AravisCamera(Camera):
             self._final_stats = self.stream_statistics()
         self._stream = None  # frees the stream thread and its buffers
 
-    def _software_trigger(self) -> None:
+    def _do_trigger(self) -> None:
         self._call("software trigger", self._cam.software_trigger)
 
-    def _acquire(self, timeout: float) -> Frame | None:
+    def _do_acquire(self, timeout: float) -> Frame | None:
         if self._control_lost.is_set():
             raise DisconnectedError(self.device_label, "control link lost (no heartbeat reply)")
         stream, layout = self._stream, self._layout
@@ -492,8 +507,16 @@ class AravisCamera(Camera):
         return {name: int(stream.get_info_uint64_by_name(name)) for name in _STREAM_COUNTERS}
 
 
-_STREAM_COUNTERS = ("n_completed_buffers", "n_failures", "n_underruns", "n_timeouts", "n_missing_frames",
-                    "n_size_mismatch_errors", "n_missing_packets", "n_resent_packets")
+_STREAM_COUNTERS = (
+    "n_completed_buffers",
+    "n_failures",
+    "n_underruns",
+    "n_timeouts",
+    "n_missing_frames",
+    "n_size_mismatch_errors",
+    "n_missing_packets",
+    "n_resent_packets",
+)
 
 
 def _names(items: Iterable[CameraInfo]) -> str:

@@ -1,13 +1,15 @@
 """The camera interface every camera driver implements (Aravis, replay, simulated).
 
-Lifecycle (same as the stage controllers)::
+Lifecycle: the one of every device (:mod:`drivers.lifecycle`, the stage controllers' too)::
 
     configure()   open the device, identify it (refuse a wrong one), apply the settings
     activate()    start acquisition (the camera's own thread begins filling ``latest()``)
     deactivate()  stop acquisition; settings are kept
-    close()       release the device
+    close()       release the device (for good)
 
-``with camera:`` configures and activates, and closes on exit.
+``with camera:`` configures, and closes on exit; acquisition starts with an explicit
+``activate()``, as a stage's motion does. The device hooks ``_do_open``, ``_do_close``,
+``_do_activate`` (start the stream) and ``_do_deactivate`` (stop it) have the stages' names.
 
 Pixel conventions: a region of interest (:class:`Roi`) is always given in **full-sensor,
 unbinned pixels** (x = column rightward, y = row downward, origin at the sensor's top-left).
@@ -24,20 +26,20 @@ Settings may be given before ``configure()``; they are stored and applied on con
 accepts when idle (ROI, binning) is applied by stopping and restarting acquisition.
 
 Threading: the base class runs one acquisition thread per camera. It calls the driver's
-:meth:`Camera._acquire`, keeps the newest frame for the non-blocking :meth:`latest`, wakes
+:meth:`Camera._do_acquire`, keeps the newest frame for the non-blocking :meth:`latest`, wakes
 :meth:`grab`, and counts dropped frames (gaps in ``frame_id`` plus losses the driver reports,
 e.g. incomplete buffers or buffer underruns).
 
 Recovery: an acquisition error does not end acquisition. The acquisition thread stops the
-stream and closes the device (the driver's ``_stop_stream``, ``_close``), then opens it again
-(``_open``, every setting re-applied, ``_start_stream``): the first attempt after
+stream and closes the device (the driver's ``_do_deactivate``, ``_do_close``), then opens it again
+(``_do_open``, every setting re-applied, ``_do_activate``): the first attempt after
 ``reopen_delay`` s, each failed one doubling the wait up to ``reopen_max_delay`` s. The reopened
 device must be the same camera (vendor, model, serial, sensor size). Meanwhile :attr:`fault` is
 an error of the acquisition error's type that says what the camera is doing, e.g. ``acquisition
 error: control link lost; reopen failed: open: timeout; reopening in 0.4 s (attempt 3)``; it
 clears with the first frame after a reopen. A driver whose errors a reopen cannot cure (a
 recording's are in the file) says so in :meth:`Camera._recovers_from`: its fault stays until
-``start()``.
+acquisition is restarted (``deactivate()``, ``activate()``).
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ import enum
 import logging
 import threading
 import time
-from abc import ABC, abstractmethod
+from abc import abstractmethod
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -59,6 +61,7 @@ from drivers.errors import (
     NotConfiguredError,
     WrongDeviceError,
 )
+from drivers.lifecycle import Lifecycle, LifecycleDevice
 from drivers.realtime import request_fifo
 
 log = logging.getLogger(__name__)
@@ -175,12 +178,6 @@ class Frame:
         return Roi(self.offset[0], self.offset[1], w * self.binning[0], h * self.binning[1])
 
 
-class CameraState(enum.Enum):
-    CLOSED = "closed"
-    CONFIGURED = "configured"
-    ACTIVE = "active"
-
-
 @dataclass
 class _Slot:
     """The newest frame and a counter of frames received, shared with the acquisition thread."""
@@ -205,10 +202,10 @@ class _Recovery:
 _ALL_SETTINGS = frozenset(CameraSettings.__dataclass_fields__)
 
 
-class Camera(ABC):
-    """Base of every camera (see module docstring). Subclasses implement the ``_`` hooks."""
+class Camera(LifecycleDevice):
+    """Base of every camera (see module docstring). Subclasses implement the ``_do_`` hooks."""
 
-    #: How long the acquisition thread blocks in one ``_acquire`` call (s); bounds stop latency.
+    #: How long the acquisition thread blocks in one ``_do_acquire`` call (s); bounds stop latency.
     poll_interval: float = 0.05
     #: Wait before the first reopen after an acquisition error (s); doubled after each failed
     #: attempt, up to ``reopen_max_delay`` (s): a camera gone for long is retried every few
@@ -217,17 +214,17 @@ class Camera(ABC):
     reopen_max_delay: float = 5.0
 
     def __init__(self, name: str, settings: CameraSettings | None = None) -> None:
+        super().__init__()
         self.name = name
         self._settings = settings or CameraSettings()
-        self._state = CameraState.CLOSED
         self._acquiring = False
-        self._lock = threading.RLock()  # lifecycle and settings
+        self._lock = self._lifecycle_lock  # one lock for lifecycle, settings and reopening
         self._cond = threading.Condition()  # frames
         self._slot = _Slot()
         self._grabbed = 0  # value of ``_slot.received`` at the last grab()
         self._thread: threading.Thread | None = None
         self._run = threading.Event()
-        self._halt = threading.Event()  # set by stop(): ends a reopen's backoff wait at once
+        self._halt = threading.Event()  # set when acquisition stops: ends a reopen's backoff wait at once
         self._opened = False  # the device is open (a recovery closes it between attempts)
         self._info: CameraInfo | None = None
         self._sensor: tuple[int, int] | None = None
@@ -245,33 +242,36 @@ class Camera(ABC):
         return f"camera {self.name}"
 
     @abstractmethod
-    def _open(self) -> tuple[CameraInfo, tuple[int, int]]:
+    def _do_open(self) -> tuple[CameraInfo, tuple[int, int]]:
         """Open and identify the device (raise WrongDeviceError if it is not the configured
-        one). Return its identity and full sensor size (width, height) in pixels."""
+        one). Return its identity and full sensor size (width, height) in pixels. Called by
+        ``configure()`` and by every reopen."""
 
     @abstractmethod
-    def _close(self) -> None:
+    def _do_close(self) -> None:
         """Release the device. Called with acquisition stopped."""
 
     @abstractmethod
-    def _apply(self, settings: CameraSettings, changed: frozenset[str]) -> None:
+    def _do_apply(self, settings: CameraSettings, changed: frozenset[str]) -> None:
         """Send the ``changed`` fields of ``settings`` to the device (acquisition stopped if
         ``roi`` or ``binning`` are among them). Validated by the base class already."""
 
     @abstractmethod
-    def _start_stream(self) -> None:
-        """Start acquisition on the device."""
+    def _do_activate(self) -> None:
+        """Start acquisition on the device (``activate()``; again after a reopen or around a
+        setting the device takes only when idle)."""
 
     @abstractmethod
-    def _stop_stream(self) -> None:
-        """Stop acquisition on the device (``_acquire`` is no longer being called)."""
+    def _do_deactivate(self) -> None:
+        """Stop acquisition on the device (``_do_acquire`` is no longer being called)."""
 
     @abstractmethod
-    def _acquire(self, timeout: float) -> Frame | None:
+    def _do_acquire(self, timeout: float) -> Frame | None:
         """Block up to ``timeout`` s for the next frame; None if none came. Runs in the
         acquisition thread only. Report lost frames with :meth:`_report_lost`."""
 
-    def _software_trigger(self) -> None:
+    def _do_trigger(self) -> None:
+        """Fire one software trigger on the device."""
         raise NotImplementedError(f"{type(self).__name__} has no software trigger")
 
     def _recovers_from(self, error: DeviceError) -> bool:
@@ -280,10 +280,6 @@ class Camera(ABC):
         return True
 
     # ----------------------------------------------------------------- lifecycle
-    @property
-    def state(self) -> CameraState:
-        return self._state
-
     @property
     def info(self) -> CameraInfo:
         if self._info is None:
@@ -305,17 +301,13 @@ class Camera(ABC):
     def acquiring(self) -> bool:
         return self._acquiring
 
-    def configure(self) -> None:
-        with self._lock:
-            if self._state is not CameraState.CLOSED:
-                return
-            self._bring_up(same_device=False)
-            self._state = CameraState.CONFIGURED
+    def _on_configure(self) -> None:
+        self._bring_up(same_device=False)
 
     def _bring_up(self, same_device: bool) -> None:
         """Open the device and apply every setting (caller holds ``_lock``). ``same_device``:
         a reopen, which must find the camera it had (not one swapped in at its address)."""
-        info, sensor = self._open()
+        info, sensor = self._do_open()
         try:
             if same_device and self._info is not None:
                 was = (self._info.vendor, self._info.model, self._info.serial, self._sensor)
@@ -328,54 +320,28 @@ class Camera(ABC):
             self._info, self._sensor = info, sensor
             if self._settings.roi is not None:
                 self._check_roi(self._settings.roi, self._settings.binning)
-            self._apply(self._settings, _ALL_SETTINGS)
+            self._do_apply(self._settings, _ALL_SETTINGS)
         except BaseException:
-            self._close()
+            self._do_close()
             raise
         self._opened = True
 
-    def activate(self) -> None:
-        with self._lock:
-            self._require(CameraState.CONFIGURED, CameraState.ACTIVE)
-            self.start()
-            self._state = CameraState.ACTIVE
+    def _on_activate(self) -> None:
+        self._start_acquisition()
 
-    def deactivate(self) -> None:
-        with self._lock:
-            if self._state is CameraState.CLOSED:
-                return
-            self.stop()
-            self._state = CameraState.CONFIGURED
+    def _on_deactivate(self) -> None:
+        self._stop_acquisition()
 
-    def close(self) -> None:
-        with self._lock:
-            if self._state is CameraState.CLOSED:
-                return
-            try:
-                self.stop()
-            finally:
-                if self._opened:
-                    self._opened = False
-                    self._close()
-                self._state = CameraState.CLOSED
-
-    def __enter__(self) -> Camera:
-        self.configure()
-        try:
-            self.activate()
-        except BaseException:
-            self.close()
-            raise
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def _on_close(self) -> None:
+        if self._opened:
+            self._opened = False
+            self._do_close()
 
     # ----------------------------------------------------------------- acquisition
-    def start(self) -> None:
-        """Start acquisition and the acquisition thread (idempotent)."""
+    def _start_acquisition(self) -> None:
+        """Start acquisition and the acquisition thread (idempotent): ``activate()``, and
+        restarts while active."""
         with self._lock:
-            self._require(CameraState.CONFIGURED, CameraState.ACTIVE)
             if self._acquiring:
                 return
             if not self._opened:  # stopped during a recovery, between close and reopen
@@ -384,7 +350,7 @@ class Camera(ABC):
                 self._slot.fault, self._slot.recovering = None, False
                 self._slot.last_id = None
                 self._grabbed = self._slot.received  # grab() returns frames of this run only
-            self._start_stream()
+            self._do_activate()
             self._halt.clear()
             self._run.set()
             self._thread = threading.Thread(
@@ -393,8 +359,9 @@ class Camera(ABC):
             self._acquiring = True
             self._thread.start()
 
-    def stop(self) -> None:
-        """Stop acquisition (idempotent). ``latest()`` keeps the last frame."""
+    def _stop_acquisition(self) -> None:
+        """Stop acquisition (idempotent): ``deactivate()``, and restarts while active.
+        ``latest()`` keeps the last frame."""
         with self._lock:
             if not self._acquiring:
                 return
@@ -405,7 +372,7 @@ class Camera(ABC):
                 self._thread = None
             self._acquiring = False
             if self._opened:
-                self._stop_stream()
+                self._do_deactivate()
 
     def trigger(self) -> None:
         """Fire one software trigger (trigger mode must be ``software``). While the camera is
@@ -417,7 +384,7 @@ class Camera(ABC):
                 raise fault  # the acquisition thread holds the lock for a reopen
             self._lock.acquire()  # a settings change: brief
         try:
-            self._require(CameraState.CONFIGURED, CameraState.ACTIVE)
+            self._require_state("trigger()", Lifecycle.INACTIVE, Lifecycle.ACTIVE)
             if self._settings.trigger is not TriggerMode.SOFTWARE:
                 raise NotConfiguredError(
                     self.device_label,
@@ -425,7 +392,7 @@ class Camera(ABC):
                 )
             if not self._opened:
                 raise self.fault or DisconnectedError(self.device_label, "closed for a reopen")
-            self._software_trigger()
+            self._do_trigger()
         finally:
             self._lock.release()
 
@@ -502,7 +469,7 @@ class Camera(ABC):
         recovery: _Recovery | None = None
         while self._run.is_set():
             try:
-                frame = self._acquire(self.poll_interval)
+                frame = self._do_acquire(self.poll_interval)
             except Exception as exc:  # noqa: BLE001 - any failure is a camera fault, not the thread's end
                 error = self._device_error(exc, "acquisition failed")
                 if not self._recovers_from(error):
@@ -536,7 +503,7 @@ class Camera(ABC):
         if not self._holding_lock():
             return None
         try:
-            for hook in (self._stop_stream, self._close):
+            for hook in (self._do_deactivate, self._do_close):
                 try:
                     hook()
                 except Exception as exc:  # noqa: BLE001 - the device is being given up anyway
@@ -554,10 +521,10 @@ class Camera(ABC):
             try:
                 self._bring_up(same_device=True)
                 try:
-                    self._start_stream()
+                    self._do_activate()
                 except BaseException:
                     self._opened = False
-                    self._close()
+                    self._do_close()
                     raise
             except Exception as exc:  # noqa: BLE001 - reported in the fault, tried again
                 recovery.failure = self._device_error(exc, "reopen failed")
@@ -575,7 +542,8 @@ class Camera(ABC):
 
     def _holding_lock(self) -> bool:
         """Take ``_lock`` for the acquisition thread, unless acquisition is being stopped:
-        ``stop()`` holds the lock while it joins this thread, so waiting for it would deadlock."""
+        ``_stop_acquisition()`` holds the lock while it joins this thread, so waiting for it
+        would deadlock."""
         while self._run.is_set():
             if self._lock.acquire(timeout=self.poll_interval):
                 if self._run.is_set():
@@ -667,7 +635,7 @@ class Camera(ABC):
             changed = frozenset(k for k in fields if getattr(new, k) != getattr(self._settings, k))
             if not changed:
                 return
-            if self._state is CameraState.CLOSED:
+            if self._lifecycle not in (Lifecycle.INACTIVE, Lifecycle.ACTIVE):  # no device open
                 self._settings = new
                 return
             if new.roi is not None and changed & {"roi", "binning"}:
@@ -677,22 +645,22 @@ class Camera(ABC):
                 return
             restart = self._acquiring and bool(changed & {"roi", "binning"})
             if restart:
-                self.stop()
+                self._stop_acquisition()
             try:
                 try:
-                    self._apply(new, changed)
+                    self._do_apply(new, changed)
                 except DeviceError:
                     # Part of the change may have reached the device: put the old values back
                     # (best effort) so that device and ``settings`` agree.
                     try:
-                        self._apply(self._settings, changed)
+                        self._do_apply(self._settings, changed)
                     except DeviceError:
                         pass
                     raise
                 self._settings = new
             finally:
                 if restart:
-                    self.start()
+                    self._start_acquisition()
 
     def _check_roi(self, roi: Roi, binning: tuple[int, int]) -> None:
         width, height = self.sensor_size
@@ -713,11 +681,6 @@ class Camera(ABC):
             return self._settings.roi
         width, height = self.sensor_size
         return Roi(0, 0, width, height)
-
-    def _require(self, *states: CameraState) -> None:
-        if self._state not in states:
-            wanted = " or ".join(s.value for s in states)
-            raise NotConfiguredError(self.device_label, f"needs state {wanted}, is {self._state.value}")
 
 
 #: Camera drivers by configuration name (``"sim"`` lives in sim_backends: the composition root

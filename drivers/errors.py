@@ -5,6 +5,11 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from drivers.lifecycle import Lifecycle
+
 
 class DeviceError(Exception):
     """Base of every driver error. ``device`` names the device (e.g. ``"suruga-ds102 /dev/ttyUSB0"``)."""
@@ -34,6 +39,18 @@ class LimitError(DeviceError):
 
 class NotConfiguredError(DeviceError):
     """An operation needs a lifecycle state (configured / active) the device is not in."""
+
+
+class LifecycleError(NotConfiguredError):
+    """A lifecycle transition (``configure``, ``activate``, ``deactivate``) asked for in a state
+    that does not have it (:mod:`drivers.lifecycle`); nothing was done. ``state`` is the
+    device's state, ``transition`` the one asked for, ``needed`` the state it starts from."""
+
+    def __init__(self, device: str, state: Lifecycle, transition: str, needed: Lifecycle) -> None:
+        super().__init__(device, f"{transition}() needs state {needed.value}, not {state.value}")
+        self.state = state
+        self.transition = transition
+        self.needed = needed
 
 
 class WrongDeviceError(DeviceError):

@@ -12,14 +12,15 @@
   the end of the recording is a :class:`DisconnectedError` fault after the last frame.
 * Unlike a device, a replay is not reopened after an error (:meth:`Camera._recovers_from`):
   the end of the recording or a bad message is in the file, and reading it again would serve
-  the recording from its start. The fault stays until ``start()`` (after :meth:`rewind`, say).
+  the recording from its start. The fault stays until acquisition restarts (:meth:`rewind`,
+  or ``deactivate()`` and ``activate()``).
 * Frame ids are the recorded ones, so frames the recorder skipped (it throttles images) count
   as dropped frames of the replay.
 
 ROI and binning are honoured by cropping (and block-averaging, for a binning that is a multiple
 of the recorded one); an ROI outside the recorded region raises LimitError. Exposure, gain and
-frame rate are stored but do not change the recorded pixels. Stop/start resumes where it was;
-:meth:`rewind` goes back to the first frame.
+frame rate are stored but do not change the recorded pixels. Deactivating and activating again
+resumes where it was; :meth:`rewind` goes back to the first frame.
 """
 
 from __future__ import annotations
@@ -121,7 +122,7 @@ class ReplayCamera(Camera):
         """Serve from the first frame again (stops and restarts acquisition if running)."""
         with self._lock:
             running = self.acquiring
-            self.stop()
+            self._stop_acquisition()
             self._drop_reader()
             self._messages = self._iter_frames()
             self._pending = None
@@ -129,7 +130,7 @@ class ReplayCamera(Camera):
             self._t0_host = self._clock()
             self._t0_rec = self._first.host_timestamp if self._first else 0.0
             if running:
-                self.start()
+                self._start_acquisition()
 
     def _drop_reader(self) -> None:
         if self._messages is not None:
@@ -138,7 +139,7 @@ class ReplayCamera(Camera):
         self._pending = None
 
     # ------------------------------------------------------------------ Camera hooks
-    def _open(self) -> tuple[CameraInfo, tuple[int, int]]:
+    def _do_open(self) -> tuple[CameraInfo, tuple[int, int]]:
         if not self.path.is_file():
             raise DisconnectedError(self.device_label, "recording file not found")
         self._scan()
@@ -148,7 +149,7 @@ class ReplayCamera(Camera):
         self.rewind()
         return info, (roi.x + roi.width, roi.y + roi.height)
 
-    def _close(self) -> None:
+    def _do_close(self) -> None:
         self._drop_reader()
 
     def _recovers_from(self, error: DeviceError) -> bool:
@@ -165,7 +166,7 @@ class ReplayCamera(Camera):
                 f"({recorded.x}, {recorded.y})",
             )
 
-    def _apply(self, settings: CameraSettings, changed: frozenset[str]) -> None:
+    def _do_apply(self, settings: CameraSettings, changed: frozenset[str]) -> None:
         assert self._first is not None
         rec_h, rec_v = self._first.binning
         if settings.binning[0] % rec_h or settings.binning[1] % rec_v:
@@ -175,23 +176,23 @@ class ReplayCamera(Camera):
                 f"recorded {rec_h}x{rec_v}",
             )
 
-    def _start_stream(self) -> None:
+    def _do_activate(self) -> None:
         self._t0_host = self._clock()
         nxt = self._pending
-        self._t0_rec = nxt.host_timestamp if nxt is not None else (
-            self._first.host_timestamp if self._first else 0.0
+        self._t0_rec = (
+            nxt.host_timestamp if nxt is not None else (self._first.host_timestamp if self._first else 0.0)
         )
         self._triggers = 0
 
-    def _stop_stream(self) -> None:
+    def _do_deactivate(self) -> None:
         pass
 
-    def _software_trigger(self) -> None:
+    def _do_trigger(self) -> None:
         with self._cond:
             self._triggers += 1
         self._trigger_event.set()
 
-    def _acquire(self, timeout: float) -> Frame | None:
+    def _do_acquire(self, timeout: float) -> Frame | None:
         settings = self.settings
         if settings.trigger is TriggerMode.SOFTWARE:
             if not self._take_trigger(timeout):
@@ -250,7 +251,8 @@ class ReplayCamera(Camera):
         roi = settings.roi or region
         rec_h, rec_v = recorded.binning
         if not (
-            roi.x >= region.x and roi.y >= region.y
+            roi.x >= region.x
+            and roi.y >= region.y
             and roi.x + roi.width <= region.x + region.width
             and roi.y + roi.height <= region.y + region.height
         ):
@@ -274,4 +276,3 @@ class ReplayCamera(Camera):
             offset=(roi.x, roi.y),
             binning=settings.binning,
         )
-

@@ -4,12 +4,14 @@ Frames and units: each axis reports and accepts SI values (m for ``kind="linear"
 ``kind="rotary"``; velocities per second) in the rig's stage frame. ``AxisConfig`` converts
 to the controller's native integer steps: ``steps = round(value * steps_per_unit * direction)``.
 
-Lifecycle (after ros2_control): ``configure()`` opens the link, checks the device's identity
-(refusing a wrong device), reads every axis once and starts the I/O worker thread; then the
-axes are readable but not commandable. ``activate()`` allows motion (and may move, e.g.
-energise motors); ``deactivate()`` stops and forbids motion again; ``close()`` ends the
-worker and closes the link. The class is a context manager (configure on enter, close on exit;
-activation stays explicit because it may move).
+Lifecycle: the one of every device (:mod:`drivers.lifecycle`, after ros2_control).
+``configure()`` opens the link, checks the device's identity (refusing a wrong device), reads
+every axis once and starts the I/O worker thread; then the axes are readable but not
+commandable. ``activate()`` allows motion (and may move, e.g. energise motors);
+``deactivate()`` stops and forbids motion again; ``close()`` ends the worker and closes the
+link. ``with controller:`` configures and closes; activation stays explicit because it may move.
+``stop()`` is a motion command (decelerate every axis, stay ACTIVE), not a transition: the
+transition that ends motion for good is ``deactivate()``.
 
 Threading: commands are non-blocking. Public methods validate (lifecycle, axis names,
 soft limits -> ``LimitError``, velocity limits) in the caller's thread, then queue work for a
@@ -25,14 +27,15 @@ out before the worker's next round trip (drivers call ``_checkpoint()`` between 
 trips of a multi-query poll, where queued commands may also go out).
 
 Drivers subclass ``StageController`` and implement the ``_do_*`` hooks, which run on the
-worker thread (``_do_open``/``_do_identify`` also during ``configure()``) and speak native steps.
+worker thread (``_do_open``/``_do_identify`` also during ``configure()``) and speak native steps;
+the lifecycle's device hooks ``_do_open``, ``_do_close``, ``_do_activate``, ``_do_deactivate``
+have the names they have on cameras.
 """
 
 from __future__ import annotations
 
 import abc
 import collections
-import enum
 import logging
 import math
 import threading
@@ -50,6 +53,7 @@ from drivers.errors import (
     NotConfiguredError,
     StuckAxisError,
 )
+from drivers.lifecycle import Lifecycle, LifecycleDevice
 from drivers.realtime import request_fifo
 
 _logger = logging.getLogger(__name__)
@@ -160,13 +164,6 @@ class AxisReading:
     error: DeviceError | None = None
 
 
-class Lifecycle(enum.Enum):
-    UNCONFIGURED = "unconfigured"
-    INACTIVE = "inactive"
-    ACTIVE = "active"
-    CLOSED = "closed"
-
-
 @dataclass
 class _Command:
     kind: str  # "move_to" | "move_by" | "velocity" | "stop" | "home" | "call"
@@ -178,7 +175,7 @@ class _Command:
             self.fn()
 
 
-class StageController(abc.ABC):
+class StageController(LifecycleDevice):
     """Base of every stage driver; see the module docstring for lifecycle and threading.
 
     Args:
@@ -233,12 +230,12 @@ class StageController(abc.ABC):
         channels = [cfg.channel for _, cfg in items]
         if len(set(channels)) != len(channels):
             raise ValueError(f"duplicate axis channels in {channels}")
+        super().__init__()
         self.port = port
         self.axes: Mapping[str, AxisConfig] = MappingProxyType(dict(items))
         self.poll_interval = poll_interval
         self.reconnect_interval = reconnect_interval
         self.device = f"{self.driver_name} {port}"
-        self._lifecycle = Lifecycle.UNCONFIGURED
         self._identity = ""
         self._state_lock = threading.Lock()
         self._changed = threading.Condition(self._state_lock)
@@ -278,8 +275,8 @@ class StageController(abc.ABC):
     # ----------------------------------------------------------------- lifecycle
 
     @property
-    def lifecycle(self) -> Lifecycle:
-        return self._lifecycle
+    def device_label(self) -> str:
+        return self.device
 
     @property
     def identity(self) -> str:
@@ -293,13 +290,9 @@ class StageController(abc.ABC):
         between two readings of one axis (at most 1 s). A following check allows this much."""
         return self.servo_lag + min(self._refresh, 1.0)
 
-    def configure(self) -> None:
+    def _on_configure(self) -> None:
         """Open, identify (``WrongDeviceError`` if not the expected device), read every axis
-        once, start the I/O worker. Blocking; raises the ``DeviceError`` that stopped it."""
-        if self._lifecycle is not Lifecycle.UNCONFIGURED:
-            raise NotConfiguredError(
-                self.device, f"configure() needs state unconfigured, not {self._lifecycle.value}"
-            )
+        once, start the I/O worker."""
         try:
             self._do_open()
             self._identity = self._do_identify()
@@ -308,22 +301,17 @@ class StageController(abc.ABC):
             self._safe_close()
             raise
         self._connected = True
-        self._lifecycle = Lifecycle.INACTIVE
         self._publish()
         self._worker = threading.Thread(target=self._run, name=f"io-{self.device}", daemon=True)
         self._worker.start()
 
-    def activate(self) -> None:
-        """Allow motion (may move: e.g. energises motors). Runs ``_do_activate`` synchronously
-        under the worker's turn."""
-        self._require(Lifecycle.INACTIVE, "activate()")
+    def _on_activate(self) -> None:
+        """Allow motion (may move: e.g. energises motors): ``_do_activate`` runs synchronously
+        in the worker's turn."""
         self._run_on_worker(self._do_activate)
-        self._lifecycle = Lifecycle.ACTIVE
 
-    def deactivate(self) -> None:
-        """Stop every axis and forbid motion again."""
-        self._require(Lifecycle.ACTIVE, "deactivate()")
-        self._lifecycle = Lifecycle.INACTIVE
+    def _on_deactivate(self) -> None:
+        """Stop every axis (queued motion dropped) and ``_do_deactivate``."""
         with self._state_lock:
             self._drop_motion_locked()
             self._planned = dict.fromkeys(self.axes)
@@ -335,30 +323,14 @@ class StageController(abc.ABC):
         self._do_stop(list(self.axes))
         self._do_deactivate()
 
-    def close(self) -> None:
-        """Stop the worker and close the link. Idempotent; never raises for a lost link."""
-        if self._lifecycle is Lifecycle.CLOSED:
-            return
-        if self._lifecycle is Lifecycle.ACTIVE:
-            try:
-                self.deactivate()
-            except DeviceError as err:
-                _logger.warning("%s: deactivate on close failed: %s", self.device, err)
+    def _on_close(self) -> None:
+        """Stop the worker and close the link; never raises for a lost link."""
         self._closing.set()
         with self._changed:
             self._changed.notify_all()
         if self._worker is not None:
             self._worker.join(timeout=5.0)
         self._safe_close()
-        self._lifecycle = Lifecycle.CLOSED
-
-    def __enter__(self) -> StageController:
-        if self._lifecycle is Lifecycle.UNCONFIGURED:
-            self.configure()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # ----------------------------------------------------------------- state
 
@@ -399,7 +371,7 @@ class StageController(abc.ABC):
     def move_to(self, targets: Mapping[str, float]) -> None:
         """Absolute move to SI positions (m / rad). Non-blocking; ``LimitError`` outside the
         soft limits (nothing is sent then)."""
-        self._require(Lifecycle.ACTIVE, "move_to()")
+        self._require_state("move_to()", Lifecycle.ACTIVE)
         steps = {}
         for name, value in targets.items():
             cfg = self._axis(name)
@@ -412,7 +384,7 @@ class StageController(abc.ABC):
     def move_by(self, deltas: Mapping[str, float]) -> None:
         """Relative move by SI amounts from the last commanded target (or the last polled
         position if none is pending). Non-blocking; ``LimitError`` outside the soft limits."""
-        self._require(Lifecycle.ACTIVE, "move_by()")
+        self._require_state("move_by()", Lifecycle.ACTIVE)
         steps = {}
         with self._state_lock:  # held so two callers cannot both plan from the same base
             ends = {}
@@ -434,7 +406,7 @@ class StageController(abc.ABC):
         Latest wins: a newer call replaces one not yet sent. ``LimitError`` if a speed exceeds
         ``max_velocity`` or points further out of a soft limit the axis already reached; the
         worker also stops an axis about to cross a soft limit and latches a ``LimitError``."""
-        self._require(Lifecycle.ACTIVE, "command_velocity()")
+        self._require_state("command_velocity()", Lifecycle.ACTIVE)
         payload = {}
         with self._state_lock:
             readings = dict(self._readings)
@@ -454,8 +426,9 @@ class StageController(abc.ABC):
         self._enqueue(_Command("velocity", payload))
 
     def stop(self) -> None:
-        """Decelerate every axis; drops queued commands and the velocity command."""
-        self._require(Lifecycle.ACTIVE, "stop()")
+        """Decelerate every axis; drops queued commands and the velocity command. A motion
+        command (the controller stays ACTIVE), not a lifecycle transition."""
+        self._require_state("stop()", Lifecycle.ACTIVE)
         with self._changed:
             self._drop_motion_locked()
         self._forget_plans(self.axes)
@@ -472,7 +445,7 @@ class StageController(abc.ABC):
 
     def home(self, axes: Iterable[str]) -> None:
         """Origin search of the named axes (moves!). Only ever done when asked."""
-        self._require(Lifecycle.ACTIVE, "home()")
+        self._require_state("home()", Lifecycle.ACTIVE)
         names = [self._axis(n).name for n in axes]
         self._forget_plans(names)
         self._enqueue(_Command("home", dict.fromkeys(names, 0.0)))
@@ -588,12 +561,6 @@ class StageController(abc.ABC):
                 f"axis {cfg.name}: {what} {value!r} outside soft limits [{cfg.soft_min:g}, {cfg.soft_max:g}]",
             )
 
-    def _require(self, state: Lifecycle, what: str) -> None:
-        if self._lifecycle is not state:
-            raise NotConfiguredError(
-                self.device, f"{what} needs state {state.value}, not {self._lifecycle.value}"
-            )
-
     def _forget_plans(self, names: Iterable[str]) -> None:
         """Relative moves of these axes start from their polled position again."""
         with self._state_lock:
@@ -668,9 +635,10 @@ class StageController(abc.ABC):
         except Exception as err:  # noqa: BLE001 - closing a dead link must not mask the cause
             _logger.debug("%s: close: %s", self.device, err)
 
-    def _store_reading(self, name: str, reading: AxisReading, sampled: float) -> None:
+    def _store_reading(self, name: str, reading: AxisReading, sampled: float, initial: bool = False) -> None:
         """``sampled``: monotonic time the poll began; the reading is no older than that, and
-        a status sampled within ``busy_grace`` of a command cannot prove the axis idle."""
+        a status sampled within ``busy_grace`` of a command cannot prove the axis idle.
+        ``initial``: ``configure()``'s reading."""
         cfg = self.axes[name]
         now = sampled
         limit = reading.at_limit
@@ -692,8 +660,7 @@ class StageController(abc.ABC):
             target = self._target_steps[name]
             if reading.error is not None:
                 self._latch(reading.error)
-            configured = self._lifecycle is not Lifecycle.UNCONFIGURED
-            if limit is not None and (prev is None or prev.at_limit != limit) and configured:
+            if limit is not None and (prev is None or prev.at_limit != limit) and not initial:
                 msg = f"axis {name}: {limit} limit switch active at {reading.position_steps} steps"
                 self._latch(LimitError(self.device, msg))
                 self._target_steps[name] = None
@@ -936,12 +903,14 @@ class StageController(abc.ABC):
         self._publish()
 
     def _poll_all_axes(self) -> None:
+        """``configure()``'s reading of every axis (a limit switch already active then is no
+        new hit: it latches no fault)."""
         sampled = time.monotonic()
         readings = self._do_poll_all()
         if readings is None:
             readings = {name: self._do_poll(name) for name in self.axes}
         for name, reading in readings.items():
-            self._store_reading(name, reading, sampled)
+            self._store_reading(name, reading, sampled, initial=True)
 
     def _link_lost(self, err: DeviceError) -> None:
         _logger.warning("%s: link lost (%s); reconnecting", self.device, err)

@@ -8,8 +8,10 @@ interface, so the daemon cannot tell it from the Aravis driver.
   lazily evaluated axes are). ``poses_at(t)``, if given, is used instead for software-triggered
   exposures: the world at ``t`` (``clock()`` s), the instant of the trigger.
 * ``camera_model`` (:class:`daemon.vision.camera_model.CameraModel`) gives the sensor size and
-  the stage-to-pixel map; ``render`` defaults to :func:`sim_backends.render.render` with
-  ``params``; any ``render(cylinders, camera_model, roi, rng) -> (H, W) uint8/uint16`` works.
+  the stage-to-pixel map; ``render`` is a :class:`RenderBackend` and defaults to
+  :func:`sim_backends.render.render` with ``params``. A plain function
+  ``render(cylinders, camera_model, roi, rng) -> (H, W) uint8/uint16`` is one when wrapped in
+  :class:`FunctionRenderer`; a :class:`sim_backends.render_worker.ProcessRenderer` is one as it is.
 * Free-run: one frame every ``1 / frame_rate`` s of real time (the acquisition thread sleeps;
   if rendering falls behind by more than a period the schedule restarts from now: the camera
   runs slower rather than bursting). With ``frame_epoch`` the exposures lie on the grid
@@ -25,8 +27,8 @@ interface, so the daemon cannot tell it from the Aravis driver.
 * Exposure and gain scale the rendered grey levels by ``exposure / reference_exposure`` and
   ``10^(gain_dB / 20)`` (clipped to the output depth; noise is scaled with the levels, a
   simplification). Binning averages blocks of the rendered ROI (levels stay comparable), unless
-  the renderer bins natively (``renders_binned``, e.g. :class:`sim_backends.render_worker.
-  ProcessRenderer`): then it is called with ``binning=`` and returns the binned image.
+  the backend bins natively (its ``renders_binned``, e.g. a ``ProcessRenderer``'s) and the
+  binning is square: then it is called with ``binning=`` and returns the binned image.
 
 Fault knobs (change any time): ``stall`` (exposures go on, nothing is delivered: grab times
 out, recovery shows as dropped frames), :meth:`drop_next` (the next n frames are lost in
@@ -36,9 +38,8 @@ last image again and again, with new ids and timestamps), ``fail_with`` (acquisi
 with that DeviceError, e.g. a DisconnectedError for an unplugged camera, and so does every
 reopen while it is set: the base class's recovery gets frames again once it is cleared).
 
-Recovery: a renderer with a ``start()`` method (a :class:`sim_backends.render_worker.
-ProcessRenderer`) is started by :meth:`_open`, so the reopen that follows a rendering error
-respawns a render worker that died (killed, crashed).
+Recovery: every open (``configure()`` and each reopen) calls the backend's ``start()``, so the
+reopen that follows a rendering error respawns a render worker that died (killed, crashed).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -68,14 +70,62 @@ class RenderFn(Protocol):
     ) -> np.ndarray: ...
 
 
-def default_render(params: object | None = None) -> RenderFn:
+class RenderBackend(Protocol):
+    """What a :class:`SimCamera` renders with (declared, never probed)."""
+
+    @property
+    def renders_binned(self) -> bool:
+        """Whether a square ``binning=(b, b)`` is rendered natively (the binned image comes
+        back); False: only ``(1, 1)`` is asked for and the camera averages blocks itself."""
+        ...
+
+    def start(self) -> None:
+        """Make the backend ready (a render worker: spawned, or respawned if it died). Called
+        on every open of the camera; raising makes the open fail."""
+        ...
+
+    def __call__(
+        self,
+        cylinders: Sequence[Cylinder],
+        camera_model: CameraModel,
+        roi: tuple[int, int, int, int],
+        rng: np.random.Generator,
+        binning: tuple[int, int] = (1, 1),
+    ) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class FunctionRenderer:
+    """A :class:`RenderBackend` around a plain render function run in the camera's thread:
+    nothing to start, no native binning."""
+
+    fn: RenderFn
+    renders_binned = False
+
+    def start(self) -> None:
+        pass  # an in-process function is always ready
+
+    def __call__(
+        self,
+        cylinders: Sequence[Cylinder],
+        camera_model: CameraModel,
+        roi: tuple[int, int, int, int],
+        rng: np.random.Generator,
+        binning: tuple[int, int] = (1, 1),
+    ) -> np.ndarray:
+        if binning != (1, 1):
+            raise ValueError(f"a render function renders unbinned images only, asked for binning {binning}")
+        return self.fn(cylinders, camera_model, roi, rng)
+
+
+def default_render(params: object | None = None) -> FunctionRenderer:
     """The vision task's exact renderer with fixed ``RenderParams``."""
     from sim_backends.render import render
 
     def _render(cylinders, camera_model, roi, rng):  # type: ignore[no-untyped-def]
         return render(cylinders, camera_model, roi, rng, params)  # type: ignore[arg-type]
 
-    return _render
+    return FunctionRenderer(_render)
 
 
 class SimCamera(Camera):
@@ -85,7 +135,7 @@ class SimCamera(Camera):
         poses: Callable[[], Sequence[Cylinder]],
         camera_model: CameraModel,
         *,
-        render: RenderFn | None = None,
+        render: RenderBackend | None = None,
         params: object | None = None,
         reference_exposure: float = 5e-3,
         seed: int = 0,
@@ -104,7 +154,7 @@ class SimCamera(Camera):
         self.poses = poses
         self.poses_at = poses_at
         self.camera_model = camera_model
-        self.render = render if render is not None else default_render(params)
+        self.render: RenderBackend = render if render is not None else default_render(params)
         self._compiled_renderer = render is None  # ours has numba kernels worth warming up
         self.reference_exposure = float(reference_exposure)
         self.clock = clock
@@ -138,16 +188,14 @@ class SimCamera(Camera):
             self._drop_pending += n
 
     # ------------------------------------------------------------------ Camera hooks
-    def _open(self) -> tuple[CameraInfo, tuple[int, int]]:
+    def _do_open(self) -> tuple[CameraInfo, tuple[int, int]]:
         if self.fail_with is not None:
             raise self.fail_with  # an unplugged camera does not open either
         info = CameraInfo("microrig", "SimCamera", self.serial, "sim", self.name, f"sim-{self.name}")
-        start = getattr(self.render, "start", None)
-        if callable(start):  # a render worker: (re)spawned here
-            try:
-                start()
-            except Exception as err:  # noqa: BLE001 - a worker that will not start is a device fault
-                raise DeviceError(self.device_label, f"render worker did not start: {err!r}") from err
+        try:
+            self.render.start()  # a render worker: (re)spawned here
+        except Exception as err:  # noqa: BLE001 - a worker that will not start is a device fault
+            raise DeviceError(self.device_label, f"render worker did not start: {err!r}") from err
         if self._compiled_renderer:
             self._warm_up()
         return info, (int(self.camera_model.width), int(self.camera_model.height))
@@ -162,10 +210,10 @@ class SimCamera(Camera):
         except Exception:  # noqa: BLE001, S110 - see the docstring: the first frame reports it
             pass
 
-    def _close(self) -> None:
+    def _do_close(self) -> None:
         pass
 
-    def _apply(self, settings: CameraSettings, changed: frozenset[str]) -> None:
+    def _do_apply(self, settings: CameraSettings, changed: frozenset[str]) -> None:
         if settings.trigger not in (TriggerMode.FREE_RUN, TriggerMode.SOFTWARE):
             raise LimitError(
                 self.device_label, f"no trigger line on a simulated camera ({settings.trigger.value})"
@@ -180,21 +228,21 @@ class SimCamera(Camera):
         period = 1.0 / settings.frame_rate
         return self.frame_epoch + math.ceil((now - self.frame_epoch) / period) * period
 
-    def _start_stream(self) -> None:
+    def _do_activate(self) -> None:
         self._next_due = self._first_due(self.settings)
         with self._knob_lock:
             self._trigger_stamps.clear()
             self._trigger_event.clear()
 
-    def _stop_stream(self) -> None:
+    def _do_deactivate(self) -> None:
         pass
 
-    def _software_trigger(self) -> None:
+    def _do_trigger(self) -> None:
         with self._knob_lock:
             self._trigger_stamps.append(self.clock())
             self._trigger_event.set()
 
-    def _acquire(self, timeout: float) -> Frame | None:
+    def _do_acquire(self, timeout: float) -> Frame | None:
         if self.fail_with is not None:
             raise self.fail_with
         settings = self.settings
@@ -259,18 +307,14 @@ class SimCamera(Camera):
     def _render(self, roi: Roi, settings: CameraSettings, at: float | None) -> np.ndarray:
         box = (roi.x, roi.y, roi.width, roi.height)
         bh, bv = settings.binning
-        # A renderer that bins natively (renders_binned) makes the binned image directly.
-        native = bool(getattr(self.render, "renders_binned", False)) and bh == bv
+        # A backend that bins natively makes the binned image directly (square binning only).
+        native = self.render.renders_binned and bh == bv
         shape = (roi.height // bv, roi.width // bh) if native else (roi.height, roi.width)
         try:
             use_at = at is not None and self.poses_at is not None
             cylinders = list(self.poses_at(at) if use_at else self.poses())  # type: ignore[misc, arg-type]
-            if native:
-                image = np.asarray(
-                    self.render(cylinders, self.camera_model, box, self._rng, binning=(bh, bv))
-                )
-            else:
-                image = np.asarray(self.render(cylinders, self.camera_model, box, self._rng))
+            binning = (bh, bv) if native else (1, 1)
+            image = np.asarray(self.render(cylinders, self.camera_model, box, self._rng, binning=binning))
         except DeviceError:
             raise
         except Exception as err:  # noqa: BLE001 - a broken world must surface as a camera fault

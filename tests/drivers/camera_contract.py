@@ -7,8 +7,11 @@ Use it as a mixin: ``class TestSimCameraContract(CameraContract)`` defines
 * ``inject_fault(cam)`` / ``clear_fault(cam)``: make acquisition fail (an unplugged camera, a
   killed render worker, the end of a recording) and undo it;
 * :attr:`recovers`: whether the camera recovers by itself (a reopen, issue 19 §4) or, like a
-  replay whose errors are in the file, keeps its fault until ``start()`` (then
-  ``clear_fault`` must make a restart serve frames again, e.g. by rewinding).
+  replay whose errors are in the file, keeps its fault until acquisition restarts
+  (``deactivate()``, ``activate()``; then ``clear_fault`` must make a restart serve frames
+  again, e.g. by rewinding).
+
+It includes the lifecycle contract every device passes (:mod:`tests.drivers.lifecycle_contract`).
 
 Nothing here depends on wall-clock speed: waits are generous and end as soon as the outcome
 is seen.
@@ -23,8 +26,10 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from drivers.camera import Camera, CameraState, Frame
-from drivers.errors import DeviceError, NotConfiguredError
+from drivers.camera import Camera, Frame
+from drivers.errors import DeviceError, LifecycleError, NotConfiguredError
+from drivers.lifecycle import Lifecycle
+from tests.drivers.lifecycle_contract import LifecycleContract
 
 WAIT = 60.0  # s; any outcome comes much sooner on a healthy machine
 
@@ -45,7 +50,7 @@ def grab_one(cam: Camera, timeout: float = WAIT) -> Frame:
     return cam.grab(timeout)
 
 
-class CameraContract:
+class CameraContract(LifecycleContract):
     roi: tuple[int, int, int, int] = (0, 0, 32, 16)  # x, y, width, height (full-sensor pixels)
     binning: tuple[int, int] = (1, 1)
     recovers = True
@@ -62,6 +67,9 @@ class CameraContract:
     def clear_fault(self, cam: Camera) -> None:
         raise NotImplementedError
 
+    def lifecycle_device(self) -> tuple[Camera, Callable[[], None]]:
+        return self.camera(), lambda: None
+
     # -- helpers -----------------------------------------------------------------------------
     def camera(self) -> Camera:
         cam = self.make_camera()
@@ -76,36 +84,39 @@ class CameraContract:
 
     # -- the contract ------------------------------------------------------------------------
     def test_contract_lifecycle(self):
+        """What each state means for a camera (the transitions themselves: the lifecycle
+        contract)."""
         cam = self.camera()
-        assert cam.state is CameraState.CLOSED and not cam.acquiring
+        assert cam.lifecycle is Lifecycle.UNCONFIGURED and not cam.acquiring
         with pytest.raises(NotConfiguredError):
             cam.info  # noqa: B018 - unknown before configure
-        cam.close()  # closing a camera never opened is a no-op
         cam.configure()
         try:
-            assert cam.state is CameraState.CONFIGURED
-            cam.configure()  # idempotent
+            assert cam.lifecycle is Lifecycle.INACTIVE and not cam.acquiring
+            with pytest.raises(LifecycleError):
+                cam.configure()  # no silent re-configure
             width, height = cam.sensor_size
             assert cam.info.serial
             assert width >= self.roi[0] + self.roi[2] and height >= self.roi[1] + self.roi[3]
             with pytest.raises(NotConfiguredError):
                 cam.grab(0.1)  # not acquiring
             cam.activate()
-            assert cam.state is CameraState.ACTIVE and cam.acquiring
+            assert cam.lifecycle is Lifecycle.ACTIVE and cam.acquiring
             grab_one(cam)
             cam.deactivate()
-            assert cam.state is CameraState.CONFIGURED and not cam.acquiring
+            assert cam.lifecycle is Lifecycle.INACTIVE and not cam.acquiring
             cam.activate()  # and again: settings kept
             assert grab_one(cam).image.shape == self.shape
         finally:
             cam.close()
-        assert cam.state is CameraState.CLOSED and not cam.acquiring
-        cam.close()  # idempotent
-        assert cam.state is CameraState.CLOSED
+        assert cam.lifecycle is Lifecycle.FINALIZED and not cam.acquiring
+        with pytest.raises(NotConfiguredError):
+            cam.grab(0.1)
 
     def test_contract_frames_shape_dtype_and_increasing_ids(self):
         cam = self.camera()
         with cam:
+            cam.activate()
             frames = [grab_one(cam) for _ in range(5)]
             newest = cam.latest()
         for frame in frames:
@@ -125,6 +136,7 @@ class CameraContract:
         cam = self.camera()
         cam.set_trigger("software")
         with cam:
+            cam.activate()
             gate = threading.Event()
             real_deliver = cam._deliver
 
@@ -159,6 +171,7 @@ class CameraContract:
     def test_contract_fault_then_recovery(self):
         cam = self.camera()
         with cam:
+            cam.activate()
             grab_one(cam)
             received = cam.frames_received
             self.inject_fault(cam)
@@ -179,12 +192,12 @@ class CameraContract:
                 after = grab_one(cam)  # (a restarted device may count its frames from 1 again)
                 assert cam.frames_received > received
             else:
-                cam.stop()
-                cam.start()  # the operator's restart
+                cam.deactivate()
+                cam.activate()  # the operator's restart
                 assert cam.fault is None
                 after = grab_one(cam)
             assert after.image.shape == self.shape
-        assert cam.state is CameraState.CLOSED
+        assert cam.lifecycle is Lifecycle.FINALIZED
 
     def test_contract_close_while_acquiring_and_after_a_fault(self):
         cam = self.camera()
@@ -200,5 +213,5 @@ class CameraContract:
             assert not closer.is_alive(), "close() hung on a faulted camera"
         finally:
             self.clear_fault(cam)
-        assert cam.state is CameraState.CLOSED and not cam.acquiring
+        assert cam.lifecycle is Lifecycle.FINALIZED and not cam.acquiring
         cam.close()

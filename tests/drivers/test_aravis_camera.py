@@ -41,6 +41,7 @@ from drivers.errors import (
     LimitError,
     WrongDeviceError,
 )
+from drivers.lifecycle import Lifecycle
 from tests.drivers.camera_contract import CameraContract, wait_for
 
 pytestmark = pytest.mark.aravis
@@ -110,8 +111,11 @@ class FakeCamera:
         assert path, f"{FAKE} missing: deploy/install-system-deps.sh installs aravis-tools"
         deadline = time.monotonic() + wait
         while True:
-            self.proc = subprocess.Popen([path, "-i", ADDRESS, "-s", self.serial, *self.extra],
-                                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            self.proc = subprocess.Popen(
+                [path, "-i", ADDRESS, "-s", self.serial, *self.extra],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
             while self.proc.poll() is None and time.monotonic() < deadline:
                 if _gvcp_port_bound() and _serial_at_address() == self.serial:
                     return
@@ -134,6 +138,7 @@ class FakeCamera:
 #: how long a test waits for a frame it expects: an outcome, so generous (a busy machine is only
 #: slower; the fake camera's first frame took over 5 s beside two CPU hogs).
 GRAB_S = 30.0
+
 
 @pytest.fixture(scope="module")
 def fake_process():
@@ -173,18 +178,22 @@ def test_discovery_lists_the_fake_and_it_opens_by_device_id(fake):
 def test_opens_by_serial_through_discovery(fake):
     cam = AravisCamera("cam0", serial=SERIAL)
     with cam:
+        cam.activate()
         assert cam.info.address == f"Aravis-Fake-{SERIAL}" and cam.grab(GRAB_S).frame_id > 0
     with pytest.raises(DisconnectedError, match="no camera with serial 'NOPE'.*found: .*" + SERIAL):
         AravisCamera("cam0", serial="NOPE").configure()
 
 
 def test_wrong_serial_vendor_or_model_is_refused(fake):
-    for kwargs, field in (({"serial": "NOT" + SERIAL}, "serial"), ({"vendor": "Prosilica"}, "vendor"),
-                          ({"model": "GC2450"}, "model")):
+    for kwargs, field in (
+        ({"serial": "NOT" + SERIAL}, "serial"),
+        ({"vendor": "Prosilica"}, "vendor"),
+        ({"model": "GC2450"}, "model"),
+    ):
         cam = open_camera(**kwargs)
         with pytest.raises(WrongDeviceError, match=field):
             cam.configure()
-        assert cam.state.value == "closed"
+        assert cam.lifecycle is Lifecycle.UNCONFIGURED
 
 
 def test_roi_exposure_frame_rate_and_streaming(fake):
@@ -194,6 +203,7 @@ def test_roi_exposure_frame_rate_and_streaming(fake):
     cam.set_frame_rate(50.0)
     cam.set_gain(3.0)
     with cam:
+        cam.activate()
         dev = cam._dev
         assert dev.get_integer_feature_value("Width") == 128
         assert dev.get_integer_feature_value("OffsetY") == 32
@@ -223,6 +233,7 @@ def test_changing_roi_while_streaming_restarts_with_the_new_size(fake):
     cam.set_roi(0, 0, 64, 64)
     cam.set_frame_rate(100.0)
     with cam:
+        cam.activate()
         assert cam.grab(GRAB_S).image.shape == (64, 64)
         cam.set_roi(32, 16, 96, 48)
         f = cam.grab(GRAB_S)
@@ -256,6 +267,7 @@ def test_software_trigger_and_grab_timeout(fake):
     cam.set_roi(0, 0, 64, 64)
     cam.set_trigger("software")
     with cam:
+        cam.activate()
         dev = cam._dev
         assert dev.get_string_feature_value("TriggerMode") == "On"
         assert dev.get_string_feature_value("TriggerSource") == "Software"
@@ -277,6 +289,7 @@ def test_mono16(fake):
     cam = open_camera(pixel_format="Mono16")
     cam.set_roi(0, 0, 32, 16)
     with cam:
+        cam.activate()
         f = cam.grab(GRAB_S)
     assert f.image.dtype == np.uint16 and f.image.shape == (16, 32)
 
@@ -290,10 +303,11 @@ def test_lost_packets_count_as_dropped_frames(fake_process):
         cam.set_roi(0, 0, 256, 128)  # ~25 packets per frame: some frames lose one
         cam.set_frame_rate(200.0)
         with cam:
+            cam.activate()
             first = cam.grab(GRAB_S).frame_id
             while cam.frames_received + cam.dropped_frames < 200:
                 cam.grab(GRAB_S)
-            cam.stop()  # freeze the counters
+            cam.deactivate()  # freeze the counters
             last = cam.latest().frame_id
             stats = cam.stream_statistics()
             dropped, received = cam.dropped_frames, cam.frames_received
@@ -316,6 +330,7 @@ def test_stopped_and_restarted_fake_camera_is_reopened(fake):
     cam.set_roi(0, 0, 32, 32)
     cam.set_exposure(1e-3)
     with cam:
+        cam.activate()
         before = cam.grab(GRAB_S)
         fake.stop()
         assert wait_for(lambda: "reopen" in str(cam.fault)), cam.fault

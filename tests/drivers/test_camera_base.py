@@ -11,14 +11,16 @@ import time
 import numpy as np
 import pytest
 
-from drivers.camera import Camera, CameraInfo, CameraSettings, CameraState, Frame, Roi, TriggerMode
+from drivers.camera import Camera, CameraInfo, CameraSettings, Frame, Roi, TriggerMode
 from drivers.errors import (
     DeviceError,
     DeviceTimeoutError,
     DisconnectedError,
+    LifecycleError,
     LimitError,
     NotConfiguredError,
 )
+from drivers.lifecycle import Lifecycle
 
 
 class ScriptedCamera(Camera):
@@ -40,7 +42,7 @@ class ScriptedCamera(Camera):
         self.serial = "S1"
         self.open_gate: threading.Event | None = None  # set: opens wait for it
 
-    def _open(self):
+    def _do_open(self):
         self.fault_at_open.append(None if self.fault is None else str(self.fault))
         self.opens += 1
         if self.open_gate is not None:
@@ -51,23 +53,23 @@ class ScriptedCamera(Camera):
             pass
         return CameraInfo("Test", "Scripted", self.serial, "test", "memory"), (640, 480)
 
-    def _close(self) -> None:
+    def _do_close(self) -> None:
         self.closed += 1
 
-    def _apply(self, settings, changed) -> None:
+    def _do_apply(self, settings, changed) -> None:
         self.applied.append((settings, changed, self.streaming))
 
-    def _start_stream(self) -> None:
+    def _do_activate(self) -> None:
         self.streaming = True
         self.stream_starts += 1
 
-    def _stop_stream(self) -> None:
+    def _do_deactivate(self) -> None:
         self.streaming = False
 
-    def _software_trigger(self) -> None:
+    def _do_trigger(self) -> None:
         self.triggers += 1
 
-    def _acquire(self, timeout: float):
+    def _do_acquire(self, timeout: float):
         try:
             item = self.feed.get(timeout=timeout)
         except queue.Empty:
@@ -86,20 +88,29 @@ def frame(frame_id: int, value: int = 0) -> Frame:
 
 def test_lifecycle_and_context_manager():
     cam = ScriptedCamera()
-    assert cam.state is CameraState.CLOSED
-    with pytest.raises(NotConfiguredError):
-        cam.start()
+    assert cam.lifecycle is Lifecycle.UNCONFIGURED
+    with pytest.raises(
+        LifecycleError, match=r"camera scripted: activate\(\) needs state inactive, not unconfigured"
+    ):
+        cam.activate()
     with pytest.raises(NotConfiguredError):
         _ = cam.info
     with cam:
-        assert cam.state is CameraState.ACTIVE and cam.acquiring and cam.streaming
+        assert cam.lifecycle is Lifecycle.INACTIVE and not cam.acquiring and not cam.streaming
+        cam.activate()
+        assert cam.lifecycle is Lifecycle.ACTIVE and cam.acquiring and cam.streaming
         assert cam.info.serial == "S1" and cam.sensor_size == (640, 480)
         cam.deactivate()
-        assert cam.state is CameraState.CONFIGURED and not cam.streaming
+        assert cam.lifecycle is Lifecycle.INACTIVE and not cam.streaming
         cam.activate()
-    assert cam.state is CameraState.CLOSED and cam.closed == 1 and not cam.streaming
+    assert cam.lifecycle is Lifecycle.FINALIZED and cam.closed == 1 and not cam.streaming
     with pytest.raises(NotConfiguredError):
         cam.grab(0.01)
+
+
+def test_no_public_start_or_stop_beside_the_transitions():
+    """Acquisition starts and stops with activate() and deactivate() only."""
+    assert not hasattr(Camera, "start") and not hasattr(Camera, "stop")
 
 
 def test_settings_before_configure_are_applied_on_configure():
@@ -118,6 +129,7 @@ def test_settings_before_configure_are_applied_on_configure():
 def test_roi_change_while_acquiring_restarts_the_stream_and_other_settings_do_not():
     cam = ScriptedCamera()
     with cam:
+        cam.activate()
         cam.set_exposure(1e-3)
         assert cam.applied[-1][1] == frozenset({"exposure"}) and cam.applied[-1][2] is True
         cam.set_roi(0, 0, 320, 240)
@@ -163,7 +175,7 @@ def test_a_refused_change_is_rolled_back_on_the_device():
         if settings.exposure > 5e-3:
             raise LimitError("scripted", "exposure too long for this frame rate")
 
-    cam._apply = refuse_big_exposures
+    cam._do_apply = refuse_big_exposures
     with pytest.raises(LimitError):
         cam.set_exposure(10e-3)
     assert cam.settings.exposure == 1e-3
@@ -183,6 +195,7 @@ def test_roi_must_be_a_multiple_of_binning():
 def test_grab_returns_each_frame_once_and_counts_id_gaps():
     cam = ScriptedCamera()
     with cam:
+        cam.activate()
         assert cam.latest() is None
         cam.feed.put(frame(5, 1))
         assert cam.grab(2.0).frame_id == 5
@@ -201,6 +214,7 @@ def test_grab_returns_each_frame_once_and_counts_id_gaps():
 def test_reported_losses_are_not_counted_twice():
     cam = ScriptedCamera()
     with cam:
+        cam.activate()
         cam.feed.put(frame(1))
         cam.grab(2.0)
         cam._report_lost(1, frame_id=2)  # driver saw frame 2 arrive incomplete
@@ -212,6 +226,7 @@ def test_reported_losses_are_not_counted_twice():
 def test_a_late_loss_report_of_a_gap_is_not_counted_twice():
     cam = ScriptedCamera()
     with cam:
+        cam.activate()
         cam.feed.put(frame(1))
         cam.grab(2.0)
         cam.feed.put(frame(3))  # 2 is missing: counted as a gap
@@ -230,6 +245,7 @@ def test_ids_skipped_before_a_reported_loss_count_as_dropped():
     # would (the lossy fake GigE camera showed 126 of 327 ids counted nowhere).
     cam = ScriptedCamera()
     with cam:
+        cam.activate()
         cam.feed.put(frame(1))
         cam.grab(2.0)
         cam._report_lost(1, frame_id=5)  # 2, 3, 4 never came; 5 came incomplete
@@ -241,6 +257,7 @@ def test_ids_skipped_before_a_reported_loss_count_as_dropped():
 def test_acquisition_fault_is_raised_by_grab_after_pending_frames():
     cam = ScriptedCamera()
     with cam:
+        cam.activate()
         cam.feed.put(frame(1))
         cam.feed.put(DeviceError("scripted", "cable pulled"))
         assert cam.grab(2.0).frame_id == 1
@@ -252,6 +269,7 @@ def test_acquisition_fault_is_raised_by_grab_after_pending_frames():
 def test_grab_waits_for_a_frame_from_another_thread():
     cam = ScriptedCamera()
     with cam:
+        cam.activate()
         timer = threading.Timer(0.05, lambda: cam.feed.put(frame(1)))
         timer.start()
         assert cam.grab(5.0).frame_id == 1
@@ -261,6 +279,7 @@ def test_grab_waits_for_a_frame_from_another_thread():
 def test_software_trigger_needs_software_mode():
     cam = ScriptedCamera()
     with cam:
+        cam.activate()
         with pytest.raises(NotConfiguredError, match="software"):
             cam.trigger()
         cam.set_trigger("software")
@@ -301,6 +320,7 @@ def test_acquisition_thread_runs_at_the_priority_it_reports(priority):
     cam = ScriptedCamera()
     cam.acquisition_priority = priority
     with cam:
+        cam.activate()
         cam.feed.put(frame(1))
         cam.grab(timeout=5.0)
         policy = os.sched_getscheduler(cam._thread.native_id)
@@ -336,6 +356,7 @@ def test_an_acquisition_error_closes_and_reopens_the_camera_and_frames_flow_agai
     cam = fast_camera()
     cam.set_exposure(2e-3)
     with cam:
+        cam.activate()
         cam.feed.put(frame(7))
         assert cam.grab(5.0).frame_id == 7
         cam.feed.put(DisconnectedError(LABEL, "cable pulled"))
@@ -357,6 +378,7 @@ def test_an_acquisition_error_closes_and_reopens_the_camera_and_frames_flow_agai
 def test_failed_reopens_back_off_exponentially_up_to_the_cap_and_say_why():
     cam = fast_camera()
     with cam:
+        cam.activate()
         for _ in range(4):
             cam.open_errors.put(DisconnectedError(LABEL, "no camera at 10.0.0.5"))
         cam.feed.put(DeviceTimeoutError(LABEL, "no frame in 1 s"))
@@ -379,6 +401,7 @@ def test_failed_reopens_back_off_exponentially_up_to_the_cap_and_say_why():
 def test_an_error_right_after_a_reopen_backs_off_further():
     cam = fast_camera()
     with cam:
+        cam.activate()
         cam.feed.put(DeviceError(LABEL, "buffer underrun storm"))
         assert wait_for(lambda: cam.opens == 2 and "waiting for a frame" in str(cam.fault))
         cam.feed.put(DeviceError(LABEL, "buffer underrun storm"))  # before any frame
@@ -391,9 +414,10 @@ def test_an_error_right_after_a_reopen_backs_off_further():
 def test_a_bug_in_a_driver_hook_is_a_device_fault_and_recovered():
     cam = fast_camera()
     with cam:
+        cam.activate()
         cam.feed.put(frame(1))
         cam.grab(5.0)
-        real_acquire = cam._acquire
+        real_acquire = cam._do_acquire
         calls = []
 
         def broken(timeout):
@@ -402,7 +426,7 @@ def test_a_bug_in_a_driver_hook_is_a_device_fault_and_recovered():
                 raise KeyError("frame_id")
             return real_acquire(timeout)
 
-        cam._acquire = broken
+        cam._do_acquire = broken
         assert wait_for(lambda: cam.opens == 2)
         assert "acquisition failed: KeyError: 'frame_id'" in cam.fault_at_open[1]
         cam.feed.put(frame(2))
@@ -412,6 +436,7 @@ def test_a_bug_in_a_driver_hook_is_a_device_fault_and_recovered():
 def test_a_different_camera_at_the_reopen_is_refused_and_retried():
     cam = fast_camera()
     with cam:
+        cam.activate()
         cam.feed.put(DisconnectedError(LABEL, "link down"))
         cam.serial = "S2"  # someone plugged another camera in
         assert wait_for(lambda: cam.opens >= 3)
@@ -424,19 +449,20 @@ def test_a_different_camera_at_the_reopen_is_refused_and_retried():
         assert cam.grab(5.0).frame_id == 1 and cam.info.serial == "S1"
 
 
-def test_stop_ends_the_backoff_at_once_and_start_reopens():
+def test_deactivate_ends_the_backoff_at_once_and_activate_reopens():
     cam = ScriptedCamera()
     cam.reopen_delay = cam.reopen_max_delay = 600.0
     with cam:
+        cam.activate()
         cam.feed.put(DisconnectedError(LABEL, "cable pulled"))
         assert wait_for(lambda: "reopening in 6e+02 s" in str(cam.fault))
         assert cam.closed == 1 and cam.opens == 1
-        stopper = threading.Thread(target=cam.stop)
+        stopper = threading.Thread(target=cam.deactivate)
         stopper.start()
-        stopper.join(60.0)  # a tenth of the backoff: stop() did not sit it out
+        stopper.join(60.0)  # a tenth of the backoff: deactivate() did not sit it out
         assert not stopper.is_alive() and not cam.acquiring
         cam.set_exposure(3e-3)  # stored while the device is closed
-        cam.start()  # the device was closed by the recovery: opened again first
+        cam.activate()  # the device was closed by the recovery: opened again first
         assert cam.opens == 2 and cam.streaming and cam.fault is None
         assert cam.applied[-1][0].exposure == 3e-3
         cam.feed.put(frame(1))
@@ -448,8 +474,9 @@ def test_trigger_during_a_reopen_raises_the_fault_instead_of_waiting():
     cam = fast_camera()
     cam.set_trigger("software")
     with cam:
+        cam.activate()
         gate = threading.Event()
-        cam.open_gate = gate  # the reopen hangs in _open, holding the camera's lock
+        cam.open_gate = gate  # the reopen hangs in _do_open, holding the camera's lock
         cam.feed.put(DisconnectedError(LABEL, "cable pulled"))
         assert wait_for(lambda: cam.opens == 2)
         outcome: list[BaseException | None] = []

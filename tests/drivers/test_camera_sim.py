@@ -19,7 +19,7 @@ from daemon.vision.camera_model import orthographic_camera
 from drivers.errors import DeviceError, DeviceTimeoutError, DisconnectedError, LimitError
 from sim_backends.render import RenderParams
 from sim_backends.render_worker import ProcessRenderer
-from sim_backends.sim_camera import SimCamera
+from sim_backends.sim_camera import FunctionRenderer, SimCamera
 from sim_backends.world import SimClock
 from tests.drivers.camera_contract import CameraContract
 
@@ -48,7 +48,9 @@ def world(n=1):
 
 
 def software_camera(render, clock=None, **kwargs):
-    cam = SimCamera("cam0", world(), CAMERA, render=render, clock=clock or SimClock(), **kwargs)
+    cam = SimCamera(
+        "cam0", world(), CAMERA, render=FunctionRenderer(render), clock=clock or SimClock(), **kwargs
+    )
     cam.set_trigger("software")
     return cam
 
@@ -59,6 +61,7 @@ def test_software_trigger_renders_the_world_at_that_moment_with_the_roi():
     cam = software_camera(render, clock)
     cam.set_roi(100, 40, 64, 32)
     with cam:
+        cam.activate()
         with pytest.raises(DeviceTimeoutError):
             cam.grab(0.1)
         cam.trigger()
@@ -78,6 +81,7 @@ def test_exposure_and_gain_scale_levels_and_clip():
     cam = software_camera(RecordingRender(level=50), reference_exposure=5e-3)
     cam.set_roi(0, 0, 16, 16)
     with cam:
+        cam.activate()
         cam.set_exposure(10e-3)
         cam.trigger()
         assert np.all(cam.grab(5.0).image == 100)
@@ -95,6 +99,7 @@ def test_binning_averages_blocks():
     cam.set_roi(0, 0, 8, 4)
     cam.set_binning(2, 2)
     with cam:
+        cam.activate()
         cam.trigger()
         frame = cam.grab(5.0)
     ys, xs = np.mgrid[0:4, 0:8]
@@ -106,6 +111,7 @@ def test_binning_averages_blocks():
 def test_drop_next_shows_as_dropped_frames():
     cam = software_camera(RecordingRender())
     with cam:
+        cam.activate()
         cam.trigger()
         cam.grab(5.0)
         cam.drop_next(2)
@@ -119,7 +125,7 @@ def test_drop_next_shows_as_dropped_frames():
 
 
 def test_drop_every_loses_the_frames_whose_id_is_a_multiple():
-    cam = SimCamera("cam0", world(), CAMERA, render=RecordingRender(), clock=SimClock())
+    cam = SimCamera("cam0", world(), CAMERA, render=FunctionRenderer(RecordingRender()), clock=SimClock())
     cam.set_roi(0, 0, 8, 8)
     cam.configure()
     cam.drop_every = 3
@@ -136,7 +142,9 @@ def test_random_drops_are_seeded():
     the seed, and a lost exposure still consumes its frame id."""
     patterns = []
     for seed in (11, 11, 12):
-        cam = SimCamera("cam0", world(), CAMERA, render=RecordingRender(), clock=SimClock(), seed=seed)
+        cam = SimCamera(
+            "cam0", world(), CAMERA, render=FunctionRenderer(RecordingRender()), clock=SimClock(), seed=seed
+        )
         cam.set_roi(0, 0, 8, 8)
         cam.configure()
         cam.drop_probability = 0.3
@@ -150,10 +158,11 @@ def test_random_drops_are_seeded():
 
 
 def test_stall_times_out_and_recovery_counts_the_lost_frames():
-    cam = SimCamera("cam0", world(), CAMERA, render=RecordingRender(), clock=SimClock())
+    cam = SimCamera("cam0", world(), CAMERA, render=FunctionRenderer(RecordingRender()), clock=SimClock())
     cam.set_roi(0, 0, 16, 16)
     cam.set_frame_rate(200.0)
     with cam:
+        cam.activate()
         cam.grab(5.0)
         cam.stall = True
         with pytest.raises(DeviceTimeoutError):
@@ -165,10 +174,11 @@ def test_stall_times_out_and_recovery_counts_the_lost_frames():
 
 
 def test_free_run_delivers_increasing_ids_without_drops():
-    cam = SimCamera("cam0", world(), CAMERA, render=RecordingRender(), clock=SimClock())
+    cam = SimCamera("cam0", world(), CAMERA, render=FunctionRenderer(RecordingRender()), clock=SimClock())
     cam.set_roi(0, 0, 16, 16)
     cam.set_frame_rate(200.0)
     with cam:
+        cam.activate()
         ids = [cam.grab(5.0).frame_id for _ in range(5)]
     assert all(b > a for a, b in zip(ids, ids[1:], strict=False))
     assert cam.dropped_frames == 0
@@ -176,10 +186,17 @@ def test_free_run_delivers_increasing_ids_without_drops():
 
 def test_frozen_sensor_repeats_the_image_with_new_ids():
     worlds = iter(range(1, 100))
-    cam = SimCamera("cam0", lambda: world(next(worlds))(), CAMERA, render=RecordingRender(), clock=SimClock())
+    cam = SimCamera(
+        "cam0",
+        lambda: world(next(worlds))(),
+        CAMERA,
+        render=FunctionRenderer(RecordingRender()),
+        clock=SimClock(),
+    )
     cam.set_trigger("software")
     cam.set_roi(0, 0, 8, 8)
     with cam:
+        cam.activate()
         cam.trigger()
         a = cam.grab(5.0)
         cam.frozen = True
@@ -204,11 +221,12 @@ def wait_for(condition, timeout: float = 60.0) -> bool:
 
 def test_the_fail_with_knob_cleared_the_camera_reopens_and_delivers_again():
     """One acquisition error used to stop the camera for good (the rig held until a restart)."""
-    cam = SimCamera("cam0", world(), CAMERA, render=RecordingRender(), clock=SimClock())
+    cam = SimCamera("cam0", world(), CAMERA, render=FunctionRenderer(RecordingRender()), clock=SimClock())
     cam.reopen_delay, cam.reopen_max_delay = 0.01, 0.05
     cam.set_roi(0, 0, 16, 16)
     cam.set_frame_rate(200.0)
     with cam:
+        cam.activate()
         before = cam.grab(5.0).frame_id
         cam.fail_with = DisconnectedError("sim camera cam0", "cable pulled")
         # While the knob is set the reopens fail too, and the fault says so.
@@ -229,6 +247,7 @@ def test_a_killed_render_worker_is_respawned_by_the_reopen():
     faults: list[str] = []
     try:
         with cam:
+            cam.activate()
             first = cam.grab(120.0)  # a fresh worker loads the kernels
             old_pid = renderer.pid
             os.kill(old_pid, signal.SIGKILL)
@@ -318,6 +337,8 @@ def test_the_render_frame_buffer_has_no_name_and_dies_with_a_killed_daemon():
 
 def test_a_render_worker_failure_is_a_device_fault_naming_it():
     class Dying:
+        renders_binned = False
+
         def start(self) -> None:
             raise OSError(24, "Too many open files")
 
@@ -333,9 +354,10 @@ def test_broken_world_or_renderer_is_a_device_fault():
     def bad_world():
         raise ValueError("no such body")
 
-    cam = SimCamera("cam0", bad_world, CAMERA, render=RecordingRender(), clock=SimClock())
+    cam = SimCamera("cam0", bad_world, CAMERA, render=FunctionRenderer(RecordingRender()), clock=SimClock())
     cam.set_trigger("software")
     with cam:
+        cam.activate()
         cam.trigger()
         with pytest.raises(Exception, match="rendering failed: ValueError"):
             cam.grab(5.0)
@@ -356,6 +378,7 @@ def test_real_renderer_shows_the_cylinder_dark_on_bright():
     u, v = CAMERA.project(np.zeros(3))
     cam.set_roi(int(u) - 200, int(v) - 100, 400, 200)
     with cam:
+        cam.activate()
         cam.trigger()
         frame = cam.grab(30.0)  # first call compiles the numba kernel
     image = frame.image.astype(float)
@@ -376,9 +399,10 @@ def test_triggered_exposure_is_of_the_trigger_instant_and_late_triggers_skip_ids
         asked.append(t)
         return [Cylinder((t, 0.0, 0.0), (1.0, 0.0, 0.0), 1e-3, 5e-4)]
 
-    cam = SimCamera("cam0", world(), CAMERA, render=render, clock=clock, poses_at=poses_at)
+    cam = SimCamera("cam0", world(), CAMERA, render=FunctionRenderer(render), clock=clock, poses_at=poses_at)
     cam.set_trigger("software")
     with cam:
+        cam.activate()
         cam.trigger()
         clock.advance(0.5)  # the thread may render later: the exposure stays at t = 3.0
         first = cam.grab(5.0)
@@ -401,9 +425,12 @@ def test_triggers_during_a_readout_are_merged_into_one_exposure():
         calls.append(t)
         return [Cylinder((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 1e-3, 5e-4)]
 
-    cam = SimCamera("cam0", world(), CAMERA, render=SlowRender(), clock=clock, poses_at=poses_at)
+    cam = SimCamera(
+        "cam0", world(), CAMERA, render=FunctionRenderer(SlowRender()), clock=clock, poses_at=poses_at
+    )
     cam.set_trigger("software")
     with cam:
+        cam.activate()
         cam.trigger()  # exposure 1 at t = 1.00, its render blocks on the gate
         deadline = time.monotonic() + 5.0
         while not calls and time.monotonic() < deadline:
@@ -428,7 +455,7 @@ class TestSimCameraContract(CameraContract):
     roi = (8, 4, 32, 16)
 
     def make_camera(self) -> SimCamera:
-        cam = SimCamera("cam0", world(), CAMERA, render=RecordingRender(), clock=SimClock())
+        cam = SimCamera("cam0", world(), CAMERA, render=FunctionRenderer(RecordingRender()), clock=SimClock())
         cam.reopen_delay, cam.reopen_max_delay = 0.01, 0.05
         cam.set_frame_rate(200.0)
         return cam

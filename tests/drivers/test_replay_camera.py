@@ -135,6 +135,7 @@ def test_lockstep_replay_serves_every_frame_once_in_order(tmp_path):
     frames = recorded_frames(6)
     write_recording(path, frames)
     with ReplayCamera(path, "cam0", speed=None) as cam:
+        cam.activate()
         assert cam.sensor_size == (16 + 20, 8 + 12)
         got = [cam.grab(5.0) for _ in frames]
         assert [f.frame_id for f in got] == [f.frame_id for f in frames]
@@ -151,6 +152,7 @@ def test_loop_keeps_frame_ids_and_device_time_increasing(tmp_path):
     frames = recorded_frames(3)
     write_recording(path, frames)
     with ReplayCamera(path, "cam0", speed=None, loop=True) as cam:
+        cam.activate()
         got = [cam.grab(5.0) for _ in range(7)]
     ids = [f.frame_id for f in got]
     assert ids == list(range(100, 107))
@@ -186,6 +188,7 @@ def test_software_trigger_releases_one_frame_per_trigger(tmp_path):
     cam = ReplayCamera(path, "cam0", speed=1.0)
     cam.set_trigger("software")
     with cam:
+        cam.activate()
         with pytest.raises(DeviceTimeoutError):
             cam.grab(0.2)
         cam.trigger()
@@ -203,14 +206,14 @@ def test_real_time_replay_keeps_recorded_spacing(tmp_path):
     now = [0.0]
     cam = ReplayCamera(path, "cam0", speed=2.0, clock=lambda: now[0])
     cam.configure()
-    cam._start_stream()  # drive the hooks directly: no thread, fake clock
-    assert cam._acquire(0.001) is not None  # frame 0 is due at t = 0
-    assert cam._acquire(0.001) is None  # frame 1 is due at 0.01 s, later than the timeout
+    cam._do_activate()  # drive the hooks directly: no thread, fake clock
+    assert cam._do_acquire(0.001) is not None  # frame 0 is due at t = 0
+    assert cam._do_acquire(0.001) is None  # frame 1 is due at 0.01 s, later than the timeout
     now[0] = 0.0099
-    assert cam._acquire(0.001) is not None  # due within 0.1 ms: served
+    assert cam._do_acquire(0.001) is not None  # due within 0.1 ms: served
     now[0] = 0.0100
-    assert cam._acquire(0.001) is None
-    cam._close()
+    assert cam._do_acquire(0.001) is None
+    cam._do_close()
 
 
 def test_missing_topic_file_and_garbage(tmp_path):
@@ -234,7 +237,7 @@ def test_replays_what_the_daemon_recorder_wrote_from_a_sim_camera(tmp_path):
 
     from daemon.recording.recorder import McapRecorder, RecorderOptions
     from daemon.vision.camera_model import orthographic_camera
-    from sim_backends.sim_camera import SimCamera
+    from sim_backends.sim_camera import FunctionRenderer, SimCamera
     from sim_backends.world import SimClock
 
     exposures = [0]
@@ -244,12 +247,13 @@ def test_replays_what_the_daemon_recorder_wrote_from_a_sim_camera(tmp_path):
         return np.full((roi[3], roi[2]), exposures[0] % 256, np.uint8)
 
     model = orthographic_camera("cam0", view=(0.0, 1.0, 0.0))
-    cam = SimCamera("cam0", lambda: [], model, render=numbered_render, clock=SimClock())
+    cam = SimCamera("cam0", lambda: [], model, render=FunctionRenderer(numbered_render), clock=SimClock())
     cam.set_roi(40, 20, 32, 16)
     cam.set_frame_rate(100.0)
     path = tmp_path / "run.mcap"
     recorder = McapRecorder(path, {"cam0": cam.latest}, RecorderOptions(image_period_s=0.02))
     with cam:
+        cam.activate()
         recorder.start()
         deadline = time.monotonic() + 20.0
         while recorder.stats.images < 5 and time.monotonic() < deadline:
@@ -257,6 +261,7 @@ def test_replays_what_the_daemon_recorder_wrote_from_a_sim_camera(tmp_path):
         recorder.close()
     assert recorder.stats.images >= 5
     with ReplayCamera(path, "cam0", speed=None) as replay:
+        replay.activate()
         frames = []
         with pytest.raises(DisconnectedError, match="end of recording"):
             while True:

@@ -113,7 +113,7 @@ def test_commands_need_active_state():
         assert c.state().identity == "RECORDER,1"
     finally:
         c.close()
-    assert c.lifecycle is Lifecycle.CLOSED
+    assert c.lifecycle is Lifecycle.FINALIZED
 
 
 def test_move_converts_units_and_direction(ctl):

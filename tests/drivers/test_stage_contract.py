@@ -7,6 +7,7 @@ from __future__ import annotations
 import itertools
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import pytest
@@ -28,6 +29,7 @@ from sim_backends.emulators.corvus import CorvusEmulator
 from sim_backends.emulators.shot import ShotEmulator
 from sim_backends.motion import AxisDynamics, SimAxis
 from tests.drivers.emulated_stage import DYNAMICS, EmulatedStage, axis_configs, make_stage, wait_for
+from tests.drivers.lifecycle_contract import LifecycleContract
 
 MM = 1e-3
 
@@ -51,6 +53,10 @@ class MotionContract:
         rig = self.make_rig()
         yield rig
         rig.close()
+
+    def lifecycle_device(self) -> tuple[StageController, Callable[[], None]]:
+        rig = self.make_rig()
+        return rig.controller, rig.close
 
     @pytest.fixture
     def active(self, rig: EmulatedStage) -> EmulatedStage:
@@ -133,10 +139,10 @@ class MotionContract:
         assert wait_for(lambda: min(s.timestamp for s in ctl.state().axes.values()) > ts, 5.0)
 
 
-class LogicContract(MotionContract):
-    """Driver logic above the bus: soft and hard limits, stop, homing, stuck axes, deactivate.
-    Adds the hooks :meth:`sent_count` and :meth:`motion_sent_since` (motion commands the
-    device received)."""
+class LogicContract(MotionContract, LifecycleContract):
+    """Driver logic above the bus: soft and hard limits, stop, homing, stuck axes, deactivate,
+    and the lifecycle every device passes (cameras too). Adds the hooks :meth:`sent_count` and
+    :meth:`motion_sent_since` (motion commands the device received)."""
 
     home_world = 0.0  # where home() leaves the axis (rig frame)
 
