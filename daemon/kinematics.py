@@ -19,10 +19,17 @@ turning the platform the other way (goniometers only; ``arz`` would only spin th
 an axis the posture angles ignore, so the servo keeps it still), and the arm of b translates
 to cancel what that rotation does to b's relative position. ``az`` duplicates ``bz``; the
 servo keeps it still too (it is for set-up moves).
+
+Batches: the maps the control step uses (platform rotation and origin, b's state, the velocity
+map) are written once over M rigs, with axis positions as (M, 7) arrays in :data:`RIG_AXES`
+order (:meth:`RigKinematics.platform_rotations`, :meth:`~RigKinematics.states_of`,
+:meth:`~RigKinematics.axis_velocities_batch`); the one-rig methods are their M = 1 calls, so
+the Monte Carlo and the 50 Hz loop run the same arithmetic, element by element.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -67,10 +74,97 @@ def _positions(axis_positions: Mapping[str, float]) -> dict[str, float]:
     if missing:
         raise KeyError(f"axis positions: missing {', '.join(missing)} (need all of {', '.join(RIG_AXES)})")
     out = {a: float(axis_positions[a]) for a in RIG_AXES}
-    bad = [a for a, v in out.items() if not np.isfinite(v)]
+    bad = [a for a, v in out.items() if not math.isfinite(v)]
     if bad:
         raise ValueError(f"axis positions: not finite for {', '.join(bad)}")
     return out
+
+
+def positions_row(axis_positions: Mapping[str, float]) -> np.ndarray:
+    """Axis positions (m, rad) by name as one (1, 7) row in :data:`RIG_AXES` order (all seven
+    needed and finite)."""
+    q = _positions(axis_positions)
+    return np.array([[q[a] for a in RIG_AXES]])
+
+
+def _positions_array(q: np.ndarray) -> np.ndarray:
+    """(M, 7) float array of axis positions, checked finite (ValueError naming the axis)."""
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[1] != len(RIG_AXES):
+        raise ValueError(f"axis positions: expected shape (M, {len(RIG_AXES)}), got {q.shape}")
+    finite = np.isfinite(q)
+    if not finite.all():
+        bad = [a for a, ok in zip(RIG_AXES, finite.all(axis=0), strict=True) if not ok]
+        raise ValueError(f"axis positions: not finite for {', '.join(bad)}")
+    return q
+
+
+# Columns of the (M, 7) axis-position arrays.
+_BX, _BY, _BZ, _AZ, _ARX, _ARY, _ARZ = range(7)
+
+
+def rotations(angles: np.ndarray) -> np.ndarray:
+    """``Rz(arz) Ry(ary) Rx(arx)`` for angles (M, 3) = (arx, ary, arz) (rad): (M, 3, 3), written
+    out entry by entry (element-wise arithmetic, so a row's bits do not depend on M)."""
+    c, s = np.cos(angles), np.sin(angles)
+    cx, cy, cz, sx, sy, sz = c[:, 0], c[:, 1], c[:, 2], s[:, 0], s[:, 1], s[:, 2]
+    R = np.empty((angles.shape[0], 3, 3))
+    R[:, 0, 0] = cz * cy
+    R[:, 1, 0] = sz * cy
+    R[:, 2, 0] = -sy
+    R[:, 0, 1] = cz * sy * sx - sz * cx
+    R[:, 1, 1] = sz * sy * sx + cz * cx
+    R[:, 2, 1] = cy * sx
+    R[:, 0, 2] = cz * sy * cx + sz * sx
+    R[:, 1, 2] = sz * sy * cx - cz * sx
+    R[:, 2, 2] = cy * cx
+    return R
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` for stacks (M, 3) (the formula written out: cheaper than ``np.cross`` on
+    small stacks)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[:, 0] = a1 * b2 - a2 * b1
+    out[:, 1] = a2 * b0 - a0 * b2
+    out[:, 2] = a0 * b1 - a1 * b0
+    return out
+
+
+def apply(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``R v`` for stacks (..., 3, 3) and (..., 3), summed in a fixed order."""
+    return R[..., :, 0] * v[..., 0:1] + R[..., :, 1] * v[..., 1:2] + R[..., :, 2] * v[..., 2:3]
+
+
+def apply_t(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``R^T v`` for stacks (..., 3, 3) and (..., 3), summed in a fixed order."""
+    return R[..., 0, :] * v[..., 0:1] + R[..., 1, :] * v[..., 1:2] + R[..., 2, :] * v[..., 2:3]
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+# Below this ratio det / trace^2 of the 2 x 2 normal matrix (singular values 1e-6 apart),
+# the goniometer map counts as rank-deficient (b's axis along a goniometer axis).
+_RANK_TOL = 1e-12
+
+
+def _least_squares_2(a1: np.ndarray, a2: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares ``x`` (two (M,) arrays) of ``[a1 a2] x = r`` for (M, 3) columns, in closed
+    form (normal equations); where the columns are (nearly) dependent, the minimum-norm
+    solution of the rank-one part, ``A^T r / trace(A^T A)`` (0 where A = 0)."""
+    g11, g12, g22 = _dot(a1, a1), _dot(a1, a2), _dot(a2, a2)
+    h1, h2 = _dot(a1, r), _dot(a2, r)
+    det = g11 * g22 - g12 * g12
+    trace = g11 + g22
+    full = det > _RANK_TOL * trace * trace
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x1 = np.where(full, (g22 * h1 - g12 * h2) / det, np.where(trace > 0.0, h1 / trace, 0.0))
+        x2 = np.where(full, (g11 * h2 - g12 * h1) / det, np.where(trace > 0.0, h2 / trace, 0.0))
+    return x1, x2
 
 
 def _transform(body: Body, R: np.ndarray, t: np.ndarray) -> Body:
@@ -104,11 +198,30 @@ class RigKinematics:
     # ------------------------------------------------------------------ poses
     @staticmethod
     def platform_rotation(axis_positions: Mapping[str, float]) -> np.ndarray:
-        q = _positions(axis_positions)
-        return rot_z(q["arz"]) @ rot_y(q["ary"]) @ rot_x(q["arx"])
+        """The platform's orientation ``R_a`` (3, 3) in the rig frame."""
+        return RigKinematics.platform_rotations(positions_row(axis_positions))[0]
 
     def platform_origin(self, axis_positions: Mapping[str, float]) -> np.ndarray:
-        return self.pivot + np.array([0.0, 0.0, _positions(axis_positions)["az"]])
+        """The platform frame's origin (the centre of rotation) in the rig frame (m)."""
+        return self.platform_origins(positions_row(axis_positions))[0]
+
+    @staticmethod
+    def platform_rotations(axis_positions: np.ndarray) -> np.ndarray:
+        """``R_a`` (M, 3, 3) for axis positions (M, 7) in :data:`RIG_AXES` order."""
+        return rotations(_positions_array(axis_positions)[:, _ARX : _ARZ + 1])
+
+    def platform_origins(self, axis_positions: np.ndarray) -> np.ndarray:
+        """The platform frame's origin (M, 3) (rig frame, m) for axis positions (M, 7)."""
+        q = _positions_array(axis_positions)
+        out = np.empty((q.shape[0], 3))
+        out[:] = self.pivot
+        out[:, 2] += q[:, _AZ]
+        return out
+
+    def platform_frames(self, axis_positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The platform's rotations (M, 3, 3) and origins (M, 3) together, for the methods
+        below that take them (``frames``) instead of working them out again."""
+        return self.platform_rotations(axis_positions), self.platform_origins(axis_positions)
 
     def poses(self, axis_positions: Mapping[str, float]) -> tuple[Body, Body]:
         """Bodies a and b in the rig frame for the given axis positions (m, rad)."""
@@ -145,10 +258,24 @@ class RigKinematics:
 
     def state_of(self, body_b: Body, axis_positions: Mapping[str, float]) -> np.ndarray:
         """The platform-frame state (5,) of a rig-frame body b (e.g. as measured by vision)."""
-        R = self.platform_rotation(axis_positions)
         c = body_b.cylinders[0]
-        rel = R.T @ (c.base - self.platform_origin(axis_positions))
-        return np.concatenate([rel, angles_from_axis(R.T @ c.axis)])
+        return self.states_of(c.base[None], c.axis[None], positions_row(axis_positions))[0]
+
+    def states_of(
+        self,
+        base_b: np.ndarray,
+        axis_b: np.ndarray,
+        axis_positions: np.ndarray,
+        frames: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """b's platform-frame states (M, 5) from its first cylinder's disk centres and axes
+        (M, 3) in the rig frame and the axis positions (M, 7) (or their ``frames``, see
+        :meth:`platform_frames`)."""
+        R, origin = self.platform_frames(axis_positions) if frames is None else frames
+        out = np.empty((R.shape[0], 5))
+        out[:, :3] = apply_t(R, base_b - origin)
+        out[:, 3:5] = angles_from_axis(apply_t(R, axis_b))
+        return out
 
     def axis_positions_for(
         self, state: np.ndarray, rotation: Mapping[str, float] | None = None, az: float = 0.0
@@ -196,41 +323,51 @@ class RigKinematics:
 
     # ------------------------------------------------------------------ velocities
     def axis_velocities(self, u: np.ndarray, axis_positions: Mapping[str, float]) -> dict[str, float]:
-        """Axis velocity commands (m/s, rad/s) realising the platform-frame state rate ``u`` (5,).
+        """Axis velocity commands (m/s, rad/s) by name realising the platform-frame state rate
+        ``u`` (5,): :meth:`axis_velocities_batch` of one rig."""
+        u = np.asarray(u, dtype=float)
+        if u.shape != (5,):
+            raise ValueError(f"control output u: expected 5 finite numbers, got {u.tolist()}")
+        row = self.axis_velocities_batch(u[None], positions_row(axis_positions))[0]
+        return dict(zip(RIG_AXES, row.tolist(), strict=True))
+
+    def axis_velocities_batch(
+        self, u: np.ndarray, axis_positions: np.ndarray, frames: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> np.ndarray:
+        """Axis velocity commands (M, 7) (m/s, rad/s; :data:`RIG_AXES` order) realising the
+        platform-frame state rates ``u`` (M, 5) at axis positions (M, 7).
 
         The goniometer rates are the least-squares solution for the axis-angle rates (exact
-        unless b's axis lies along a goniometer axis); bx, by, bz then deliver ``u[:3]`` in the
-        platform frame including what the platform's rotation does to b's relative position.
-        ``az`` and ``arz`` get 0.
+        unless b's axis lies along a goniometer axis); bx, by, bz then deliver ``u[:, :3]`` in
+        the platform frame including what the platform's rotation does to b's relative
+        position. ``az`` and ``arz`` get 0. ``frames``: see :meth:`platform_frames`.
         """
         u = np.asarray(u, dtype=float)
-        if u.shape != (5,) or not np.all(np.isfinite(u)):
-            raise ValueError(f"control output u: expected 5 finite numbers, got {u.tolist()}")
-        q = _positions(axis_positions)
-        R = self.platform_rotation(q)
-        _, b = self.poses(q)
-        c_b = b.cylinders[0].base
-        d_b = b.cylinders[0].axis  # rig frame, fixed
-        state = self.state_of(b, q)
-        d_dot_rel = axis_rate(state[3:5], u[3:5])
-        omega_rel = -np.cross(axis_from_angles(state[3:5]), d_dot_rel)  # platform frame
-        omega = R @ omega_rel  # rig frame rotation the platform should have
+        q = _positions_array(axis_positions)
+        if u.shape != (q.shape[0], 5) or not np.all(np.isfinite(u)):
+            bad = u.tolist() if u.ndim != 2 or u.shape[0] != 1 else u[0].tolist()
+            raise ValueError(f"control output u: expected 5 finite numbers per rig, got {bad}")
+        R, origin = frames = self.platform_frames(q) if frames is None else frames
+        cyl = self.body_b.cylinders[0]
+        c_b = cyl.base + q[:, _BX : _BZ + 1]  # b as the axes hold it (rig frame)
+        d_b = np.broadcast_to(cyl.axis, c_b.shape)  # rig frame, fixed
+        state = self.states_of(c_b, d_b, q, frames)
+        d_dot_rel = axis_rate(state[:, 3:5], u[:, 3:5])
+        omega_rel = -cross(axis_from_angles(state[:, 3:5]), d_dot_rel)  # platform frame
+        omega = apply(R, omega_rel)  # rig frame rotation the platform should have
         # Joint rate columns of R = Rz Ry Rx: omega = Rz Ry x * rx_dot + Rz y * ry_dot (+ z rz_dot).
-        col_x = rot_z(q["arz"]) @ rot_y(q["ary"]) @ np.array([1.0, 0.0, 0.0])
-        col_y = rot_z(q["arz"]) @ np.array([0.0, 1.0, 0.0])
-        A = np.stack([np.cross(col_x, d_b), np.cross(col_y, d_b)], axis=1)
-        rates, *_ = np.linalg.lstsq(A, np.cross(omega, d_b), rcond=None)
-        omega_act = col_x * rates[0] + col_y * rates[1]
-        v_b = R @ u[:3] + np.cross(omega_act, c_b - self.platform_origin(q))
-        return {
-            "bx": float(v_b[0]),
-            "by": float(v_b[1]),
-            "bz": float(v_b[2]),
-            "az": 0.0,
-            "arx": float(rates[0]),
-            "ary": float(rates[1]),
-            "arz": 0.0,
-        }
+        col_x = R[:, :, 0]
+        col_y = np.zeros_like(col_x)
+        col_y[:, 0] = -np.sin(q[:, _ARZ])
+        col_y[:, 1] = np.cos(q[:, _ARZ])
+        rx, ry = _least_squares_2(cross(col_x, d_b), cross(col_y, d_b), cross(omega, d_b))
+        omega_act = col_x * rx[:, None] + col_y * ry[:, None]
+        v_b = apply(R, u[:, :3]) + cross(omega_act, c_b - origin)
+        out = np.zeros((q.shape[0], len(RIG_AXES)))
+        out[:, _BX : _BZ + 1] = v_b
+        out[:, _ARX] = rx
+        out[:, _ARY] = ry
+        return out
 
     def state_rate(
         self, axis_velocities: Mapping[str, float], axis_positions: Mapping[str, float]

@@ -109,3 +109,29 @@ def test_the_caps_clip_speed_and_creep_to_the_soft_limits() -> None:
     uncapped = StepSettings(kin, paper_gains(0.5 * MM), "b")
     free, _ = rig_step(uncapped, {"a": a, "b": b}, q, far, 0.02, StepMemory())
     assert abs(free.axis_velocities["by"]) > 1e-4 and abs(out.axis_velocities["by"]) == 1e-4
+
+
+def test_a_capped_command_is_scaled_as_a_whole_so_b_moves_the_way_the_law_asked() -> None:
+    """A posture change faster than the goniometers can turn: the step slows the whole command,
+    so b's platform-frame velocity stays along the law's u. Capping the goniometer alone (as
+    a per-axis cap would) leaves bx, by, bz cancelling a turn that does not happen, and b
+    slides sideways."""
+    kin = default_rig()
+    q = dict.fromkeys(RIG_AXES, 0.0)
+    q.update(arx=0.05, ary=-0.03)
+    a, b = kin.poses(q)
+    goal = kin.state_of(b, q) + np.array([0.5 * MM, -0.3 * MM, 0.2 * MM, 0.2, -0.2])
+    speed = {name: 0.02 if name in ("arx", "ary", "arz") else 2e-3 for name in RIG_AXES}
+    limits = {name: AxisLimit(-1.0, 1.0, speed[name]) for name in RIG_AXES}
+    cfg = StepSettings(kin, paper_gains(0.5 * MM), "b", control_posture=True, axis_limits=limits)
+    out, _ = rig_step(cfg, {"a": a, "b": b}, q, goal, 0.02, StepMemory())
+    ratios = [abs(out.axis_velocities[n]) / limits[n].max_velocity for n in RIG_AXES]
+    assert max(ratios) == pytest.approx(1.0, rel=1e-12)  # the cap acted, on the fastest axis
+    realised = kin.state_rate(out.axis_velocities, q)
+    scale = float(realised @ out.u / (out.u @ out.u))
+    assert 0.0 < scale < 1.0
+    assert realised == pytest.approx(scale * out.u, rel=1e-6, abs=1e-12)
+    per_axis = {n: cap_velocity(v / scale, q[n], limits[n], 0.1)[0] for n, v in out.axis_velocities.items()}
+    sideways = kin.state_rate(per_axis, q)
+    off_line = np.linalg.norm(np.cross(sideways[:3], out.u[:3]))
+    assert off_line > 0.1 * np.linalg.norm(sideways[:3]) * np.linalg.norm(out.u[:3])
