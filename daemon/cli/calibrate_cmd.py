@@ -123,7 +123,7 @@ def _open_rig(args: argparse.Namespace):  # noqa: ANN202 - returns (context, con
     # b hangs from above: from its free end the body runs up the image (v is downward).
     angles = {name: -math.pi / 2 for name in config.cameras}
     if config.sim is not None:
-        from sim_backends.calibration_rig import CalibrationSimRig
+        from daemon.cli.calibration_sim_rig import CalibrationSimRig
 
         rig = CalibrationSimRig(config, seed=args.seed)
         rig.start()

@@ -3,7 +3,7 @@ where the results differ from what was recorded. Exit 0: identical within tolera
 differences (listed); 2: unusable input.
 
 Vision and control are rebuilt from the configuration and calibration stored in the recording
-(metadata record ``microrig.config``, :mod:`daemon.recording.provenance`), or from
+(metadata record ``microrig.config``, :mod:`daemon.cli.provenance`), or from
 ``--config``; recordings older than that record fall back to the config path they name.
 """
 
@@ -14,11 +14,11 @@ import json
 from pathlib import Path
 
 from daemon.cli.main import CliError
+from daemon.cli.provenance import recorded_config
 from daemon.cli.quantities import quantity
 from daemon.config import ConfigError
 from daemon.config_schema import RigConfig
 from daemon.geometry import body_separations
-from daemon.recording.provenance import recorded_config
 from daemon.recording.reader import RecordingError, iter_records
 from daemon.recording.replay import Replayer, Tolerances, replay_file
 from daemon.units import ANGLE, LENGTH
@@ -84,7 +84,7 @@ def _control(config: RigConfig):
             "simulated rig so far; use --no-control",
             exit_code=2,
         )
-    from sim_backends.sim_rig import SimRig  # its kinematics, as `microrig run` builds it
+    from daemon.cli.sim_rig_assembly import SimRig  # its kinematics, as `microrig run` builds it
 
     rig = SimRig(config, with_cameras=False)
     return assemble.paper_control(config, rig.kinematics)  # as `microrig run` builds it
@@ -97,8 +97,8 @@ def _vision(config: RigConfig):
 
     if isinstance(config.calibration, Path):
         return make_vision(config)
+    from daemon.cli.sim_rig_assembly import SimRig
     from daemon.vision.estimator import BodySpec, VisionPoseEstimator
-    from sim_backends.sim_rig import SimRig
 
     models = SimRig(config, with_cameras=False).camera_models
     bodies = [

@@ -4,7 +4,8 @@ and on SIGTERM / SIGINT / ``--duration`` stops the stages, closes the recording 
 summary.
 
 This module is the composition root: it alone picks the simulated rig
-(:mod:`sim_backends.sim_rig`) or the hardware (drivers from the config).
+(:mod:`daemon.cli.sim_rig_assembly`) or the hardware (:mod:`daemon.runtime.hardware`), both a
+:class:`daemon.ports.Rig`.
 """
 
 from __future__ import annotations
@@ -32,12 +33,14 @@ from daemon.cli.main import CliError, take_startup
 from daemon.cli.quantities import quantity
 from daemon.config import ConfigError, load_config
 from daemon.config_schema import RigConfig
+from daemon.ports import Rig
+from daemon.recording.images import FrameSources
 from daemon.runtime.allocator import pin_for_cameras
-from daemon.runtime.assemble import RigStartError, build_loop, loop_settings
+from daemon.runtime.assemble import RigStartError, build_loop, loop_settings, rig_kinematics
 from daemon.runtime.loop import ControlLoop, LoopSettings
 from daemon.runtime.sdnotify import SdNotifier, StartupExtender
-from daemon.runtime.sinks import SinkDispatcher
-from daemon.runtime.snapshot import CommandInbox, SetGoal
+from daemon.runtime.sinks import LoopOutputSink, SinkDispatcher
+from daemon.runtime.snapshot import CommandInbox, CycleSnapshot, ModeEvent, SetGoal
 from daemon.telemetry import foxglove_live
 from daemon.telemetry.local_estop import LocalEstopError, LocalEstopServer, default_socket_path
 from daemon.telemetry.session import print_unauthenticated_notice
@@ -81,10 +84,13 @@ class _Events:
     last: str = ""
     recent: deque[tuple[int, str, str]] = field(default_factory=lambda: deque(maxlen=50))  # cycle, t, text
 
-    def publish(self, snapshot: Any) -> None:
+    def publish(self, snapshot: CycleSnapshot) -> None:
         pass
 
-    def on_event(self, event: Any) -> None:
+    def close(self) -> None:
+        pass
+
+    def on_event(self, event: ModeEvent) -> None:
         self.count += 1
         text = f"{event.old_mode} -> {event.new_mode}: {event.reason}"
         self.last = text
@@ -172,7 +178,7 @@ def serve(
         inbox = CommandInbox()
         _serve_local_estop(options.estop_socket, inbox, stack)
         events = _Events()
-        sinks: list[Any] = [events]
+        sinks: list[LoopOutputSink] = [events]
         # Each sink is closed by the stack as soon as it has started (closing twice is harmless:
         # the dispatcher closes them too), so a later one failing to start leaves no thread
         # behind to keep the process alive.
@@ -191,11 +197,11 @@ def serve(
             config,
             rig.cameras,
             rig.vision,
-            rig.kinematics,
+            rig_kinematics(config),
             rig.controllers,
             inbox,
             dispatcher,
-            frame_trigger=getattr(rig, "frame_trigger", None),
+            frame_trigger=rig.frame_trigger,
             on_cycle_alive=service.alive,
             on_mode_change=service.mode_change,
         )
@@ -219,7 +225,7 @@ def serve(
         return _summary(config, loop, rig, record_path, goal_reply, events, stop)
 
 
-def _pin_malloc(rig: Any) -> None:
+def _pin_malloc(rig: Rig) -> None:
     """Fix glibc's malloc thresholds to the frames' size before the loop runs, so that RSS stays
     flat over days (see :mod:`daemon.runtime.allocator`)."""
     _logger.info("%s", pin_for_cameras(rig.cameras.values()).describe())
@@ -233,33 +239,34 @@ def _progress(message: str) -> None:
 # --- assembling the rig ---------------------------------------------------------------------
 
 
-def _start_rig(config: RigConfig, stack: ExitStack) -> Any:
+def _start_rig(config: RigConfig, stack: ExitStack) -> Rig:
+    """The simulated or the real rig of ``config``, started (closed by ``stack``)."""
     if config.is_simulated:
-        from sim_backends.sim_rig import SimRig
+        from daemon.cli.sim_rig_assembly import SimRig
 
-        rig = SimRig(config)
+        sim = SimRig(config)
         try:
-            rig.start()
+            sim.start()
         except RigStartError as err:
-            rig.close()
+            sim.close()
             raise CliError(f"simulated rig did not start: {err}") from None
-        stack.callback(rig.close)
-        return rig
+        stack.callback(sim.close)
+        return sim
     from daemon.runtime.hardware import HardwareRig
 
     try:
-        rig = HardwareRig(config)
-        rig.start()
+        hardware = HardwareRig(config)
+        hardware.start()
     except (RigStartError, ValueError) as err:  # CalibrationFileError is a ValueError
         raise CliError(f"rig did not start: {err}") from None
-    stack.callback(rig.close)
-    return rig
+    stack.callback(hardware.close)
+    return hardware
 
 
-def _image_sources(rig: Any) -> dict[str, Any]:
+def _image_sources(rig: Rig) -> FrameSources:
     """Camera name -> ``latest`` for the image channels (none when the cameras have no pixels,
     as in the ground-truth simulated rig)."""
-    if not getattr(rig, "has_images", True):
+    if not rig.has_images:
         return {}
     return {name: cam.latest for name, cam in rig.cameras.items()}
 
@@ -292,7 +299,7 @@ def _closed_later(stack: ExitStack, sink: Any) -> Any:
     return sink
 
 
-def _foxglove(config: RigConfig, listen: str | None, rig: Any) -> Any:
+def _foxglove(config: RigConfig, listen: str | None, rig: Rig) -> foxglove_live.FoxgloveLiveServer:
     """The live Foxglove view, started (config [foxglove], --foxglove overriding its listen)."""
     f = config.foxglove
     try:
@@ -333,7 +340,7 @@ def _telemetry(
 
 
 def _recorder(config: RigConfig, path: Path, sources: dict[str, Any]) -> Any:
-    from daemon.recording.provenance import METADATA_NAME, config_metadata
+    from daemon.cli.provenance import METADATA_NAME, config_metadata
     from daemon.recording.reader import RecordingError
     from daemon.recording.recorder import McapRecorder, RecorderOptions
 
@@ -449,7 +456,7 @@ def _submit_goal(
 def _summary(
     config: RigConfig,
     loop: ControlLoop,
-    rig: Any,
+    rig: Rig,
     record: Path | None,
     goal_reply: Any,
     events: _Events,
@@ -468,7 +475,7 @@ def _summary(
     return {
         "rig": config.rig_name,
         "config": config.source,
-        "vision": getattr(rig, "vision_source", "daemon.vision"),
+        "vision": rig.vision_source,
         "cycles": stats.cycles,
         "overruns": stats.overruns,
         "realtime": loop.realtime,

@@ -25,11 +25,11 @@ from typing import IO, Any
 from mcap.writer import CompressionType, Writer
 
 from daemon.recording import foxglove
+from daemon.recording.images import FrameSources, FrameThrottle
 from daemon.recording.recovery import RecoveryReport, prepare_path
 from daemon.recording.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
 from daemon.runtime.sink_queue import SinkQueue
 from daemon.runtime.snapshot import CycleSnapshot, ModeEvent
-from daemon.telemetry.images import FrameSources, FrameThrottle
 from drivers.compressed_image import ImageFormat, check_format, encode_compressed
 
 _logger = logging.getLogger(__name__)
@@ -158,7 +158,7 @@ class McapRecorder:
                     image_channel.topic_for(name), MESSAGE_ENCODING, sid)
         if self._metadata:
             self._writer.add_metadata("microrig", self._metadata)
-        for name, values in self._records.items():  # e.g. the config's text (.provenance)
+        for name, values in self._records.items():  # e.g. the config's text (daemon.cli.provenance)
             self._writer.add_metadata(name, values)
         if self.recovery is not None:
             ns = time.time_ns()

@@ -36,9 +36,9 @@ from typing import Any
 import numpy as np
 
 from daemon.geometry.types import Body, Cylinder
+from daemon.ports import ControlLaw, Goal, PoseEstimator, SeparationsFn
 from daemon.recording.reader import Message, ScanResult, iter_messages
 from daemon.recording.recorder import STATE_TOPIC
-from daemon.runtime.snapshot import Goal
 from drivers.compressed_image import COMPRESSED_SCHEMA_NAME, decode_compressed
 
 FORCES = ("u_a", "u_r", "u_s", "u_d", "u")
@@ -156,17 +156,18 @@ class Replayer:
 
     Args:
         separations: :func:`daemon.geometry.body_separations`.
-        control: the control law (:class:`daemon.runtime.ports.ControlLaw`), or ``None`` to skip.
-        estimator: frames by camera name -> a measurement with ``bodies``, or ``None`` to skip.
+        control: the control law (:class:`daemon.ports.ControlLaw`), or ``None`` to skip.
+        estimator: the vision (:class:`daemon.ports.PoseEstimator`), or ``None`` to skip; it is
+            reset before each set of frames (the recording holds only some frames: no track carries on).
         decode_frame: image message bytes -> frame (``drivers.image_channel.decode_frame``).
         max_differences: how many differences to keep for the report (all are counted).
     """
 
     def __init__(
         self,
-        separations: Callable[[Sequence[Body]], Sequence[Any]],
-        control: Any | None = None,
-        estimator: Any | None = None,
+        separations: SeparationsFn,
+        control: ControlLaw | None = None,
+        estimator: PoseEstimator | None = None,
         decode_frame: Callable[[bytes], Any] | None = None,
         tolerances: Tolerances | None = None,
         max_differences: int = 20,
@@ -307,9 +308,10 @@ class Replayer:
         except Exception as err:
             self._differ("control", state, "step", "forces", f"{type(err).__name__}: {err}", math.inf, 0.0)
             return
+        replayed = {"u_a": step.u_a, "u_r": step.u_r, "u_s": step.u_s, "u_d": step.u_d, "u": step.u}
         for name in FORCES:
             rec = np.asarray(state["forces"][name], float)
-            rep = np.asarray(getattr(step, name), float)
+            rep = np.asarray(replayed[name], float)
             n = max(len(rec), len(rep))
             rec, rep = np.pad(rec, (0, n - len(rec))), np.pad(rep, (0, n - len(rep)))
             err = float(np.max(np.abs(rec - rep))) if n else 0.0
@@ -358,9 +360,8 @@ class Replayer:
         self.report.vision_sets += 1
         pose_tol = self.tol.jpeg_pose_m if lossy else self.tol.pose_m
         axis_tol = self.tol.jpeg_axis_rad if lossy else self.tol.axis_rad
-        reset = getattr(self.estimator, "reset", None)
-        if reset is not None:
-            reset()
+        assert self.estimator is not None  # only called with one
+        self.estimator.reset()
         try:
             measured = self.estimator.estimate(frames).bodies
         except Exception as err:

@@ -13,69 +13,12 @@ import bisect
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Protocol
 
 from daemon.control.step import AxisLimit, cap_velocity
+from daemon.ports import Stage, StageState
 from daemon.runtime.modes import Hazard
 from daemon.runtime.snapshot import AxisSample
 from drivers.errors import StuckAxisError
-
-
-class AxisStateLike(Protocol):
-    """One axis of :class:`drivers.stage.ControllerState` (SI; ``timestamp``: monotonic s)."""
-
-    @property
-    def position(self) -> float: ...
-
-    @property
-    def at_limit(self) -> str | None: ...
-
-    @property
-    def timestamp(self) -> float: ...
-
-
-class StateLike(Protocol):
-    """What the loop reads of :class:`drivers.stage.ControllerState`."""
-
-    @property
-    def axes(self) -> Mapping[str, AxisStateLike]: ...
-
-    @property
-    def fault(self) -> Exception | None: ...
-
-    @property
-    def connected(self) -> bool: ...
-
-    @property
-    def last_error(self) -> Exception | None: ...
-
-    @property
-    def last_error_at(self) -> float | None: ...
-
-    @property
-    def probed_at(self) -> float | None: ...
-
-
-class StageLike(Protocol):
-    """The part of :class:`drivers.stage.StageController` the loop uses (all non-blocking)."""
-
-    @property
-    def following_lag_s(self) -> float: ...
-
-    @property
-    def probes_commands(self) -> bool: ...
-
-    def state(self) -> StateLike: ...
-
-    def command_velocity(self, velocities: Mapping[str, float]) -> None: ...
-
-    def stop(self) -> None: ...
-
-    def emergency_stop(self) -> None: ...
-
-    def clear_fault(self, before: float | None = None) -> bool: ...
-
-    def request_health_check(self) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -180,7 +123,7 @@ class RigAxes:
 
     def __init__(
         self,
-        controllers: Mapping[str, StageLike],
+        controllers: Mapping[str, Stage],
         bindings: Mapping[str, AxisBinding],
         stale_after_s: float = 0.5,
         approach_time_s: float = 0.1,
@@ -350,7 +293,7 @@ class RigAxes:
         """Every axis's latest reading (m, rad), as of the last :meth:`read`."""
         return self._positions
 
-    def controller_states(self) -> dict[str, StateLike]:
+    def controller_states(self) -> dict[str, StageState]:
         """Each controller's latest published state (non-blocking)."""
         return {name: c.state() for name, c in self.controllers.items()}
 

@@ -1,7 +1,7 @@
 """Turning a validated :class:`~daemon.config_schema.RigConfig` into the loop's parts that do
 not depend on whether the rig is real or simulated: the drivers' axis configurations, the
 stage controllers (configured and activated, all or none), the rig axes with their limits,
-and the loop's settings. The simulated rig (``sim_backends.sim_rig``) and the hardware path of
+and the loop's settings. The simulated rig (:mod:`daemon.cli.sim_rig_assembly`) and the hardware path of
 ``microrig run`` both use these."""
 
 from __future__ import annotations
@@ -19,11 +19,11 @@ from daemon.control import ControlGains
 from daemon.geometry import body_separations
 from daemon.geometry.types import Body
 from daemon.kinematics import RigKinematics, default_rig
+from daemon.ports import FrameSource, PoseEstimator
 from daemon.runtime.actuation import AxisBinding, RigAxes
 from daemon.runtime.control_adapter import PaperControl
 from daemon.runtime.loop import ControlLoop, LoopSettings
 from daemon.runtime.occlusion import OcclusionBridge
-from daemon.runtime.ports import FrameSource, PoseEstimator
 from daemon.runtime.snapshot import CommandInbox
 from drivers.errors import DeviceError
 from drivers.registry import create_stage_controller

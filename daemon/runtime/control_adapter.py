@@ -1,5 +1,5 @@
 """The paper's controller (:mod:`daemon.control`) and the rig's kinematics
-(:mod:`daemon.kinematics`) behind the loop's :class:`~daemon.runtime.ports.ControlLaw`.
+(:mod:`daemon.kinematics`) behind the loop's :class:`~daemon.ports.ControlLaw`.
 
 Frames: the loop works in the rig (stage) frame; the controller in the platform frame of the
 lower arm (a is static there), so bodies, separations and the goal are moved into it with the
@@ -31,8 +31,7 @@ from daemon.control.step import DEFAULT_RATE_FILTER_S, StepMemory, StepSettings,
 from daemon.geometry.bodies import BodyPairSeparation
 from daemon.geometry.types import Body
 from daemon.kinematics import RigKinematics
-from daemon.runtime.ports import ControlStep
-from daemon.runtime.snapshot import Goal
+from daemon.ports import ControlStep, Goal
 
 
 class PaperControl:

@@ -36,22 +36,21 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from daemon.geometry.types import Body
+from daemon.geometry.types import Body, Cylinder
+from daemon.ports import ControlLaw, FrameLike, FrameSource, Goal, Measurement, PoseEstimator, SeparationsFn
 from daemon.runtime.actuation import HealthCheck, HealthSettings, RigAxes
 from daemon.runtime.modes import Hazard, Mode, ModeError, ModeMachine, Transition
 from daemon.runtime.occlusion import ODOMETRY_HORIZON_S, OcclusionBridge
-from daemon.runtime.ports import ControlLaw, FrameSource, Measurement, PoseEstimator, SeparationsFn
 from daemon.runtime.snapshot import (
     ZERO5,
     BodyPose,
     CommandInbox,
     CycleSnapshot,
     EStop,
-    Goal,
     LoopStatus,
     LoopTiming,
     ModeEvent,
@@ -65,6 +64,9 @@ from daemon.runtime.snapshot import (
 )
 from drivers.errors import DeviceError
 from drivers.realtime import request_fifo
+
+if TYPE_CHECKING:  # types only: importing the separations compiles nothing here
+    from daemon.geometry.bodies import BodyPairSeparation
 
 _logger = logging.getLogger(__name__)
 
@@ -397,9 +399,9 @@ class ControlLoop:
 
     def _measure(self, now: float, hazards: list[Hazard]) -> Measurement | None:
         stale = self.settings.stale_limit_s
-        frames: dict[str, Any] = {}
+        frames: dict[str, FrameLike] = {}
         for name, cam in self.cameras.items():
-            fault = getattr(cam, "fault", None)
+            fault = cam.fault
             if fault is not None:
                 hazards.append(Hazard("camera_fault", f"camera {name} fault: {fault}"))
             frame = cam.latest()
@@ -497,10 +499,12 @@ class ControlLoop:
         self._carried = carried_now
         return Measurement(bodies, m.timestamp, m.rejected)
 
-    def _pixels_frozen(self, name: str, frame: Any, now: float, stale: float, hazards: list[Hazard]) -> bool:
+    def _pixels_frozen(
+        self, name: str, frame: FrameLike, now: float, stale: float, hazards: list[Hazard]
+    ) -> bool:
         """A sensor that re-sends the same pixels under new frame ids (a stuck readout) is a
         frozen frame too: no two exposures of a real, noisy sensor are bit-identical."""
-        fingerprint = _pixel_fingerprint(getattr(frame, "image", None))
+        fingerprint = _pixel_fingerprint(frame.image)
         if fingerprint is None:
             return False
         if self._pixel_print.get(name) != fingerprint:
@@ -520,7 +524,7 @@ class ControlLoop:
 
     def _separations(
         self, bodies: Mapping[str, Body], hazards: list[Hazard]
-    ) -> tuple[Sequence[Any], tuple[PairSeparation, ...], float | None]:
+    ) -> tuple[Sequence[BodyPairSeparation], tuple[PairSeparation, ...], float | None]:
         """The geometry's pairs (for the controller), their snapshot form, the minimum distance."""
         if len(bodies) < 2:
             return (), (), None
@@ -674,10 +678,7 @@ class ControlLoop:
         out if it is at the field's edge already (when the vision can tell): the rig would hold
         there, blind, with no way back. Every body the goal moves is judged where the goal would
         leave it: b at the goal, the lower arm's bodies where a posture goal turns the platform."""
-        cannot = getattr(self.estimator, "cannot_measure", None)
-        if cannot is None:
-            return
-        margin = getattr(self.estimator, "field_margin_px", None)
+        cannot, margin = self.estimator.cannot_measure, self.estimator.field_margin_px
         for name, there in self.control.goal_poses(goal, self._bodies, self._positions).items():
             end = there.cylinders[0]
             now = self._bodies[name].cylinders[0]
@@ -686,7 +687,7 @@ class ControlLoop:
             why = cannot(name, end.base, end.axis)
             if why is None:
                 continue
-            if margin is not None and name != self.settings.controlled_body:
+            if name != self.settings.controlled_body:
                 before, after = margin(name, now.base, now.axis), margin(name, end.base, end.axis)
                 if before is not None and after is not None and after >= before:
                     continue  # at the edge already, measured there, and taken no further out
@@ -847,7 +848,7 @@ def _resolve(future: Future[dict[str, Any]], reply: dict[str, Any]) -> None:
         future.set_result(reply)
 
 
-def _same_pose(a: Any, b: Any) -> bool:
+def _same_pose(a: Cylinder, b: Cylinder) -> bool:
     """Two cylinder poses equal to 1 nm and 1 nrad (a goal that does not move the body)."""
     same_base = np.allclose(a.base, b.base, rtol=0.0, atol=1e-9)
     return bool(same_base and np.allclose(a.axis, b.axis, rtol=0.0, atol=1e-9))
@@ -858,7 +859,7 @@ def _same_pose(a: Any, b: Any) -> bool:
 _MIN_FINGERPRINT_PIXELS = 256
 
 
-def _pixel_fingerprint(image: Any) -> int | None:
+def _pixel_fingerprint(image: np.ndarray) -> int | None:
     """A cheap hash of ~2000 pixels spread over the image (~10 us), or None without pixels."""
     if not isinstance(image, np.ndarray) or image.size < _MIN_FINGERPRINT_PIXELS or image.ndim != 2:
         return None

@@ -2,7 +2,7 @@
 of a part in one camera is routine in assembly; holding on it would deadlock the rig, since a
 held rig never moves the part out of the way).
 
-A body lost in some views but still tracked in the others (:class:`~daemon.runtime.ports.
+A body lost in some views but still tracked in the others (:class:`~daemon.ports.
 OccludedBody`) is *carried*: its last full measurement (every view) moved by its arm's stage
 travel since that measurement (:meth:`~daemon.kinematics.RigKinematics.arm_travel`), accepted
 only when every view that still sees the body confirms it, then moved onto what those views
@@ -32,7 +32,7 @@ import numpy as np
 
 from daemon.geometry.types import Body
 from daemon.kinematics import RIG_AXES, RigKinematics
-from daemon.runtime.ports import OccludedBody
+from daemon.ports import OccludedBody
 
 #: The stages' position at a frame's instant may be off by about this much of their travel (s).
 ODOMETRY_HORIZON_S = 0.05

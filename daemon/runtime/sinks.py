@@ -16,16 +16,22 @@ import threading
 from collections import deque
 from collections.abc import Sequence
 
-from daemon.runtime.snapshot import CycleSnapshot, ModeEvent, Sink
+from daemon.ports import Sink
+from daemon.runtime.snapshot import CycleSnapshot, ModeEvent
 
 _logger = logging.getLogger(__name__)
+
+#: A sink of the loop's output.
+LoopOutputSink = Sink[CycleSnapshot, ModeEvent]
 
 
 class SinkDispatcher:
     """Owns one daemon thread that feeds every sink. A sink that raises is reported once
     (logged with its traceback) and then skipped for that item; it never stops the others."""
 
-    def __init__(self, sinks: Sequence[Sink], max_events: int = 4096, max_snapshots: int = 500) -> None:
+    def __init__(
+        self, sinks: Sequence[LoopOutputSink], max_events: int = 4096, max_snapshots: int = 500
+    ) -> None:
         self._sinks = list(sinks)
         self._snapshots: deque[CycleSnapshot] = deque()
         self._max_snapshots = max_snapshots
@@ -85,27 +91,30 @@ class SinkDispatcher:
                 stopping = self._stopping
             # Events first: an event is raised by the cycle whose snapshot follows it.
             for event in events:
-                self._call("on_event", event)
+                for sink in self._sinks:
+                    try:
+                        sink.on_event(event)
+                    except Exception as err:
+                        self._failed_in(sink, "on_event", err)
             for snapshot in snapshots:
-                self._call("publish", snapshot)
+                for sink in self._sinks:
+                    try:
+                        sink.publish(snapshot)
+                    except Exception as err:
+                        self._failed_in(sink, "publish", err)
                 self.published += 1
             if stopping:
                 with self._cond:
                     if not self._snapshots and not self._events:
                         break
         for sink in self._sinks:
-            close = getattr(sink, "close", None)
-            if close is not None:
-                try:
-                    close()
-                except Exception:
-                    _logger.exception("sink %r failed to close", sink)
-
-    def _call(self, method: str, item: object) -> None:
-        for sink in self._sinks:
             try:
-                getattr(sink, method)(item)
+                sink.close()
             except Exception:
-                if id(sink) not in self._failed:
-                    self._failed.add(id(sink))
-                    _logger.exception("sink %r failed in %s (further failures not logged)", sink, method)
+                _logger.exception("sink %r failed to close", sink)
+
+    def _failed_in(self, sink: LoopOutputSink, method: str, err: Exception) -> None:
+        """Log a sink's failure with its traceback, the first time only."""
+        if id(sink) not in self._failed:
+            self._failed.add(id(sink))
+            _logger.error("sink %r failed in %s (further failures not logged)", sink, method, exc_info=err)

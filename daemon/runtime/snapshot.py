@@ -8,6 +8,8 @@ every mode change or new fault. Into the loop: :data:`Command` values (:class:`S
 (``{"ok": True, ...}`` or ``{"ok": False, "error": "..."}``). The loop also posts a
 :class:`LoopStatus` to the inbox every cycle (:meth:`CommandInbox.post_status`), so a
 ``status`` query is answered from it on the asking thread, without waiting on the loop.
+The consumers of the output are :class:`daemon.ports.Sink` s of these types; the goal is a
+:class:`daemon.ports.Goal`.
 
 Frames and units: every position is in the rig (stage) frame in metres, angles in radians,
 times in seconds; ``t`` is ``time.monotonic()`` seconds since the loop started and
@@ -19,22 +21,12 @@ from __future__ import annotations
 import math
 import threading
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
-
-def _finite_tuple(values: Sequence[float], n: int | None, name: str) -> tuple[float, ...]:
-    try:
-        out = tuple(float(v) for v in values)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{name}: expected numbers, got {values!r}") from err
-    if n is not None and len(out) != n:
-        raise ValueError(f"{name}: expected {n} numbers, got {len(out)}")
-    if not all(math.isfinite(v) for v in out):
-        raise ValueError(f"{name}: must be finite, got {list(out)}")
-    return out
+from daemon.ports import Goal
 
 
 def _json_float(value: float | None) -> float | None:
@@ -42,27 +34,6 @@ def _json_float(value: float | None) -> float | None:
     if value is None or not math.isfinite(value):
         return None
     return float(value)
-
-
-@dataclass(frozen=True)
-class Goal:
-    """Where body b should go: its end-disk centre ``position_m`` (3,) in the rig frame, and
-    optionally its axis posture ``posture_rad`` (2,) (the two axis angles of
-    :mod:`daemon.kinematics`); ``None`` keeps the current posture."""
-
-    position_m: tuple[float, float, float]
-    posture_rad: tuple[float, float] | None = None
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "position_m", _finite_tuple(self.position_m, 3, "position_m"))
-        if self.posture_rad is not None:
-            object.__setattr__(self, "posture_rad", _finite_tuple(self.posture_rad, 2, "posture_rad"))
-
-    def to_json_dict(self) -> dict[str, Any]:
-        return {
-            "position_m": list(self.position_m),
-            "posture_rad": None if self.posture_rad is None else list(self.posture_rad),
-        }
 
 
 @dataclass(frozen=True)
@@ -410,18 +381,3 @@ class CommandInbox:
         for _, future in pending:
             if not future.done():
                 future.set_result(error_reply(reason))
-
-
-class Sink(Protocol):
-    """A consumer of the loop's output (zenoh publisher, MCAP recorder, summary).
-
-    Both methods are called from the sink thread of :class:`daemon.runtime.sinks.SinkDispatcher`,
-    never from the loop thread. ``publish`` gets the latest snapshot (intermediate ones are
-    dropped when the sink is slower than the loop); ``on_event`` gets every event in order.
-    A sink may also have a ``close()`` method: the dispatcher calls it once at shutdown, after
-    the last publish and event (the recorder finishes its file there).
-    """
-
-    def publish(self, snapshot: CycleSnapshot) -> None: ...
-
-    def on_event(self, event: ModeEvent) -> None: ...

@@ -30,7 +30,9 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from daemon.ports import PoseEstimator
 from daemon.recording import foxglove as fx
+from daemon.recording.images import FrameSources, FrameThrottle, downsample
 from daemon.recording.recorder import (
     DISTANCE_TOPIC,
     EVENT_TOPIC,
@@ -45,7 +47,6 @@ from daemon.recording.recorder import (
 from daemon.recording.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
 from daemon.runtime.sink_queue import SinkQueue
 from daemon.runtime.snapshot import CycleSnapshot, ModeEvent
-from daemon.telemetry.images import FrameSources, FrameThrottle, downsample
 from drivers.compressed_image import encode_compressed
 
 _logger = logging.getLogger(__name__)
@@ -348,13 +349,14 @@ def options_from(
         raise FoxgloveConfigError(f"{where}: {err}") from None
 
 
-def projectors_from_vision(camera_names: Sequence[str], vision: Any) -> dict[str, fx.Projector]:
-    """Camera name -> ``CameraModel.project`` from the loop's estimator (its ``cameras`` are the
-    calibrated models in config order); empty when the vision has none (ground-truth rig)."""
-    models = getattr(vision, "cameras", None)
-    if not models or len(models) != len(camera_names):
+def projectors_from_vision(camera_names: Sequence[str], vision: PoseEstimator) -> dict[str, fx.Projector]:
+    """Camera name -> the projection of its calibrated model, from the loop's estimator (its
+    :meth:`~daemon.ports.PoseEstimator.projections`, in config order); empty when the vision has
+    none (ground-truth rig)."""
+    projections = vision.projections()
+    if not projections or len(projections) != len(camera_names):
         return {}
-    return {name: model.project for name, model in zip(camera_names, models, strict=True)}
+    return dict(zip(camera_names, projections, strict=True))
 
 
 def build_live_server(

@@ -51,6 +51,7 @@ from typing import Any, Protocol
 
 import zenoh
 
+from daemon.recording.images import FrameSources, FrameThrottle, downsample
 from daemon.runtime.sink_queue import SinkQueue
 from daemon.runtime.snapshot import (
     Command,
@@ -62,7 +63,6 @@ from daemon.runtime.snapshot import (
     ok_reply,
 )
 from daemon.telemetry.commands import CommandError, check_payload_size, encode_reply, parse_command
-from daemon.telemetry.images import FrameSources, FrameThrottle, downsample
 from daemon.telemetry.keys import COMMAND_NAMES, RigKeys
 from daemon.telemetry.session import TelemetryConfigError
 from daemon.version import version_string

@@ -1,5 +1,5 @@
 """The daemon's pose estimator on real images: frames of every camera -> bodies in the stage
-frame (:class:`daemon.runtime.ports.PoseEstimator`).
+frame (:class:`daemon.ports.PoseEstimator`).
 
 One :class:`~daemon.vision.tracker.StereoTracker` per body tracks the end of its first
 (enveloping) cylinder in every calibrated view; a body's image direction (free end -> body) is
@@ -16,12 +16,11 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from daemon.geometry.types import Body, Cylinder
-from daemon.runtime.ports import Measurement, OccludedBody
+from daemon.ports import FrameLike, Measurement, OccludedBody, Projection
 from daemon.vision.binning import binned_camera, binned_offset
 from daemon.vision.camera_model import CameraModel
 from daemon.vision.extract import warm_up
@@ -33,6 +32,9 @@ from daemon.vision.types import HiddenInViewsError, VisionRejectedError
 #: the image, i.e. ~1.05 half-widths; a little more here. And the margin beyond the outline.
 REACH_HALF_WIDTHS = 1.5
 FIELD_MARGIN_PX = 24.0
+
+#: A stage-frame 3-vector (m for a point; unit-free for a direction).
+Vector = np.ndarray | Sequence[float]
 
 
 @dataclass(frozen=True)
@@ -91,7 +93,11 @@ class VisionPoseEstimator:
             for tracker in trackers.values():
                 tracker.reset()
 
-    def field_margin_px(self, body: str, end: Sequence[float], axis: Sequence[float]) -> float | None:
+    def projections(self) -> tuple[Projection, ...]:
+        """Each calibrated camera's ``project`` (rig frame m -> full-sensor px), in camera order."""
+        return tuple(camera.project for camera in self.cameras)
+
+    def field_margin_px(self, body: str, end: Vector, axis: Vector) -> float | None:
         """How far inside the cameras' current fields (ROIs) ``body`` would be with its
         end-disk centre at ``end`` (m, stage frame) and axis ``axis`` (px; negative: out):
         the least, over every view and over the end and the body the side calipers need
@@ -101,7 +107,7 @@ class VisionPoseEstimator:
         found = self._field_margin(body, end, axis)
         return None if found is None else found[0]
 
-    def cannot_measure(self, body: str, end: Sequence[float], axis: Sequence[float]) -> str | None:
+    def cannot_measure(self, body: str, end: Vector, axis: Vector) -> str | None:
         """Why ``body`` with its end-disk centre at ``end`` (m, stage frame) and axis ``axis``
         could not be measured in the cameras' current fields, or ``None`` when it could
         (:meth:`field_margin_px` >= 0: a little stricter than the vision itself, never
@@ -116,9 +122,7 @@ class VisionPoseEstimator:
             f"{reach_m * 1e3:.2f} mm of body beyond it must stay {need_px:.0f} px inside the ROI)"
         )
 
-    def _field_margin(
-        self, body: str, end: Sequence[float], axis: Sequence[float]
-    ) -> tuple[float, str, float, float] | None:
+    def _field_margin(self, body: str, end: Vector, axis: Vector) -> tuple[float, str, float, float] | None:
         """(margin px, the view where it is least, the px it needs there, reach m), or None."""
         spec = next((b for b in self.bodies if b.name == body), None)
         if spec is None:
@@ -139,7 +143,7 @@ class VisionPoseEstimator:
                     worst = (float(inside), cam.name, need, REACH_HALF_WIDTHS * r)
         return worst
 
-    def estimate(self, frames: Mapping[str, Any]) -> Measurement:
+    def estimate(self, frames: Mapping[str, FrameLike]) -> Measurement:
         missing = [c.name for c in self.cameras if c.name not in frames]
         stamp = min((f.host_timestamp for f in frames.values()), default=0.0)
         if missing:

@@ -11,10 +11,10 @@ import time
 
 import numpy as np
 
+from daemon.cli.sim_rig_assembly import SimRig
 from daemon.config import load_config
 from daemon.runtime.assemble import build_loop
 from daemon.runtime.snapshot import CommandInbox, SetGoal
-from sim_backends.sim_rig import SimRig
 from tests.bench.record import figure
 
 GOAL = (1619e-6, 1314e-6, -500e-6)

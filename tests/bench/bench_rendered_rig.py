@@ -13,8 +13,8 @@ from dataclasses import replace
 
 import numpy as np
 
+from daemon.cli.sim_rig_assembly import SimRig
 from daemon.config import load_config
-from sim_backends.sim_rig import SimRig
 from tests.bench.record import figure
 
 

@@ -109,7 +109,7 @@ def bench_recording(n: int = 3000) -> None:
 
 
 def bench_frames(n: int = 20) -> None:
-    from daemon.telemetry.images import downsample
+    from daemon.recording.images import downsample
     from drivers.image_channel import encode_frame
 
     frame = make_frame(1, 1200, 1040)

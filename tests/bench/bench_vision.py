@@ -11,6 +11,7 @@ import time
 import numpy as np
 
 from calibration.fit import fit_jacobian
+from daemon.cli.sim_rig_assembly import SimRig
 from daemon.config import load_config
 from daemon.geometry.types import Cylinder
 from daemon.vision.estimator import BodySpec, VisionPoseEstimator
@@ -18,7 +19,6 @@ from daemon.vision.reconstruct import triangulate
 from daemon.vision.tracker import StereoTracker
 from drivers.camera import Frame
 from sim_backends.render import RenderParams, render
-from sim_backends.sim_rig import SimRig
 from tests.bench.record import figure
 from tests.vision.scenes import HARD, D, angle_between, perturbed_cameras, random_scene, render_views
 

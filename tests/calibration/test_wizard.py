@@ -18,8 +18,8 @@ import pytest
 
 from calibration.fit import angle_between_views, camera_roll
 from calibration.wizard import CalibrationRefusedError, SilentUi, Wizard, WizardSettings
+from daemon.cli.calibration_sim_rig import CalibrationSimRig
 from daemon.vision.calibration_file import load_calibration
-from sim_backends.calibration_rig import CalibrationSimRig
 from tests.depth import full
 
 UP = -math.pi / 2

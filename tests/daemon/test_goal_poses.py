@@ -10,8 +10,9 @@ from daemon.control import angles_from_axis
 from daemon.control.gains import paper_gains
 from daemon.geometry.types import Body, Cylinder
 from daemon.kinematics import RIG_AXES, default_rig
+from daemon.ports import Goal
 from daemon.runtime.control_adapter import PaperControl
-from daemon.runtime.snapshot import Goal, SetGoal, Stop
+from daemon.runtime.snapshot import SetGoal, Stop
 from tests.daemon.test_loop import GOAL
 from tests.daemon.test_loop_fakes import make_harness
 

@@ -13,11 +13,11 @@ import numpy as np
 
 from daemon.geometry.types import Body, Cylinder, Separation
 from daemon.kinematics import default_rig
+from daemon.ports import ControlStep, Goal, Measurement, OccludedBody
 from daemon.runtime.actuation import AxisBinding, RigAxes
 from daemon.runtime.loop import ControlLoop, LoopSettings
 from daemon.runtime.occlusion import OcclusionBridge
-from daemon.runtime.ports import ControlStep, Measurement, OccludedBody
-from daemon.runtime.snapshot import CommandInbox, CycleSnapshot, Goal, ModeEvent
+from daemon.runtime.snapshot import CommandInbox, CycleSnapshot, ModeEvent
 
 D = 985e-6
 
@@ -32,17 +32,25 @@ class FakeClock:
 
 @dataclass
 class FakeFrame:
+    """A frame without pixels (a :class:`daemon.ports.FrameLike` whose image is empty, so the
+    loop's frozen-pixel check has nothing to fingerprint)."""
+
     frame_id: int
     device_timestamp_ns: int
     host_timestamp: float
+    image: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.uint8))
+    offset: tuple[int, int] = (0, 0)
+    binning: tuple[int, int] = (1, 1)
 
 
 class FakeCamera:
     """A new frame every call; ``stale`` stops delivering, ``frozen`` repeats the last frame
-    with a fresh host timestamp, ``dead`` returns None."""
+    with a fresh host timestamp, ``dead`` returns None; ``fault`` is what a camera reports
+    while it is down (a :class:`daemon.ports.FrameSource`)."""
 
     def __init__(self, clock: FakeClock) -> None:
         self.clock = clock
+        self.fault: Exception | None = None
         self.count = 0
         self.stale = False
         self.frozen = False
@@ -217,6 +225,19 @@ class FakeVision:
             return Body(candidate.name, (candidate.cylinders[0].moved(base=seen),))
 
         return OccludedBody(true, f"body {true.name}: occluded: lost in 1 of 2 views", disagreement, fused)
+
+    # No image models: it cannot tell what the cameras' fields hold (as the ground truth).
+    def cannot_measure(self, body: str, end: np.ndarray, axis: np.ndarray) -> str | None:
+        return None
+
+    def field_margin_px(self, body: str, end: np.ndarray, axis: np.ndarray) -> float | None:
+        return None
+
+    def projections(self) -> tuple:
+        return ()
+
+    def reset(self) -> None:
+        pass
 
 
 @dataclass

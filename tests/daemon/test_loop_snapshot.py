@@ -143,6 +143,9 @@ class BrokenSink:
     def on_event(self, event: ModeEvent) -> None:
         raise RuntimeError("boom")
 
+    def close(self) -> None:
+        pass
+
 
 def test_slow_sink_catches_up_on_every_snapshot_and_event() -> None:
     """A sink stalled for a while (a starved thread) gets every cycle afterwards, in order:

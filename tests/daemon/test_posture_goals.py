@@ -12,8 +12,8 @@ from daemon.control import angles_from_axis
 from daemon.control.errors import PostureRefusedError
 from daemon.control.gains import paper_gains
 from daemon.kinematics import RIG_AXES, default_rig
+from daemon.ports import Goal
 from daemon.runtime.control_adapter import PaperControl
-from daemon.runtime.snapshot import Goal
 
 RIG = default_rig()
 HOME = dict.fromkeys(RIG_AXES, 0.0)

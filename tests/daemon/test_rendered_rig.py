@@ -16,6 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from daemon.cli.sim_rig_assembly import SimRig
 from daemon.config import load_config
 from daemon.vision.binning import binned_camera, binned_offset
 from daemon.vision.calibration_file import load_calibration
@@ -23,7 +24,7 @@ from daemon.vision.estimator import BodySpec, VisionPoseEstimator
 from drivers.camera import Frame
 from sim_backends.render import RenderParams, render
 from sim_backends.render_worker import ProcessRenderer
-from sim_backends.sim_rig import TRUTH_FILE, SimRig
+from sim_backends.sim_rig import TRUTH_FILE
 from tests.daemon.test_run import free_port
 from tests.depth import examples
 
@@ -124,7 +125,7 @@ def test_rendered_rig_feeds_daemon_vision_with_real_frames(rendered_config: Path
         assert rig.has_images and "rendered" in rig.vision_source
         assert rig.frame_trigger is not None  # the default cameras are software-triggered
         rig.frame_trigger()
-        frames = {name: cam.grab(timeout=5.0) for name, cam in rig.cameras.items()}
+        frames = {name: cam.grab(timeout=5.0) for name, cam in rig.sensors.items()}
         measurement = rig.vision.estimate(frames)
         a, b = rig.true_poses()  # the axes are at rest: the poses of the exposures
     for frame in frames.values():

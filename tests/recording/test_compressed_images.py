@@ -176,6 +176,9 @@ class ShiftedEstimator:
             out[name] = dataclasses.replace(body, cylinders=tuple(moved))
         return type("Measurement", (), {"bodies": out})()
 
+    def reset(self) -> None:
+        """Nothing to forget: every estimate stands alone."""
+
 
 @pytest.mark.parametrize(("fmt", "differs"), [("png", True), ("raw", True), ("jpeg", False)])
 def test_replay_tolerance_follows_the_encoding(fmt, differs):

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from daemon.geometry import body_separations
+from daemon.ports import ControlStep
 from daemon.recording.recorder import McapRecorder, RecorderOptions
 from daemon.recording.replay import Replayer, body_from_json, replay_file
-from daemon.runtime.ports import ControlStep
 from daemon.runtime.snapshot import (
     AxisSample,
     BodyPose,
@@ -196,7 +196,7 @@ def test_vision_is_re_measured_from_the_frames_each_state_names(tmp_path):
     """A state's recorded frames (matched by the frame ids it names, whether the recorder wrote
     them before or after the state) are measured again and compared with its bodies; an
     estimator that is off by 10 um (or turns an axis) is reported, per body."""
-    from daemon.runtime.ports import Measurement
+    from daemon.ports import Measurement
     from drivers.image_channel import decode_frame
     from tests.telemetry.fakes import make_frame, make_snapshot
 

@@ -15,7 +15,7 @@ from mcap import records
 from mcap.writer import Writer
 
 from daemon.cli.main import main
-from daemon.recording.provenance import METADATA_NAME
+from daemon.cli.provenance import METADATA_NAME
 from daemon.recording.reader import iter_messages, iter_records
 from daemon.recording.recorder import STATE_TOPIC
 

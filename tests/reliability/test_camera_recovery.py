@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from daemon.cli.sim_rig_assembly import SimRig
 from daemon.config import load_config
 from daemon.runtime.assemble import build_loop
 from daemon.runtime.snapshot import CommandInbox, CycleSnapshot, ModeEvent, Resume, SetGoal
 from sim_backends.render_worker import ProcessRenderer
-from sim_backends.sim_rig import SimRig
 from tests.depth import cases, full
 
 ROOT = Path(__file__).resolve().parents[2]

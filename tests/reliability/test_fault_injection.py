@@ -13,10 +13,10 @@ from typing import TYPE_CHECKING
 
 import pytest
 
+from daemon.cli.sim_rig_assembly import SimRig
 from daemon.config import load_config
 from daemon.runtime.assemble import build_loop
 from daemon.runtime.snapshot import CommandInbox, CycleSnapshot, Resume, SetGoal
-from sim_backends.sim_rig import SimRig
 
 if TYPE_CHECKING:
     from tests.conftest import CaptureSink  # the shared `capture_sink` fixture

@@ -26,6 +26,7 @@ from pathlib import Path
 import pytest
 
 from daemon.cli.main import main
+from daemon.cli.sim_rig_assembly import SimRig
 from daemon.config import load_config
 from daemon.runtime.assemble import build_loop
 from daemon.runtime.modes import Mode
@@ -42,7 +43,6 @@ from daemon.telemetry.local_estop import (
 )
 from daemon.telemetry.server import TelemetryServer
 from daemon.telemetry.session import ACCEPT_LIMITS, daemon_config
-from sim_backends.sim_rig import SimRig
 from tests.telemetry.fakes import AnsweringLoop, free_endpoint
 
 REPO = Path(__file__).resolve().parents[2]

@@ -9,8 +9,8 @@ import numpy as np
 from daemon.control.step import PIPELINE
 from daemon.geometry.bodies import body_separations
 from daemon.kinematics import AXIS_STEPS
+from daemon.ports import Goal
 from daemon.runtime.control_adapter import PaperControl
-from daemon.runtime.snapshot import Goal
 from sim_backends.world_loop import run_closed_loop, state_of_body, summarise
 from sim_backends.world_scenarios import experiment_scenario
 

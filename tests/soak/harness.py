@@ -27,13 +27,13 @@ from typing import Any
 
 import numpy as np
 
+from daemon.cli.sim_rig_assembly import SimRig
 from daemon.config import load_config
 from daemon.geometry import body_separations
 from daemon.runtime.allocator import MallocPin, pin_for_cameras
 from daemon.runtime.assemble import build_loop
 from daemon.runtime.sinks import SinkDispatcher
 from daemon.runtime.snapshot import CommandInbox, Resume, SetGoal
-from sim_backends.sim_rig import SimRig
 from tests.soak.faults import CATALOG, HOLD_AUTO, HOLD_LATCHED, TOLERATED, Injection
 from tests.soak.knobbed_vision import KnobbedVision
 from tests.soak.recorder import (

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from daemon.geometry.types import Body, Cylinder
-from daemon.runtime.ports import Measurement, PoseEstimator
+from daemon.ports import Measurement, PoseEstimator
 
 
 @dataclass

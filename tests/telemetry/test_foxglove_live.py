@@ -450,10 +450,18 @@ def test_off_loopback_is_refused_unless_allowed():
 
 def test_build_live_server_takes_projections_from_the_vision():
     class Vision:
-        cameras = (type("Model", (), {"project": staticmethod(project_xy)})(),) * 2
+        """The part of a PoseEstimator the view reads: its calibrated projections."""
 
-    projectors = projectors_from_vision(["i", "j"], Vision())
-    assert set(projectors) == {"i", "j"} and projectors_from_vision(["i"], object()) == {}
+        def __init__(self, views: int) -> None:
+            self.views = views
+
+        def projections(self):
+            return (project_xy,) * self.views
+
+    projectors = projectors_from_vision(["i", "j"], Vision(2))
+    assert projectors == {"i": project_xy, "j": project_xy}
+    assert projectors_from_vision(["i"], Vision(2)) == {}  # not the configured cameras: no overlay
+    assert projectors_from_vision(["i", "j"], Vision(0)) == {}  # ground truth: no models
     server = build_live_server("127.0.0.1:0", False, None, {"i": camera_source(), "j": camera_source()},
                                projectors, margin_m=5e-5)
     with server:

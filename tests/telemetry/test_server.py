@@ -9,7 +9,8 @@ from dataclasses import replace
 
 import pytest
 
-from daemon.runtime.snapshot import CommandInbox, EStop, Goal, LoopStatus, SetGoal
+from daemon.ports import Goal
+from daemon.runtime.snapshot import CommandInbox, EStop, LoopStatus, SetGoal
 from daemon.telemetry.client import ClientError, RigClient
 from daemon.telemetry.server import RateLimit, TelemetryOptions, TelemetryServer
 from daemon.telemetry.session import TelemetryConfigError, daemon_config, parse_endpoint

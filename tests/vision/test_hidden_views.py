@@ -11,12 +11,12 @@ import time
 import numpy as np
 import pytest
 
+from daemon.cli.sim_rig_assembly import SimRig
 from daemon.config import load_config
 from daemon.geometry.types import Body, Cylinder
 from daemon.vision.tracker import CONFIRM_OFFSET_M, HIDDEN_SEARCH_EVERY, StereoTracker
 from daemon.vision.types import HiddenInViewsError, RejectReason, VisionRejectedError
 from sim_backends.render import render
-from sim_backends.sim_rig import SimRig
 from tests.vision.scenes import D, perturbed_cameras
 
 #: b's end 0.83 mm below a's and 1.86 mm off along x, beside a: camera i (looking along +y)
@@ -51,7 +51,7 @@ def _measure(rig: SimRig, bx: float, by: float, bz: float):
         assert time.monotonic() < end, "b's stages did not settle"
         time.sleep(0.01)
     rig.frame_trigger()
-    frames = {name: cam.grab(timeout=5.0) for name, cam in rig.cameras.items()}
+    frames = {name: cam.grab(timeout=5.0) for name, cam in rig.sensors.items()}
     return rig.vision.estimate(frames), rig.true_poses()
 
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daemon.telemetry.images import FrameThrottle, downsample
+from daemon.recording.images import FrameThrottle, downsample
 from drivers.camera import Frame
 from tests.depth import examples
 

@@ -5,6 +5,10 @@ the configuration file and of its calibration file (:func:`config_metadata`), so
 rebuilds exactly what the daemon ran (:func:`recorded_config`), whatever those files hold
 by then. Recordings made before this record existed only name the config's path (metadata
 ``microrig`` -> ``config``); for them the file at that path is used, and the replay says so.
+
+It is the composition root's (``microrig run`` writes the record, ``microrig replay`` reads
+it): it loads configurations, which only the layers above the sinks may do (the config loader
+checks the telemetry's endpoints), so the recorder itself stays below it.
 """
 
 from __future__ import annotations

@@ -2,7 +2,9 @@
 
 A frame is shrunk by an integer block-average factor so that its larger side is at most
 ``max_side`` pixels; the factor is folded into ``Frame.binning`` so that the pixel-to-sensor
-convention of :mod:`drivers.camera` still holds for the smaller image.
+convention of :mod:`drivers.camera` still holds for the smaller image. It lives with the
+recording, the lower of the two layers that use it (the live views of :mod:`daemon.telemetry`
+are above it).
 """
 
 from __future__ import annotations
