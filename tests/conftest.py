@@ -23,32 +23,42 @@ os.environ.setdefault("NUMBA_CACHE_DIR", str(REPO / ".venv" / "numba-cache"))
 register_profiles()
 
 REALTIME_GROUP = "realtime"
-# Tests whose assertions are about real time (50 Hz, overruns, latency, load, watchdogs, the
-# cycle a fault is first seen in): under `--dist loadgroup` they share one xdist worker, so they
-# never run beside each other (only beside ordinary tests, which is load they must tolerate).
+# Tests whose assertions are about real time (the loop's period and overruns under a flood or a
+# stalled client, an e-stop's latency, the watchdog, frames lost on a loop that keeps its
+# period): under `--dist loadgroup` they share one xdist worker, so they never run beside each
+# other (only beside ordinary tests, which is load they must tolerate: each measures against its
+# own baseline or skips, saying why). Tests that merely run a real daemon and assert outcomes
+# (the goal reached, the fault held and named, no collision, a resume refused) are not here:
+# load only makes them slower, so they spread over the workers like the rest.
 # By module path, so the test files need no edits; a test elsewhere opts in with the marker.
 REALTIME_MODULES = (
-    "tests/daemon/test_run.py",
-    "tests/daemon/test_run_hardware.py",
     "tests/daemon/test_loop_stats.py",
     "tests/deploy/test_notify_daemon.py",
-    "tests/reliability/test_fault_injection.py",
     "tests/reliability/test_load_zenoh.py",
     "tests/reliability/test_query_flood.py",
-    "tests/reliability/test_soak_short.py",
     "tests/reliability/test_local_estop.py",
     "tests/reliability/test_camera_recovery.py",
     "tests/telemetry/test_foxglove_live.py",
 )
 
 
-def _is_realtime(item: pytest.Item) -> bool:
-    path = Path(item.path).resolve()
+# Modules that hold a machine-wide resource for their whole run, each kept on one worker: the
+# Aravis tests' fake GigE camera answers on UDP port 3956 of 127.0.0.1, one at a time (a file
+# lock), so split over two workers one would sit waiting for the other's module to end.
+EXCLUSIVE_MODULES = {
+    "tests/drivers/test_aravis_camera.py": "aravis-fake-camera",
+}
+
+
+def _repo_path(item: pytest.Item) -> str | None:
     try:
-        rel = path.relative_to(REPO).as_posix()
+        return Path(item.path).resolve().relative_to(REPO).as_posix()
     except ValueError:
-        return False
-    return rel in REALTIME_MODULES or item.get_closest_marker(REALTIME_GROUP) is not None
+        return None
+
+
+def _is_realtime(item: pytest.Item) -> bool:
+    return _repo_path(item) in REALTIME_MODULES or item.get_closest_marker(REALTIME_GROUP) is not None
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -56,6 +66,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         if _is_realtime(item):
             item.add_marker(pytest.mark.realtime)
             item.add_marker(pytest.mark.xdist_group(REALTIME_GROUP))
+        elif (group := EXCLUSIVE_MODULES.get(_repo_path(item) or "")) is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
 
 
 class CaptureSink:
