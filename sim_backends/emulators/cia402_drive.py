@@ -153,8 +153,9 @@ class Cia402Drive:
         self._clock = clock
         self._hb_producer: int | None = None  # node id whose heartbeat is watched
         self._hb_last: float | None = None  # clock time of its last heartbeat (None: not armed)
-        #: clock times at which a missed heartbeat applied 0x6007 (for tests)
-        self.heartbeat_losses: list[float] = []
+        #: (last heartbeat, time the gap was found) clock times of each missed heartbeat that
+        #: applied 0x6007 (for tests)
+        self.heartbeat_losses: list[tuple[float, float]] = []
         self._closed = threading.Event()
         self._watch = threading.Thread(target=self._watch_heartbeat, name=f"hb-{node_id}", daemon=True)
         self._watch.start()
@@ -209,7 +210,7 @@ class Cia402Drive:
                 if not ms or last is None or self._clock() - last <= ms / 1000:
                     continue
                 self._hb_last = None  # the next heartbeat re-arms the watch
-                self.heartbeat_losses.append(self._clock())
+                self.heartbeat_losses.append((last, self._clock()))
                 self._abort_connection(self._values[(0x6007, 0)])
 
     def _abort_connection(self, option: int) -> None:

@@ -377,8 +377,12 @@ def test_a_cut_bus_quick_stops_a_velocity_servo_after_the_heartbeat_time():
         drive.bus_cut = True
         wait_for(lambda: not axis.moving, timeout=1.0)
         assert drive.state is DriveState.QUICK_STOP_ACTIVE
-        # The last heartbeat came up to a period (25 ms) before the cut; 5 ms watch, loaded CI.
-        assert 0.1 - 0.025 <= drive.heartbeat_losses[0] - t_cut < 0.1 + 0.15
+        # Never before the consumer time has passed since the last heartbeat the drive saw (a
+        # late producer on a busy machine may have sent it more than a period before the cut);
+        # within that time of the cut, plus the 5 ms watch and a loaded machine's slack.
+        last_beat, found = drive.heartbeat_losses[0]
+        assert last_beat <= t_cut and found - last_beat > 0.1
+        assert found - t_cut < 0.1 + 0.15
         assert axis.position - p_cut <= v * (0.1 + 0.15)
         # Plugged back in: the driver reconnects and the next command re-enables the drive.
         wait_for(lambda: r.ctl.state().fault is not None)  # the host noticed too
