@@ -21,7 +21,7 @@ For every recorded state (``/microrig/state``), in order:
 Tolerances are absolute (m for distances and positions, rad for axes, m/s or rad/s for forces).
 Vision's depend on how the frames were stored: ``raw`` and ``png`` frames are the loop's pixels, so
 ``pose_m`` / ``axis_rad`` (1 um, 0.01 deg) hold; a set with a ``jpeg`` frame is checked against
-``jpeg_pose_m`` / ``jpeg_axis_rad`` (1.5 um, 0.05 deg; measured: at most 0.28 um and 0.011 deg).
+``jpeg_pose_m`` / ``jpeg_axis_rad`` (1.5 um, 0.05 deg; measured: at most 0.28 um and 0.014 deg).
 """
 
 from __future__ import annotations
@@ -45,7 +45,8 @@ FORCES = ("u_a", "u_r", "u_s", "u_d", "u")
 MAX_FRAMES = 64  # recorded frames kept for matching (the recorder writes a frame near its cycle)
 MAX_WAITING = 500  # states waiting for their frames (most never get any: frames are throttled)
 # Vision re-measured from JPEG frames: on a 60 s simulated run at quality 75, 207 frame sets
-# differed from the loop's by at most 0.28 um (base) and 0.011 deg (axis); the limits leave ~5x.
+# differed from the loop's by at most 0.28 um (base) and 0.011 deg (axis); a 5 s run on a busy
+# machine, 0.014 deg. The limits leave ~4x.
 JPEG_POSE_M = 1.5e-6
 JPEG_AXIS_RAD = math.radians(0.05)
 

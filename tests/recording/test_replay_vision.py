@@ -24,11 +24,13 @@ CALIBRATION = DEFAULT_CONFIG.with_name("sim_calibration.toml")
 
 
 def rendered_config(tmp_path: Path) -> Path:
-    """The default rig with rendered cameras, frames recorded at 5 Hz, its calibration a copy."""
+    """The default rig with rendered cameras, frames recorded losslessly (PNG: replay must then
+    re-measure the recorded poses to 1 um and 0.01 deg) at 5 Hz, its calibration a copy."""
     shutil.copy(CALIBRATION, tmp_path / "calibration.toml")
     text = DEFAULT_CONFIG.read_text(encoding="utf-8")
     text = re.sub(r'(?m)^cameras = "\w+".*$', 'cameras = "rendered"', text)
     text = re.sub(r'(?m)^image_rate = ".*"$', 'image_rate = "5 Hz"', text)
+    text = re.sub(r'(?m)^image_format = ".*"$', 'image_format = "png"', text)
     text = text.replace('calibration = "sim_calibration.toml"', 'calibration = "calibration.toml"')
     path = tmp_path / "rendered.toml"
     path.write_text(text, encoding="utf-8")
