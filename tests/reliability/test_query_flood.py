@@ -3,10 +3,11 @@
 ``microrig run`` on the simulated rig (the real loop, telemetry and command path) on a loopback
 port; the load comes from ``tests.telemetry.query_flood`` in its own process, which reads the
 loop's own per-cycle ``compute_s`` and ``overruns`` from the state stream in a quiet baseline
-window and again while a viewer's session fires 1000 ``status`` queries per second and another
-session sends 20 payloads of 50 MB (to ``status`` and ``goal``). Bounded: 5 s of flood, 5000
-queries, 1 GB in all, loopback only. The verdict compares the flood with the baseline of the
-same run; a machine that cannot keep the quiet baseline skips, saying why.
+window, again while a viewer's session fires 1000 ``status`` queries per second and another
+session sends 20 payloads of 50 MB (to ``status`` and ``goal``), and in a second quiet window
+after. Bounded: 5 s of flood, 5000 queries, 1 GB in all, loopback only. The verdict compares the
+flood with the quiet windows of the same run, which bracket it; a machine that cannot keep a
+quiet 50 Hz, or whose other load changed between the two quiet windows, skips, saying why.
 """
 
 from __future__ import annotations
@@ -80,10 +81,11 @@ def flood(tmp_path_factory):
     assert load.returncode == 0, load.stderr
     r = json.loads(load.stdout)
     r["daemon_alive"] = alive
-    base, flooded = r["baseline"], r["flood"]
+    base, flooded, after = r["baseline"], r["flood"], r["after"]
     figures = (
-        f"overruns baseline {overruns(base)} flood {overruns(flooded)}; compute p99 baseline "
-        f"{p99(base) * 1e3:.2f} ms flood {p99(flooded) * 1e3:.2f} ms; status replies {r['status']}; "
+        f"overruns baseline {overruns(base)} flood {overruns(flooded)} after {overruns(after)}; "
+        f"compute p99 baseline {p99(base) * 1e3:.2f} ms flood {p99(flooded) * 1e3:.2f} ms after "
+        f"{p99(after) * 1e3:.2f} ms; status replies {r['status']}; "
         f"big replies {r['big']}; sent in {r['status_seconds']:.1f} s and {r['big_seconds']:.1f} s; "
         f"daemon RSS before {r['rss_before']} max during flood "
         f"{r['rss_max_flood']} after {r['rss_after']} B"
@@ -94,11 +96,18 @@ def flood(tmp_path_factory):
 
 def conditions_held(r, figures) -> None:
     """Skip, saying why, when the machine could not give the test its conditions."""
-    base = r["baseline"]
     expected = WINDOW / PERIOD
-    if len(base) < 0.8 * expected or overruns(base) > 2:
-        pytest.skip(f"this machine cannot hold the quiet 50 Hz baseline ({len(base)} of {expected:.0f} "
-                    f"cycles seen, {overruns(base)} overruns in {WINDOW} s): {figures}")
+    for name in ("baseline", "after"):
+        quiet = r[name]
+        if len(quiet) < 0.8 * expected or overruns(quiet) > 2:
+            pytest.skip(f"this machine cannot hold a quiet 50 Hz ({name}: {len(quiet)} of {expected:.0f} "
+                        f"cycles seen, {overruns(quiet)} overruns in {WINDOW} s): {figures}")
+    # The two quiet windows bracket the flood: when they disagree, the machine's other load
+    # changed during the test, and a difference in the flood could be that change.
+    low, high = sorted((p99(r["baseline"]), p99(r["after"])))
+    if high > 1.5 * low:
+        pytest.skip(f"the machine's other load changed during the test: compute p99 of the quiet "
+                    f"windows {low * 1e3:.2f} and {high * 1e3:.2f} ms: {figures}")
     # The load was what it claims: 5000 status queries and 20 payloads of 50 MB in about 5 s. A
     # machine too busy to send them within 1.5 times that cannot give the test its conditions:
     # it skips and says why, as tests/reliability/test_load_zenoh.py does.
@@ -119,7 +128,7 @@ def test_status_flood_and_huge_payloads_leave_the_loop_alone(flood):
     # The loop kept its rate: as many cycles as the baseline's, overruns at baseline.
     expected = WINDOW / PERIOD
     assert len(r["flood"]) >= 0.8 * expected, figures
-    assert overruns(r["flood"]) <= overruns(r["baseline"]) + 1, figures
+    assert overruns(r["flood"]) <= max(overruns(r["baseline"]), overruns(r["after"])) + 1, figures
     # The daemon came through: alive, idle, answering status with the same fields as ever.
     final = r["final_status"]
     assert final and set(final[0]) == STATUS_FIELDS and final[0]["mode"] == "idle", figures
@@ -129,4 +138,4 @@ def test_status_flood_and_huge_payloads_leave_the_loop_alone(flood):
 def test_status_flood_leaves_compute_p99_within_1_5x_of_baseline(flood):
     r, figures = flood
     conditions_held(r, figures)
-    assert p99(r["flood"]) <= 1.5 * p99(r["baseline"]), figures
+    assert p99(r["flood"]) <= 1.5 * max(p99(r["baseline"]), p99(r["after"])), figures

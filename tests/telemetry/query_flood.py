@@ -8,7 +8,13 @@ the same observation while one session (a viewer's: it only queries ``status``) 
 of wall time on a loaded 2-core machine, so one thread cannot keep 1 kHz), and another sends
 ``--big`` payloads of ``--big-bytes`` bytes, spread evenly over the window, alternately to
 ``status`` and ``goal``. Replies are
-counted by callback, never awaited in line. Then a fresh session's ``status`` must still answer.
+counted by callback, never awaited in line. Phase ``after``: a second quiet window, once every
+query has been answered, so that the verdict can tell a flood that reached the loop from a
+machine whose other load changed meanwhile. Then a fresh session's ``status`` must still answer.
+The generator runs at nice 5: it must not win the CPU from the daemon it loads (the question is
+whether the daemon's own handling of queries reaches its loop, not how the kernel shares two
+cores with a competing process); when that leaves it too slow to send its load in time, the test
+skips, saying so.
 Every state message observed yields (cycle, compute_s, overruns) of that loop cycle; with
 ``--pid`` the daemon's resident memory (VmRSS, bytes) is sampled too.
 """
@@ -111,6 +117,7 @@ def main() -> int:
     p.add_argument("--pid", type=int)
     p.add_argument("--threads", type=int, default=8)
     args = p.parse_args()
+    os.nice(5)
     key = f"microrig/{args.rig}"
     observer_s = zenoh.open(client_config(args.connect))
     viewer_s = zenoh.open(client_config(args.connect))
@@ -161,7 +168,8 @@ def main() -> int:
     for t in senders:
         t.join()
     result.update(status_seconds=max(took["status"]), big_seconds=max(took["big"]))
-    time.sleep(5.5)  # every query has either been answered or timed out by now
+    time.sleep(0.5)  # the daemon answers (or refuses) within this; the client times out later
+    after = observer.window(args.window)  # by its end (5.5 s) every query is answered or timed out
     sampling.set()
     final_s = zenoh.open(client_config(args.connect))
     final = [
@@ -174,6 +182,7 @@ def main() -> int:
         big=big.to_json_dict(),
         baseline=baseline,
         flood=flood,
+        after=after,
         rss_before=rss_before,
         rss_max_flood=max(rss) if rss else None,
         rss_after=rss_bytes(args.pid) if args.pid else None,
