@@ -353,6 +353,20 @@ class AravisCamera(Camera):
         self._cam = None
 
     def _do_close(self) -> None:
+        # A deactivation that failed (or never ran) may leave the camera streaming to us, and
+        # Python may keep this object (and its GigE heartbeat) alive for a while: stop the
+        # acquisition and leave control explicitly, so that the next client gets frames at once.
+        if self._cam is not None and not self._control_lost.is_set():
+            if self._stream is not None:
+                try:
+                    self._cam.stop_acquisition()
+                except Exception as err:  # noqa: BLE001 - closing anyway; say what was left
+                    log.warning("%s: stop acquisition on close failed: %s", self.device_label, err)
+            if self._cam.is_gv_device():
+                try:
+                    self._dev.leave_control()
+                except Exception as err:  # noqa: BLE001 - the heartbeat lapses on its own
+                    log.warning("%s: leaving control on close failed: %s", self.device_label, err)
         self._release()
 
     def _do_apply(self, settings: CameraSettings, changed: frozenset[str]) -> None:
