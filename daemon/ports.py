@@ -4,7 +4,8 @@ fakes in tests and with :mod:`daemon.vision`, :mod:`daemon.control`, :mod:`drive
 simulators on the rig; each satisfies these Protocols structurally (the strict type check of
 ``make lint`` holds them to it), so nobody probes an object for what it might have.
 
-* values: :class:`Goal`, :class:`Measurement`, :class:`OccludedBody`, :class:`ControlStep`;
+* values: :class:`Goal`, :class:`Measurement`, :class:`OccludedBody`, :class:`ControlStep`, and
+  the arrays they carry (:data:`FloatArray`, :data:`ImageArray`);
 * a camera and its frames: :class:`FrameLike`, :class:`FrameSource` (what the loop reads),
   :class:`Camera` (a rig's camera, frames with pixels for the sinks);
 * a stage controller: :class:`Stage`, :class:`StageState`, :class:`AxisState`;
@@ -34,6 +35,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from daemon.geometry.types import Body
 from drivers.camera import Frame
@@ -52,6 +54,12 @@ def _finite_tuple(values: Sequence[float], n: int, name: str) -> tuple[float, ..
     if not all(math.isfinite(v) for v in out):
         raise ValueError(f"{name}: must be finite, got {list(out)}")
     return out
+
+
+#: A float64 array: points or a vector in the rig frame (m), forces and velocities (m/s, rad/s).
+FloatArray = NDArray[np.float64]
+#: A camera image: (H, W) pixels, uint8 or uint16 (:class:`drivers.camera.Frame`).
+ImageArray = NDArray[np.uint8] | NDArray[np.uint16]
 
 
 # --- values -----------------------------------------------------------------------------------
@@ -126,11 +134,11 @@ class ControlStep:
     axis-angle rates in rad/s when posture is controlled), and the rig-axis velocity commands
     they map to (axis name -> m/s or rad/s) before the loop's limits."""
 
-    u_a: np.ndarray
-    u_r: np.ndarray
-    u_s: np.ndarray
-    u_d: np.ndarray
-    u: np.ndarray
+    u_a: FloatArray
+    u_r: FloatArray
+    u_s: FloatArray
+    u_d: FloatArray
+    u: FloatArray
     axis_velocities: Mapping[str, float] = field(default_factory=dict)
 
 
@@ -145,7 +153,7 @@ class FrameLike(Protocol):
     ``binning`` its (horizontal, vertical) factors (unbinned px)."""
 
     @property
-    def image(self) -> np.ndarray: ...
+    def image(self) -> ImageArray: ...
 
     @property
     def frame_id(self) -> int: ...
@@ -248,7 +256,7 @@ class Stage(Protocol):
 
 
 #: A calibrated view's projection: rig-frame points (N, 3) m -> pixels (N, 2) on the full sensor.
-Projection = Callable[[np.ndarray], np.ndarray]
+Projection = Callable[[FloatArray], FloatArray]
 
 
 class PoseEstimator(Protocol):
@@ -258,12 +266,12 @@ class PoseEstimator(Protocol):
 
     def estimate(self, frames: Mapping[str, FrameLike]) -> Measurement: ...
 
-    def cannot_measure(self, body: str, end: np.ndarray, axis: np.ndarray) -> str | None:
+    def cannot_measure(self, body: str, end: FloatArray, axis: FloatArray) -> str | None:
         """Why ``body`` with its end-disk centre at ``end`` (m) and axis ``axis`` could not be
         measured in the cameras' current fields, or ``None`` (also when it cannot tell)."""
         ...
 
-    def field_margin_px(self, body: str, end: np.ndarray, axis: np.ndarray) -> float | None:
+    def field_margin_px(self, body: str, end: FloatArray, axis: FloatArray) -> float | None:
         """How far inside the cameras' current fields that pose would be (px; negative: out),
         or ``None`` when it cannot tell."""
         ...

@@ -40,7 +40,7 @@ import numpy as np
 from daemon.config_schema import RigConfig
 from daemon.geometry.types import Body, Cylinder
 from daemon.kinematics import RIG_AXES
-from daemon.ports import FrameLike, Measurement, Projection
+from daemon.ports import FloatArray, FrameLike, Measurement, Projection
 from daemon.vision.camera_model import CameraModel
 from drivers.camera import Frame
 from sim_backends.emulators.base import LineEmulator
@@ -306,10 +306,10 @@ class TruthVision:
         rejected = () if self.knobs.reject is None else (self.knobs.reject,)
         return Measurement(bodies, stamp, rejected)
 
-    def cannot_measure(self, body: str, end: np.ndarray, axis: np.ndarray) -> str | None:
+    def cannot_measure(self, body: str, end: FloatArray, axis: FloatArray) -> str | None:
         return None
 
-    def field_margin_px(self, body: str, end: np.ndarray, axis: np.ndarray) -> float | None:
+    def field_margin_px(self, body: str, end: FloatArray, axis: FloatArray) -> float | None:
         return None
 
     def projections(self) -> tuple[Projection, ...]:
@@ -318,7 +318,7 @@ class TruthVision:
     def reset(self) -> None:
         """Nothing is tracked: every estimate is the world's."""
 
-    def _in_view(self, point: np.ndarray) -> bool:
+    def _in_view(self, point: FloatArray) -> bool:
         for name, model in self.models.items():
             roi = self.rois.get(name)
             u, v = model.project(point.reshape(1, 3))[0]

@@ -20,10 +20,12 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from types import FrameType
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -46,10 +48,14 @@ from daemon.telemetry.local_estop import LocalEstopError, LocalEstopServer, defa
 from daemon.telemetry.session import print_unauthenticated_notice
 from daemon.version import version_string
 
+if TYPE_CHECKING:  # imported where used: zenoh and the MCAP writer load only when asked for
+    from daemon.recording.recorder import McapRecorder
+    from daemon.telemetry.server import TelemetryServer
+
 _logger = logging.getLogger(__name__)
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("run", help="run the daemon (default: the simulated rig)")
     p.add_argument("--config", help="rig configuration TOML (default: the embedded simulated rig)")
     p.add_argument(
@@ -294,7 +300,10 @@ def _under_systemd() -> bool:
     return bool(os.environ.get("RUNTIME_DIRECTORY") or os.environ.get("NOTIFY_SOCKET"))
 
 
-def _closed_later(stack: ExitStack, sink: Any) -> Any:
+_SinkT = TypeVar("_SinkT", bound=LoopOutputSink)
+
+
+def _closed_later(stack: ExitStack, sink: _SinkT) -> _SinkT:
     stack.callback(sink.close)
     return sink
 
@@ -320,8 +329,8 @@ def _foxglove(config: RigConfig, listen: str | None, rig: Rig) -> foxglove_live.
 
 
 def _telemetry(
-    config: RigConfig, listen: list[str] | None, inbox: CommandInbox, sources: dict[str, Any]
-) -> Any:
+    config: RigConfig, listen: list[str] | None, inbox: CommandInbox, sources: FrameSources
+) -> TelemetryServer:
     from daemon.telemetry.server import TelemetryOptions, TelemetryServer
     from daemon.telemetry.session import TelemetryConfigError, daemon_config
 
@@ -339,16 +348,17 @@ def _telemetry(
     return server
 
 
-def _recorder(config: RigConfig, path: Path, sources: dict[str, Any]) -> Any:
+def _recorder(config: RigConfig, path: Path, sources: FrameSources) -> McapRecorder:
     from daemon.cli.provenance import METADATA_NAME, config_metadata
     from daemon.recording.reader import RecordingError
     from daemon.recording.recorder import McapRecorder, RecorderOptions
+    from drivers.compressed_image import check_format
 
     r = config.recording
     options = RecorderOptions(
         flush_interval_s=r.flush_interval_s,
         image_period_s=1.0 / r.image_rate_hz if r.image_rate_hz > 0 else None,
-        image_format=r.image_format,
+        image_format=check_format(r.image_format, "recording image format"),
         jpeg_quality=r.jpeg_quality,
         margin_m=config.control.margin_m,
     )
@@ -408,12 +418,16 @@ class _StopMark:
             self.mode, self.holds = loop.modes.mode.value, loop.stats.holds
 
 
-def _install_signals(loop: ControlLoop, stop: _StopMark) -> dict[int, Any]:
-    previous: dict[int, Any] = {}
+#: What ``signal.signal`` returns: the previous handler, ``SIG_DFL`` / ``SIG_IGN``, or ``None``.
+_SignalHandler = Callable[[int, FrameType | None], Any] | int | None
+
+
+def _install_signals(loop: ControlLoop, stop: _StopMark) -> dict[int, _SignalHandler]:
+    previous: dict[int, _SignalHandler] = {}
     if threading.current_thread() is not threading.main_thread():
         return previous
 
-    def handler(signum: int, frame: Any) -> None:
+    def handler(signum: int, frame: FrameType | None) -> None:
         stop.mark(loop, signal.Signals(signum).name)
         loop.request_stop()
 
@@ -422,14 +436,15 @@ def _install_signals(loop: ControlLoop, stop: _StopMark) -> dict[int, Any]:
     return previous
 
 
-def _restore_signals(previous: dict[int, Any]) -> None:
+def _restore_signals(previous: dict[int, _SignalHandler]) -> None:
     for sig, old in previous.items():
         signal.signal(sig, old)
 
 
 def _parse_goal(text: str) -> SetGoal:
     try:
-        return SetGoal(units.parse_vector(text, units.LENGTH, 3, "--goal"))
+        x, y, z = units.parse_vector(text, units.LENGTH, 3, "--goal")
+        return SetGoal((x, y, z))
     except (units.UnitError, ValueError) as err:
         raise CliError(str(err)) from None
 
@@ -458,7 +473,7 @@ def _summary(
     loop: ControlLoop,
     rig: Rig,
     record: Path | None,
-    goal_reply: Any,
+    goal_reply: dict[str, Any] | None,
     events: _Events,
     stop: _StopMark,
 ) -> dict[str, Any]:

@@ -92,8 +92,10 @@ class SimRig:
         self.axes: dict[str, SimAxis | FixedAxis] = sim_axes(config, clock)
         self.emulators: dict[str, LineEmulator] = {}
         self.urls: dict[str, str] = {}
+        # A stage's axes are configured ones, so SimAxis (FixedAxis: the rig axes nothing binds).
+        bound = {name: axis for name, axis in self.axes.items() if isinstance(axis, SimAxis)}
         for name, stage in config.stages.items():
-            by_channel = {config.axes[a].channel: self.axes[a] for a in stage.axes}
+            by_channel = {config.axes[a].channel: bound[a] for a in stage.axes}
             emulator = emulator_class(stage.driver)(by_channel, EmulatorFaults(), seed=config.sim.seed)
             url_name = unique_name(f"{config.rig_name}-{name}")
             self.emulators[name] = emulator

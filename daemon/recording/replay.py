@@ -31,15 +31,20 @@ from collections import OrderedDict, deque
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from daemon.geometry.types import Body, Cylinder
 from daemon.ports import ControlLaw, Goal, PoseEstimator, SeparationsFn
 from daemon.recording.reader import Message, ScanResult, iter_messages
 from daemon.recording.recorder import STATE_TOPIC
+from drivers.camera import Frame
 from drivers.compressed_image import COMPRESSED_SCHEMA_NAME, decode_compressed
+
+if TYPE_CHECKING:  # types only: the geometry's separations import its compiled kernel
+    from daemon.geometry.bodies import BodyPairSeparation
 
 FORCES = ("u_a", "u_r", "u_s", "u_d", "u")
 MAX_FRAMES = 64  # recorded frames kept for matching (the recorder writes a frame near its cycle)
@@ -71,8 +76,8 @@ class Difference:
     t: float
     check: str  # "geometry", "control", "vision"
     what: str
-    recorded: Any
-    replayed: Any
+    recorded: object
+    replayed: object
     error: float
 
     def line(self) -> str:
@@ -149,7 +154,7 @@ def goal_from_json(goal: Mapping[str, Any] | None) -> Goal | None:
     if goal is None:
         return None
     posture = goal.get("posture_rad")
-    return Goal(tuple(goal["position_m"]), None if posture is None else tuple(posture))  # type: ignore[arg-type]
+    return Goal(tuple(goal["position_m"]), None if posture is None else tuple(posture))
 
 
 class Replayer:
@@ -169,7 +174,7 @@ class Replayer:
         separations: SeparationsFn,
         control: ControlLaw | None = None,
         estimator: PoseEstimator | None = None,
-        decode_frame: Callable[[bytes], Any] | None = None,
+        decode_frame: Callable[[bytes], Frame] | None = None,
         tolerances: Tolerances | None = None,
         max_differences: int = 20,
     ) -> None:
@@ -186,7 +191,7 @@ class Replayer:
         self._control_lost = False  # a state is missing: the law's memory cannot be followed
         self._gaps = 0
         # Recorded frames by (camera, frame id), newest last, and states waiting for theirs.
-        self._frames: OrderedDict[tuple[str, int], Any] = OrderedDict()
+        self._frames: OrderedDict[tuple[str, int], Frame] = OrderedDict()
         self._waiting: deque[tuple[Mapping[str, Any], dict[str, Body]]] = deque(maxlen=MAX_WAITING)
         self._used: set[tuple[str, int]] = set()
         self._lossy: set[tuple[str, int]] = set()  # frames stored as JPEG
@@ -232,8 +237,8 @@ class Replayer:
         check: str,
         state: Mapping[str, Any],
         what: str,
-        recorded: Any,
-        replayed: Any,
+        recorded: object,
+        replayed: object,
         error: float,
         limit: float,
     ) -> None:
@@ -248,13 +253,13 @@ class Replayer:
         pairs = self.separations(list(bodies.values())) if len(bodies) >= 2 else ()
         self._check_geometry(state, pairs)
         if self.control is not None:
-            self._check_control(state, bodies, pairs)
+            self._check_control(self.control, state, bodies, pairs)
         if self.estimator is not None and state.get("frames"):
             self._states_with_frames += 1
             self._waiting.append((state, bodies))
             self._match()
 
-    def _check_geometry(self, state: Mapping[str, Any], pairs: Sequence[Any]) -> None:
+    def _check_geometry(self, state: Mapping[str, Any], pairs: Sequence[BodyPairSeparation]) -> None:
         recorded = {(s["a"], s["b"]): s for s in state["separations"]}
         replayed = {(p.body_a, p.body_b): p.separation for p in pairs}
         if set(recorded) != set(replayed):
@@ -280,7 +285,11 @@ class Replayer:
                 )
 
     def _check_control(
-        self, state: Mapping[str, Any], bodies: Mapping[str, Body], pairs: Sequence[Any]
+        self,
+        control: ControlLaw,
+        state: Mapping[str, Any],
+        bodies: Mapping[str, Body],
+        pairs: Sequence[BodyPairSeparation],
     ) -> None:
         mode = state["mode"]
         goal = goal_from_json(state["goal"])
@@ -293,10 +302,10 @@ class Replayer:
         self._prev_cycle = cycle
         if goal != self._goal:
             self._goal = goal  # a new object only when the goal changes (the law caches by identity)
-            self.control.reset()
+            control.reset()
             self._control_lost = False
         elif self._prev_mode != "running":
-            self.control.reset()
+            control.reset()
             self._control_lost = False
         self._prev_mode = mode
         if mode != "running" or self._goal is None or self._control_lost:
@@ -305,7 +314,7 @@ class Replayer:
             name: a["position"] for name, a in state.get("axes", {}).items() if a["position"] is not None
         }
         try:
-            step = self.control.step(bodies, pairs, self._goal, state["loop"]["period_s"], positions)
+            step = control.step(bodies, pairs, self._goal, state["loop"]["period_s"], positions)
         except Exception as err:
             self._differ("control", state, "step", "forces", f"{type(err).__name__}: {err}", math.inf, 0.0)
             return
@@ -315,8 +324,8 @@ class Replayer:
             rep = np.asarray(replayed[name], float)
             n = max(len(rec), len(rep))
             rec, rep = np.pad(rec, (0, n - len(rec))), np.pad(rep, (0, n - len(rep)))
-            err = float(np.max(np.abs(rec - rep))) if n else 0.0
-            self._differ("control", state, name, _fmt(rec), _fmt(rep), err, self.tol.force)
+            error = float(np.max(np.abs(rec - rep))) if n else 0.0
+            self._differ("control", state, name, _fmt(rec), _fmt(rep), error, self.tol.force)
 
     def _frame(self, message: Message) -> None:
         if self.decode_frame is None:
@@ -355,7 +364,7 @@ class Replayer:
         self,
         state: Mapping[str, Any],
         bodies: Mapping[str, Body],
-        frames: Mapping[str, Any],
+        frames: Mapping[str, Frame],
         lossy: bool = False,
     ) -> None:
         self.report.vision_sets += 1
@@ -375,14 +384,14 @@ class Replayer:
                 self._differ("vision", state, f"body {name}", "measured", "not measured", math.inf, 0.0)
                 continue
             rec, rep = body.cylinders[0], measured[name].cylinders[0]
-            err = float(np.linalg.norm(rep.base - rec.base))
+            error = float(np.linalg.norm(rep.base - rec.base))
             self._differ(
                 f"vision {name} base",
                 state,
                 f"body {name} base (m)",
                 _fmt(rec.base),
                 _fmt(rep.base),
-                err,
+                error,
                 pose_tol,
             )
             turn = math.acos(max(-1.0, min(1.0, float(rep.axis @ rec.axis))))
@@ -418,5 +427,5 @@ def _abs_diff(a: float | None, b: float) -> float:
     return abs(float(a) - float(b))
 
 
-def _fmt(v: Any) -> str:
+def _fmt(v: npt.ArrayLike) -> str:
     return "[" + ", ".join(f"{x:.6g}" for x in np.asarray(v, float).ravel()) + "]"

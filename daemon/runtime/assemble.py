@@ -10,7 +10,7 @@ import logging
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import replace
-from typing import Any, TypeVar
+from typing import Protocol, TypeVar
 
 import numpy as np
 
@@ -19,10 +19,10 @@ from daemon.control import ControlGains
 from daemon.geometry import body_separations
 from daemon.geometry.types import Body
 from daemon.kinematics import RigKinematics, default_rig
-from daemon.ports import FrameSource, PoseEstimator
+from daemon.ports import FrameSource, PoseEstimator, Stage
 from daemon.runtime.actuation import AxisBinding, RigAxes
 from daemon.runtime.control_adapter import PaperControl
-from daemon.runtime.loop import ControlLoop, LoopSettings
+from daemon.runtime.loop import ControlLoop, LoopSettings, LoopSink
 from daemon.runtime.occlusion import OcclusionBridge
 from daemon.runtime.snapshot import CommandInbox
 from drivers.errors import DeviceError
@@ -88,7 +88,16 @@ def open_stages(
     return open_all(list(config.stages), create, label, close_stages, (KeyError,))
 
 
-T = TypeVar("T", bound=Any)
+class Startable(Protocol):
+    """A device :func:`open_all` starts: a :class:`drivers.lifecycle.LifecycleDevice`'s first
+    two transitions."""
+
+    def configure(self) -> None: ...
+
+    def activate(self) -> None: ...
+
+
+T = TypeVar("T", bound=Startable)
 
 
 def open_all(
@@ -103,12 +112,15 @@ def open_all(
     any failure the ones that started are closed again."""
     started: dict[str, T] = {}
     failures: list[str] = []
+    caught: tuple[type[BaseException], ...] = (
+        DeviceError, OSError, ValueError, TypeError, ImportError, *also_catch
+    )
     for name in names:
         try:
             device = create(name)
             device.configure()
             device.activate()
-        except (DeviceError, OSError, ValueError, TypeError, ImportError, *also_catch) as err:
+        except caught as err:
             failures.append(f"{label(name)}: {err}")
             continue
         started[name] = device
@@ -132,7 +144,7 @@ def close_stages(controllers: Mapping[str, StageController]) -> None:
             _logger.exception("stage %s: close failed", name)
 
 
-def rig_axes(config: RigConfig, controllers: Mapping[str, StageController]) -> RigAxes:
+def rig_axes(config: RigConfig, controllers: Mapping[str, Stage]) -> RigAxes:
     bindings = {
         name: AxisBinding(name, a.stage, name, a.soft_min, a.soft_max, a.max_velocity)
         for name, a in config.axes.items()
@@ -204,9 +216,9 @@ def build_loop(
     cameras: Mapping[str, FrameSource],
     vision: PoseEstimator,
     kinematics: RigKinematics,
-    controllers: Mapping[str, StageController],
+    controllers: Mapping[str, Stage],
     inbox: CommandInbox,
-    sink: Any,
+    sink: LoopSink,
     on_cycle_alive: Callable[[], None] | None = None,
     on_mode_change: Callable[[str, str], None] | None = None,
     realtime: bool = True,

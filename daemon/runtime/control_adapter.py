@@ -31,7 +31,7 @@ from daemon.control.step import DEFAULT_RATE_FILTER_S, StepMemory, StepSettings,
 from daemon.geometry.bodies import BodyPairSeparation
 from daemon.geometry.types import Body
 from daemon.kinematics import RigKinematics
-from daemon.ports import ControlStep, Goal
+from daemon.ports import ControlStep, FloatArray, Goal
 
 
 class PaperControl:
@@ -64,7 +64,7 @@ class PaperControl:
         self.rate_filter_s = rate_filter_s
         self._memory = StepMemory()
         self._goal_key: Goal | None = None
-        self._goal_state: np.ndarray | None = None
+        self._goal_state: FloatArray | None = None
 
     @property
     def settings(self) -> StepSettings:
@@ -83,7 +83,7 @@ class PaperControl:
             self._check_posture(target, q)
         check_goal(target, b, obstacles, self.gains.margin)
 
-    def _check_posture(self, target: np.ndarray, q: Mapping[str, float]) -> None:
+    def _check_posture(self, target: FloatArray, q: Mapping[str, float]) -> None:
         """Refuse a posture that would be silently ignored, or that the goniometers cannot take."""
         if not self.control_posture:
             raise PostureRefusedError(
@@ -158,7 +158,7 @@ class PaperControl:
 
     # --- helpers ----------------------------------------------------------------------------
 
-    def _goal_state_for(self, goal: Goal, b_platform: Body, q: Mapping[str, float]) -> np.ndarray:
+    def _goal_state_for(self, goal: Goal, b_platform: Body, q: Mapping[str, float]) -> FloatArray:
         R = self.kinematics.platform_rotation(q)
         position = R.T @ (np.asarray(goal.position_m) - self.kinematics.platform_origin(q))
         if goal.posture_rad is not None and self.control_posture:

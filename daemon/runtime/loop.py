@@ -41,13 +41,24 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from daemon.geometry.types import Body, Cylinder
-from daemon.ports import ControlLaw, FrameLike, FrameSource, Goal, Measurement, PoseEstimator, SeparationsFn
+from daemon.ports import (
+    ControlLaw,
+    FloatArray,
+    FrameLike,
+    FrameSource,
+    Goal,
+    ImageArray,
+    Measurement,
+    PoseEstimator,
+    SeparationsFn,
+)
 from daemon.runtime.actuation import HealthCheck, HealthSettings, RigAxes
 from daemon.runtime.modes import Hazard, Mode, ModeError, ModeMachine, Transition
 from daemon.runtime.occlusion import ODOMETRY_HORIZON_S, OcclusionBridge
 from daemon.runtime.snapshot import (
     ZERO5,
     BodyPose,
+    Command,
     CommandInbox,
     CycleSnapshot,
     EStop,
@@ -140,8 +151,8 @@ class LoopStats:
     events: int = 0
     thread_cpu_s: float = 0.0  # CPU time of the loop thread (s), set when the thread ends
     window: int = 60_000
-    _compute: np.ndarray = field(init=False, repr=False)
-    _period: np.ndarray = field(init=False, repr=False)
+    _compute: FloatArray = field(init=False, repr=False)
+    _period: FloatArray = field(init=False, repr=False)
     _kept: int = field(default=0, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -156,12 +167,12 @@ class LoopStats:
             self._kept += 1
 
     @property
-    def compute_s(self) -> np.ndarray:
+    def compute_s(self) -> FloatArray:
         """Compute time of each kept cycle (s), oldest first (a view: copy to keep)."""
         return self._compute[: self._kept]
 
     @property
-    def period_s(self) -> np.ndarray:
+    def period_s(self) -> FloatArray:
         """Measured period of each kept cycle (s); the first is the nominal one."""
         return self._period[: self._kept]
 
@@ -277,7 +288,7 @@ class ControlLoop:
         self._frame_first_seen: dict[str, float] = {}
         self._pixel_print: dict[str, int] = {}
         self._pixel_first_seen: dict[str, float] = {}
-        self._prev_bases: dict[str, np.ndarray] = {}
+        self._prev_bases: dict[str, FloatArray] = {}
         self._bodies: Mapping[str, Body] = {}
         self._positions: Mapping[str, float] = {}
         self._hazard_ids: frozenset[str] = frozenset()
@@ -303,7 +314,7 @@ class ControlLoop:
         self._last_start = start
 
         hazards: list[Hazard] = []
-        self._measured_frames: dict[str, int] = {}
+        self._measured_frames = {}
         readout = self.axes.read(start)  # cached states; read first so occluded bodies can be carried
         measurement = self._measure(start, hazards)
         bodies = measurement.bodies if measurement is not None else {}
@@ -327,7 +338,7 @@ class ControlLoop:
         if not hazards and self.modes.mode is not Mode.FAULT:
             self._logged.clear()
 
-        forces = (ZERO5, ZERO5, ZERO5, ZERO5, ZERO5)
+        forces: tuple[tuple[float, ...], ...] = (ZERO5, ZERO5, ZERO5, ZERO5, ZERO5)
         samples = None
         if self.modes.mode is Mode.RUNNING and self.goal is not None:
             try:
@@ -556,8 +567,9 @@ class ControlLoop:
         compilation and first-call costs do not land in the first real cycle. Returns whether
         everything ran (a failure here is reported again by the first cycle)."""
         try:
-            frames = {name: cam.latest() for name, cam in self.cameras.items()}
-            if any(f is None for f in frames.values()):
+            latest = {name: cam.latest() for name, cam in self.cameras.items()}
+            frames = {name: f for name, f in latest.items() if f is not None}
+            if len(frames) < len(latest):
                 return False
             bodies = self.estimator.estimate(frames).bodies
             pairs = self.separations_fn(list(bodies.values())) if len(bodies) >= 2 else ()
@@ -647,7 +659,7 @@ class ControlLoop:
             for future in pending.futures:
                 _resolve(future, reply)
 
-    def _execute(self, command: object, hazards: list[Hazard]) -> dict[str, Any]:
+    def _execute(self, command: Command, hazards: list[Hazard]) -> dict[str, Any]:
         now = self.clock()
         if isinstance(command, EStop):
             self._apply(self.modes.on_estop(), now)
@@ -859,7 +871,7 @@ def _same_pose(a: Cylinder, b: Cylinder) -> bool:
 _MIN_FINGERPRINT_PIXELS = 256
 
 
-def _pixel_fingerprint(image: np.ndarray) -> int | None:
+def _pixel_fingerprint(image: ImageArray) -> int | None:
     """A cheap hash of ~2000 pixels spread over the image (~10 us), or None without pixels."""
     if not isinstance(image, np.ndarray) or image.size < _MIN_FINGERPRINT_PIXELS or image.ndim != 2:
         return None

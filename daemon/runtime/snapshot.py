@@ -24,9 +24,13 @@ from collections import deque
 from collections.abc import Mapping
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from daemon.geometry.types import Body
 from daemon.ports import Goal
+
+if TYPE_CHECKING:  # types only: the geometry's separations import its compiled kernel
+    from daemon.geometry.bodies import BodyPairSeparation
 
 
 def _json_float(value: float | None) -> float | None:
@@ -69,7 +73,7 @@ class BodyPose:
     carried: bool = False
 
     @classmethod
-    def from_body(cls, body: Any, carried: bool = False) -> BodyPose:
+    def from_body(cls, body: Body, carried: bool = False) -> BodyPose:
         """From a :class:`daemon.geometry.types.Body` (its cylinders' base, axis, size)."""
         cyls = tuple(
             CylinderPose(tuple(c.base.tolist()), tuple(c.axis.tolist()), c.diameter, c.length)
@@ -100,14 +104,15 @@ class PairSeparation:
     case: str
 
     @classmethod
-    def from_pair(cls, pair: Any) -> PairSeparation:
+    def from_pair(cls, pair: BodyPairSeparation) -> PairSeparation:
         """From a :class:`daemon.geometry.BodyPairSeparation`."""
         sep = pair.separation
+        x, y, z = (float(v) for v in sep.vector)
         return cls(
             pair.body_a,
             pair.body_b,
             float(sep.distance),
-            tuple(float(x) for x in sep.vector),
+            (x, y, z),
             float(sep.penetration),
             str(sep.case),
         )

@@ -21,6 +21,7 @@ safe way in from another machine is an SSH tunnel (``ssh -L 8765:127.0.0.1:8765 
 from __future__ import annotations
 
 import argparse
+import functools
 import ipaddress
 import json
 import logging
@@ -28,7 +29,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal
 
 from daemon.ports import PoseEstimator
 from daemon.recording import foxglove as fx
@@ -48,6 +49,10 @@ from daemon.recording.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_b
 from daemon.runtime.sink_queue import SinkQueue
 from daemon.runtime.snapshot import CycleSnapshot, ModeEvent
 from drivers.compressed_image import encode_compressed
+
+if TYPE_CHECKING:  # imported where used: the SDK is needed only when the live view is served
+    from foxglove import Channel, Context
+    from foxglove.websocket import WebSocketServer
 
 _logger = logging.getLogger(__name__)
 
@@ -111,7 +116,7 @@ class FoxgloveOptions:
     allow_remote: bool = False
     image_period_s: float | None = 0.2
     image_max_side: int | None = 512
-    image_format: str = "jpeg"
+    image_format: Literal["jpeg", "png"] = "jpeg"
     jpeg_quality: int = 80
     margin_m: float | None = None
     message_backlog_size: int = 256
@@ -175,9 +180,9 @@ class FoxgloveLiveServer:
         self._queue: SinkQueue[CycleSnapshot, ModeEvent] = SinkQueue(1, self.options.max_events)
         self._latest: CycleSnapshot | None = None  # for the overlays of the next images
         self._thread: threading.Thread | None = None
-        self._server: Any = None
-        self._context: Any = None
-        self._channels: dict[str, Any] = {}
+        self._server: WebSocketServer | None = None
+        self._context: Context | None = None
+        self._channels: dict[str, Channel] = {}
 
     # --- lifecycle ---------------------------------------------------------------------
 
@@ -189,8 +194,8 @@ class FoxgloveLiveServer:
         return int(self._server.port)
 
     @property
-    def topics(self) -> dict[str, str]:
-        """topic -> schema name of every advertised channel."""
+    def topics(self) -> dict[str, str | None]:
+        """topic -> schema name of every advertised channel (each has one; the SDK's type allows none)."""
         return {topic: ch.schema_name() for topic, ch in self._channels.items()}
 
     def start(self) -> None:
@@ -312,13 +317,15 @@ class FoxgloveLiveServer:
                 continue
             small = downsample(frame, o.image_max_side)
             ns = frame_wall_time_ns(frame.host_timestamp)
-            data = encode_compressed(small, name, ns, o.image_format, o.jpeg_quality)  # type: ignore[arg-type]
+            data = encode_compressed(small, name, ns, o.image_format, o.jpeg_quality)
             if self._log(image_topic(name), ns, data):
                 self.stats.images_published += 1
             project, snap = self._projectors.get(name), self._latest
             if project is not None and snap is not None:
-                self._log(ends_topic(name), ns,
-                          lambda p=project, f=small, s=snap: fx.image_annotations(s, p, f.offset, f.binning))
+                annotations = functools.partial(
+                    fx.image_annotations, snap, project, small.offset, small.binning
+                )
+                self._log(ends_topic(name), ns, annotations)
 
 
 # --- wiring helpers (for daemon/cli/run_cmd.py) -------------------------------------------------

@@ -101,7 +101,7 @@ def _search(
     image: np.ndarray,
     factor: int,
     *,
-    offset: tuple[int, int] = (0, 0),
+    offset: tuple[float, float] = (0, 0),
     half_width_px: float | None = None,
     expected_angle: float | None = None,
     angle_tolerance: float = math.radians(30.0),

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from daemon.geometry.types import Body, Cylinder
-from daemon.ports import FrameLike, Measurement, OccludedBody, Projection
+from daemon.ports import FloatArray, FrameLike, Measurement, OccludedBody, Projection
 from daemon.vision.binning import binned_camera, binned_offset
 from daemon.vision.camera_model import CameraModel
 from daemon.vision.extract import warm_up
@@ -34,7 +34,7 @@ REACH_HALF_WIDTHS = 1.5
 FIELD_MARGIN_PX = 24.0
 
 #: A stage-frame 3-vector (m for a point; unit-free for a direction).
-Vector = np.ndarray | Sequence[float]
+Vector = FloatArray | Sequence[float]
 
 
 @dataclass(frozen=True)
@@ -148,16 +148,16 @@ class VisionPoseEstimator:
         stamp = min((f.host_timestamp for f in frames.values()), default=0.0)
         if missing:
             return Measurement({}, stamp, (f"no frame from camera {', '.join(missing)}",))
-        binnings = tuple(tuple(int(b) for b in frames[c.name].binning) for c in self.cameras)
+        binnings = tuple((int(bx), int(by)) for bx, by in (frames[c.name].binning for c in self.cameras))
         for c, (bx, by) in zip(self.cameras, binnings, strict=True):
             f = frames[c.name]
             h, w = f.image.shape[:2]
             x0, y0 = (float(v) for v in f.offset)
             self._fields[c.name] = (x0, y0, x0 + w * bx, y0 + h * by)
-        trackers = self._trackers_for(binnings)  # type: ignore[arg-type]
+        trackers = self._trackers_for(binnings)
         images = [frames[c.name].image for c in self.cameras]
         offsets = [
-            binned_offset(tuple(frames[c.name].offset), b)
+            binned_offset(frames[c.name].offset, b)
             for c, b in zip(self.cameras, binnings, strict=True)
         ]
         bodies: dict[str, Body] = {}
@@ -177,7 +177,7 @@ class VisionPoseEstimator:
         return Measurement(bodies, stamp, tuple(rejected), occluded)
 
 
-def _body(spec: BodySpec, end: np.ndarray, axis: np.ndarray) -> Body:
+def _body(spec: BodySpec, end: FloatArray, axis: FloatArray) -> Body:
     return Body(spec.name, (Cylinder(end, axis, spec.length, spec.diameter),))
 
 

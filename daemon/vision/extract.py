@@ -183,7 +183,7 @@ def refine(
     prior: Prior,
     params: ExtractParams | None = None,
     *,
-    offset: tuple[int, int] = (0, 0),
+    offset: tuple[float, float] = (0, 0),
     known_cap_px: float | None = None,
 ) -> CylinderObservation:
     """Measure one cylinder near ``prior`` in ``image`` (2-D, mono; dark part on bright field).

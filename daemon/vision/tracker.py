@@ -78,7 +78,7 @@ class ViewTracker:
         self.last = None
 
     def update(
-        self, image: np.ndarray, offset: tuple[int, int] = (0, 0), predicted: Prior | None = None
+        self, image: np.ndarray, offset: tuple[float, float] = (0, 0), predicted: Prior | None = None
     ) -> CylinderObservation:
         try:
             return self._update(image, offset, predicted)
@@ -87,7 +87,7 @@ class ViewTracker:
             raise
 
     def _update(
-        self, image: np.ndarray, offset: tuple[int, int], predicted: Prior | None
+        self, image: np.ndarray, offset: tuple[float, float], predicted: Prior | None
     ) -> CylinderObservation:
         if self.last is not None:
             obs = refine(image, prior_from(self.last), self.params, offset=offset)
@@ -111,7 +111,7 @@ class ViewTracker:
                 self._check_jump(obs, None, predicted)
         return self._accept(obs)
 
-    def search_near(self, image: np.ndarray, offset: tuple[int, int], near: Prior) -> CylinderObservation:
+    def search_near(self, image: np.ndarray, offset: tuple[float, float], near: Prior) -> CylinderObservation:
         """A coarse search keeping the part of ``near``'s direction closest to it, with no jump
         limit (the part may have moved far while it was hidden here; the other views and the
         3-D consistency check judge it)."""
@@ -133,7 +133,7 @@ class ViewTracker:
             self.last = None
             raise
 
-    def reacquire(self, image: np.ndarray, offset: tuple[int, int], prior: Prior) -> CylinderObservation:
+    def reacquire(self, image: np.ndarray, offset: tuple[float, float], prior: Prior) -> CylinderObservation:
         """One caliper pass at ``prior`` (where the part should be), no coarse search: the cheap
         retry of a view that lost a part the other views still track."""
         try:
@@ -214,7 +214,7 @@ class StereoTracker:
     def update(
         self,
         images: Sequence[np.ndarray],
-        offsets: Sequence[tuple[int, int]] | None = None,
+        offsets: Sequence[tuple[float, float]] | None = None,
         predicted: CylinderPose3D | None = None,
     ) -> CylinderPose3D:
         """Track in every view, reconstruct, re-fit the ends with the 3-D cap size, reconstruct
@@ -303,7 +303,7 @@ class StereoTracker:
     def _observe(
         self,
         images: Sequence[np.ndarray],
-        offsets: Sequence[tuple[int, int]],
+        offsets: Sequence[tuple[float, float]],
         predicted: CylinderPose3D | None,
     ) -> list[CylinderObservation]:
         """One observation per view, or :class:`HiddenInViewsError` when only some views have one."""

@@ -9,8 +9,12 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # HiddenInViewsError.seen's annotation only
+    from daemon.vision.camera_model import CameraModel
 
 
 class RejectReason(enum.Enum):
@@ -68,7 +72,7 @@ class HiddenInViewsError(VisionRejectedError):
         self,
         last: CylinderPose3D,
         hidden: dict[str, str],
-        seen: list[tuple[object, CylinderObservation]],
+        seen: list[tuple[CameraModel, CylinderObservation]],
     ) -> None:
         lost = "; ".join(f"camera {name}: {why}" for name, why in hidden.items())
         super().__init__(
