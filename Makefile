@@ -83,9 +83,11 @@ test-full: $(STAMP)
 docs: $(STAMP)
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
 
+# mypy --strict, not pyright (issue 17): pip-installed, no Node; it checks Protocols structurally.
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/lint-imports
+	$(VENV)/bin/mypy
 
 # Every bench; the run (date, commit, machine, each figure with its command) goes to JSON, by
 # default docs/bench.json, and docs/performance.md is written from it. `make bench JSON=PATH`
@@ -102,4 +104,4 @@ soak: $(STAMP)
 	$(PY) -m tests.soak --duration $(DURATION)
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis .mypy_cache
