@@ -61,6 +61,11 @@ def _is_realtime(item: pytest.Item) -> bool:
     return _repo_path(item) in REALTIME_MODULES or item.get_closest_marker(REALTIME_GROUP) is not None
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    # Declared here too, so that a run without pytest-xdist (-p no:xdist) accepts the marker.
+    config.addinivalue_line("markers", "xdist_group(name): tests kept on one xdist worker")
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         if _is_realtime(item):
