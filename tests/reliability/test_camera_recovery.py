@@ -169,6 +169,13 @@ def _hold_cycles(snaps: list[CycleSnapshot]) -> list[CycleSnapshot]:
     return [s for s in snaps if s.mode != "running"]
 
 
+def _reused_frames(snaps: list[CycleSnapshot], camera: str) -> int:
+    """Cycles that measured the same frame of ``camera`` as the cycle before: its next frame was
+    not there in time (the renderer late on a busy machine), which ages the pair by a period."""
+    ids = [s.frames[camera] for s in snaps if camera in s.frames]
+    return sum(1 for a, b in zip(ids, ids[1:], strict=False) if b == a)
+
+
 def test_one_dropped_frame_in_three_never_holds_the_rig(rig: RenderedRig):
     """The docs' claim on dropped frames, with its rate: frames lost one at a time (here every
     third one of camera i) never hold a rig whose loop keeps its period.
@@ -177,7 +184,9 @@ def test_one_dropped_frame_in_three_never_holds_the_rig(rig: RenderedRig):
     back to the newest slot both cameras have), so its age grows by one period. The test runs
     a baseline without drops, the drops, and a baseline again, in the same run: if the machine
     cannot keep the rig running even without drops (a hold in a baseline), the claim cannot be
-    tested here and the test skips, saying so."""
+    tested here and the test skips, saying so; so it does when the loop overruns more while frames
+    are dropped, or when frames are already late without drops (a late frame beside a lost one is
+    not "one at a time")."""
     rig.start_moving()
     camera = rig.sim.sensors["i"]
     # Each phase is ~phase_s x 50 cycles. At ci 2.5 s: ~40 frames lost one at a time in the drop
@@ -212,6 +221,17 @@ def test_one_dropped_frame_in_three_never_holds_the_rig(rig: RenderedRig):
         reason = (
             f"machine too busy to test the claim: the loop overran {over_dropping} times while frames"
             f" were dropped ({over_before + over_after} in the drop-free phases)"
+        )
+        print(reason)
+        pytest.skip(reason)
+    reused = _reused_frames(before, "i") + _reused_frames(after, "i")
+    if reused > 0.02 * (len(before) + len(after)):
+        # The claim is about frames lost one at a time: a frame that is late (the camera's
+        # renderer starved of CPU) next to a lost one is two missing periods, past the stale
+        # limit of three (seen beside two CPU hogs and three other jobs: frames 61-74 ms old).
+        reason = (
+            f"machine too busy to test the claim: without drops, {reused} of {len(before) + len(after)}"
+            f" cycles already measured camera i's previous frame (its next one late)"
         )
         print(reason)
         pytest.skip(reason)
