@@ -1,8 +1,8 @@
 """The MCAP recorder: a :class:`daemon.runtime.snapshot.Sink` that writes every snapshot and
 event it is given, plus throttled camera frames, from a thread of its own.
 
-``publish`` / ``on_event`` only append to a bounded queue (a
-:class:`~daemon.runtime.sink_queue.SinkQueue`: a full queue drops the oldest snapshot and
+``publish`` / ``on_event`` only append to a bounded queue (the hand-off of
+:class:`~daemon.runtime.threaded_sink.ThreadedSink`: a full queue drops the oldest snapshot and
 counts it; events are never dropped), so the loop and the other sinks never wait for the disk.
 The writer thread closes the current chunk and flushes the file (``Writer.flush`` + ``fsync``)
 at least every ``flush_interval_s``: a daemon killed with SIGKILL loses at most that much, and
@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -28,8 +27,9 @@ from daemon.recording import foxglove
 from daemon.recording.images import FrameSources, FrameThrottle
 from daemon.recording.recovery import RecoveryReport, prepare_path
 from daemon.recording.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
-from daemon.runtime.sink_queue import SinkQueue
+from daemon.runtime.sink_queue import Batch
 from daemon.runtime.snapshot import CycleSnapshot, ModeEvent
+from daemon.runtime.threaded_sink import ThreadedSink
 from drivers.compressed_image import ImageFormat, check_format, encode_compressed
 
 _logger = logging.getLogger(__name__)
@@ -99,7 +99,7 @@ class RecorderStats:
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 
-class McapRecorder:
+class McapRecorder(ThreadedSink[CycleSnapshot, ModeEvent]):
     """Records to ``path``. An existing file there is moved aside first (recovered if its
     writer was killed); :attr:`recovery` says what was found. ``metadata`` is written as the
     MCAP metadata record ``microrig``, each of ``metadata_records`` as a record of its name."""
@@ -122,8 +122,12 @@ class McapRecorder:
         self._clock = clock
         self._throttle = (FrameThrottle(self.options.image_period_s)
                           if self.options.image_period_s is not None and self._sources else None)
-        self._queue: SinkQueue[CycleSnapshot, ModeEvent] = SinkQueue(max_snapshots=self.options.max_queue)
-        self._thread: threading.Thread | None = None
+        period = self.options.flush_interval_s
+        # The writer wakes for the next flush and, with images on, the next frame.
+        super().__init__("microrig-recorder", max_snapshots=self.options.max_queue, max_events=None,
+                         wake_s=period if self._throttle is None else min(period, self._throttle.period_s),
+                         join_timeout_s=30.0)
+        self._last_flush = 0.0  # the clock's time of the last periodic flush (set by start)
         self._file: IO[bytes] | None = None
         self._writer: Writer | None = None
         self._channels: dict[str, int] = {}
@@ -134,7 +138,7 @@ class McapRecorder:
     # --- lifecycle ---------------------------------------------------------------------
 
     def start(self) -> None:
-        if self._thread is not None:
+        if self._worker_started:  # before prepare_path, which would move this recording aside
             raise RuntimeError("recorder already started")
         self.recovery = prepare_path(self.path)
         if self.recovery is not None:
@@ -164,15 +168,12 @@ class McapRecorder:
             ns = time.time_ns()
             self._write(LOG_TOPIC, ns, foxglove.log_message(ns, foxglove.WARNING, self.recovery.summary()))
         self._flush()
-        self._thread = threading.Thread(target=self._run, name="microrig-recorder", daemon=True)
-        self._thread.start()
+        self._last_flush = self._clock()
+        super().start()
 
     def close(self) -> None:
         """Write what is queued, finish the file (index + footer) and close it."""
-        self._queue.stop()
-        if self._thread is not None:
-            self._thread.join(30.0)
-            self._thread = None
+        super().close()  # the writer thread wrote and flushed its last batch (or 30 s passed)
         if self._writer is not None:
             try:
                 self._writer.finish()
@@ -182,47 +183,29 @@ class McapRecorder:
                 self._writer = None
                 self._file = None
 
-    def __enter__(self) -> McapRecorder:
-        self.start()
-        return self
+    # --- Sink (publish / on_event: ThreadedSink's) -------------------------------------
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    # --- Sink --------------------------------------------------------------------------
-
-    def publish(self, snapshot: CycleSnapshot) -> None:
-        if self._queue.put_snapshot(snapshot):  # the oldest snapshot went, events stay
-            self.stats.dropped_snapshots += 1
-
-    def on_event(self, event: ModeEvent) -> None:
-        self._queue.put_event(event)
+    def _snapshot_dropped(self) -> None:  # the oldest snapshot went, events stay
+        self.stats.dropped_snapshots += 1
 
     # --- writer thread -----------------------------------------------------------------
 
-    def _run(self) -> None:
-        period = self.options.flush_interval_s
-        wake = period if self._throttle is None else min(period, self._throttle.period_s)
-        last_flush = self._clock()
-        while True:
-            batch = self._queue.take(wake)
-            stopping = batch.stopping
-            try:
-                for item in batch.items:
-                    if isinstance(item, CycleSnapshot):
-                        self._record_snapshot(item)
-                    else:
-                        self._record_event(item)
-                self._record_images()
-                if self._clock() - last_flush >= period or stopping:
-                    self._flush()
-                    last_flush = self._clock()
-            except Exception:
-                self.stats.write_errors += 1
-                if self.stats.write_errors == 1:
-                    _logger.exception("recording to %s failed (further failures counted)", self.path)
-            if stopping:
-                return
+    def _drain(self, batch: Batch[CycleSnapshot, ModeEvent]) -> None:
+        for item in batch.items:  # in arrival order: an event before the cycle that follows it
+            if isinstance(item, CycleSnapshot):
+                self._record_snapshot(item)
+            else:
+                self._record_event(item)
+        self._record_images()
+        if self._clock() - self._last_flush >= self.options.flush_interval_s or batch.stopping:
+            self._flush()
+            self._last_flush = self._clock()
+
+    def _drain_failed(self, err: Exception) -> None:
+        # A failing disk fails every batch: one traceback says why, the count says how often.
+        self.stats.write_errors += 1
+        if self.stats.write_errors == 1:
+            _logger.error("recording to %s failed (further failures counted)", self.path, exc_info=err)
 
     def _schema(self, name: str, data: bytes | None = None) -> int:
         """The id of schema ``name``, registered on first use: each schema is stored once."""

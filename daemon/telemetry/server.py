@@ -1,10 +1,11 @@
 """The daemon side of zenoh: publishes state, events and images, and serves commands.
 
 :class:`TelemetryServer` is a :class:`daemon.runtime.snapshot.Sink`. ``publish`` and
-``on_event`` only store the item (a :class:`~daemon.runtime.sink_queue.SinkQueue`: latest-wins
-for snapshots, bounded for events) and return; a thread of its own serialises and puts them,
-with ``CongestionControl.DROP`` so a slow subscriber can neither block that thread nor, through
-it, the loop or the other sinks.
+``on_event`` only store the item (the hand-off of
+:class:`~daemon.runtime.threaded_sink.ThreadedSink`: latest-wins for snapshots, bounded for
+events) and return; a thread of its own serialises and puts them, with
+``CongestionControl.DROP`` so a slow subscriber can neither block that thread nor, through it,
+the loop or the other sinks.
 
 Commands arrive on one queryable per name (``microrig/<rig>/cmd/<name>``; one per name so an
 ACL can grant ``status`` to viewers without granting the rest). ``estop`` and ``stop`` are
@@ -52,7 +53,7 @@ from typing import Any, Protocol
 import zenoh
 
 from daemon.recording.images import FrameSources, FrameThrottle, downsample
-from daemon.runtime.sink_queue import SinkQueue
+from daemon.runtime.sink_queue import Batch
 from daemon.runtime.snapshot import (
     Command,
     CycleSnapshot,
@@ -62,6 +63,7 @@ from daemon.runtime.snapshot import (
     error_reply,
     ok_reply,
 )
+from daemon.runtime.threaded_sink import ThreadedSink
 from daemon.telemetry.commands import CommandError, check_payload_size, encode_reply, parse_command
 from daemon.telemetry.keys import COMMAND_NAMES, RigKeys
 from daemon.telemetry.session import TelemetryConfigError
@@ -144,7 +146,7 @@ class TelemetryStats:
     publish_errors: int = 0
 
 
-class TelemetryServer:
+class TelemetryServer(ThreadedSink[CycleSnapshot, ModeEvent]):
     """Owns one zenoh session. ``start()`` opens it and declares everything; ``close()``
     (also the Sink's close) undeclares and closes it."""
 
@@ -169,7 +171,10 @@ class TelemetryServer:
         self._status_cache: tuple[LoopStatus, bytes] | None = None
         self._limits = {name: RateLimit(self.options.rate_per_s, self.options.rate_burst, clock())
                         for name in COMMAND_NAMES}
-        self._queue: SinkQueue[CycleSnapshot, ModeEvent] = SinkQueue(1, self.options.max_events)
+        # Latest-wins state, bounded events; the publisher wakes for the next live image.
+        wake = self.options.image_period_s if self._sources and self.options.image_period_s else None
+        super().__init__("microrig-zenoh-pub", max_snapshots=1, max_events=self.options.max_events,
+                         wake_s=wake, join_timeout_s=5.0)
         self._pending: queue.Queue[tuple[zenoh.Query, Future[dict[str, Any]], float]] = queue.Queue(
             self.options.max_pending)
         self._session: zenoh.Session | None = None
@@ -177,7 +182,7 @@ class TelemetryServer:
         self._declared: list[Any] = []
         self._rings: list[tuple[zenoh.Queryable, Callable[[zenoh.Query], None]]] = []
         self._cycle_done = threading.Event()
-        self._threads: list[threading.Thread] = []
+        self._threads: list[threading.Thread] = []  # replier, server (the publisher: ThreadedSink's)
 
     # --- lifecycle ---------------------------------------------------------------------
 
@@ -217,20 +222,17 @@ class TelemetryServer:
                                            zenoh.handlers.RingChannel(self.options.query_ring))
                 self._declared.append(ring)
                 self._rings.append((ring, handle))
-        threads = ((self._publish_loop, "pub"), (self._reply_loop, "reply"), (self._serve_loop, "serve"))
-        for target, label in threads:
+        super().start()  # the publisher, microrig-zenoh-pub
+        for target, label in ((self._reply_loop, "reply"), (self._serve_loop, "serve")):
             t = threading.Thread(target=target, name=f"microrig-zenoh-{label}", daemon=True)
             t.start()
             self._threads.append(t)
         _logger.info("telemetry on %s (rig %s)", self._config.get_json("listen/endpoints"), self.keys.rig)
 
-    @property
-    def _stopping(self) -> bool:
-        return self._queue.stopping
-
     def close(self) -> None:
-        self._queue.stop()
+        self._request_stop()  # the replier and the server end on it too
         self._cycle_done.set()
+        self._join_worker()
         for t in self._threads:
             t.join(5.0)
         self._threads.clear()
@@ -254,37 +256,30 @@ class TelemetryServer:
             self._session.close()
             self._session = None
 
-    def __enter__(self) -> TelemetryServer:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    # --- Sink --------------------------------------------------------------------------
+    # --- Sink (the queueing: ThreadedSink's) -------------------------------------------
 
     def publish(self, snapshot: CycleSnapshot) -> None:
-        if self._queue.put_snapshot(snapshot):
-            self.stats.states_skipped += 1
+        super().publish(snapshot)
         self._cycle_done.set()  # the loop is idle until its next cycle: serve the queries now
 
-    def on_event(self, event: ModeEvent) -> None:
-        if self._queue.put_event(event):
-            self.stats.events_dropped += 1
+    def _snapshot_dropped(self) -> None:
+        self.stats.states_skipped += 1
 
-    def _publish_loop(self) -> None:
-        wait = self.options.image_period_s if self._sources and self.options.image_period_s else None
-        while True:
-            batch = self._queue.take(wait)
-            snapshot, stopping = batch.latest, batch.stopping
-            for event in batch.events:
-                if self._put(self._event_pub, event.to_json_dict()):
-                    self.stats.events_published += 1
-            if snapshot is not None and self._put(self._state_pub, snapshot.to_json_dict()):
-                self.stats.states_published += 1
-            self._publish_images()
-            if stopping:
-                return
+    def _event_dropped(self) -> None:
+        self.stats.events_dropped += 1
+
+    # --- the publisher thread ----------------------------------------------------------
+
+    def _drain(self, batch: Batch[CycleSnapshot, ModeEvent]) -> None:
+        # Each put counts its own failure (_put), so a failed put never ends this thread;
+        # anything else raised here is a bug, and ends it (ThreadedSink._drain_failed).
+        snapshot = batch.latest
+        for event in batch.events:
+            if self._put(self._event_pub, event.to_json_dict()):
+                self.stats.events_published += 1
+        if snapshot is not None and self._put(self._state_pub, snapshot.to_json_dict()):
+            self.stats.states_published += 1
+        self._publish_images()
 
     def _put(self, publisher: zenoh.Publisher, body: dict[str, Any] | bytes) -> bool:
         try:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import threading
 import time
 from pathlib import Path
 
@@ -162,3 +163,30 @@ def test_full_queue_drops_oldest_snapshots_but_keeps_events(tmp_path):
     kinds = [type(i).__name__ for i in rec._queue.pending()]
     assert kinds == ["ModeEvent", "CycleSnapshot", "CycleSnapshot", "CycleSnapshot"]
     assert [i.cycle for i in rec._queue.pending()[1:]] == [7, 8, 9]
+
+
+def test_a_failed_write_is_counted_logged_once_and_the_recording_goes_on(tmp_path, caplog):
+    path = tmp_path / "failing.mcap"
+    rec = McapRecorder(path, options=RecorderOptions(image_period_s=None))
+    took = threading.Event()
+    threads: list[str] = []
+
+    def failing_event(event):
+        threads.append(threading.current_thread().name)
+        took.set()
+        raise OSError("disk full")
+
+    rec._record_event = failing_event  # every event fails to write; snapshots still do
+    for cycle in range(5):
+        rec.publish(make_snapshot(cycle))
+    rec.on_event(make_event(5))  # after the snapshots: the batch fails once they are written
+    rec.start()
+    assert took.wait(30.0)  # the writer took that batch: the next event is in a later one
+    rec.on_event(make_event(6))
+    rec.close()
+    assert rec.stats.write_errors == 2 and rec.stats.snapshots == 5 and rec.stats.events == 0
+    assert set(threads) == {"microrig-recorder"}
+    logged = [r for r in caplog.records if "failed (further failures counted)" in r.getMessage()]
+    assert len(logged) == 1 and logged[0].exc_info is not None
+    assert is_finished(path)  # close() finished the file all the same
+    assert [m.json()["cycle"] for m in iter_messages(path, {"/microrig/state"})] == list(range(5))
