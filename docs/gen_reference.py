@@ -34,6 +34,7 @@ SHIPPED_CONFIGS = ("daemon/default_config.toml", "deploy/microrig.toml")
 #: Source files whose hold / fault / refusal messages the troubleshooting table must cover.
 MESSAGE_SOURCES = (
     "daemon/runtime/loop.py",
+    "daemon/runtime/frame_watchdog.py",  # frames not fit to measure
     "daemon/runtime/modes.py",
     "daemon/runtime/actuation.py",
     "daemon/runtime/control_adapter.py",  # posture goals refused

@@ -47,12 +47,12 @@ from daemon.ports import (
     FrameLike,
     FrameSource,
     Goal,
-    ImageArray,
     Measurement,
     PoseEstimator,
     SeparationsFn,
 )
 from daemon.runtime.actuation import HealthCheck, HealthSettings, RigAxes
+from daemon.runtime.frame_watchdog import FrameWatchdog
 from daemon.runtime.modes import Hazard, Mode, ModeError, ModeMachine, Transition
 from daemon.runtime.occlusion import ODOMETRY_HORIZON_S, OcclusionBridge
 from daemon.runtime.snapshot import (
@@ -283,11 +283,8 @@ class ControlLoop:
         self.last_snapshot: CycleSnapshot | None = None
         self._t0: float | None = None
         self._last_start: float | None = None
-        self._last_frame_key: dict[str, tuple[int, int]] = {}
+        self.frame_watchdog = FrameWatchdog(settings.stale_limit_s)
         self._measured_frames: dict[str, int] = {}
-        self._frame_first_seen: dict[str, float] = {}
-        self._pixel_print: dict[str, int] = {}
-        self._pixel_first_seen: dict[str, float] = {}
         self._prev_bases: dict[str, FloatArray] = {}
         self._bodies: Mapping[str, Body] = {}
         self._positions: Mapping[str, float] = {}
@@ -413,34 +410,11 @@ class ControlLoop:
         frames: dict[str, FrameLike] = {}
         for name, cam in self.cameras.items():
             fault = cam.fault
-            if fault is not None:
-                hazards.append(Hazard("camera_fault", f"camera {name} fault: {fault}"))
             frame = cam.latest()
-            if frame is None:
-                hazards.append(Hazard("no_frame", f"no frame from camera {name}"))
-                continue
-            age = now - float(frame.host_timestamp)
-            if age > stale:
-                hazards.append(
-                    Hazard("stale_frame", f"stale frame from camera {name} ({age * 1e3:.0f} ms old)")
-                )
-                continue
-            key = (int(frame.frame_id), int(frame.device_timestamp_ns))
-            if self._last_frame_key.get(name) != key:
-                self._last_frame_key[name] = key
-                self._frame_first_seen[name] = now
-            elif now - self._frame_first_seen[name] > stale:
-                repeated = now - self._frame_first_seen[name]
-                hazards.append(
-                    Hazard(
-                        "frozen_frame",
-                        f"frozen frame from camera {name} (frame {key[0]} for {repeated * 1e3:.0f} ms)",
-                    )
-                )
-                continue
-            if self._pixels_frozen(name, frame, now, stale, hazards):
-                continue
-            frames[name] = frame
+            verdict = self.frame_watchdog.check(name, now, fault, frame)
+            hazards.extend(verdict.hazards)
+            if frame is not None and verdict.fit:
+                frames[name] = frame
         if self.frame_trigger is not None:
             try:
                 self.frame_trigger()  # the next cycle's exposures
@@ -509,29 +483,6 @@ class ControlLoop:
             )
         self._carried = carried_now
         return Measurement(bodies, m.timestamp, m.rejected)
-
-    def _pixels_frozen(
-        self, name: str, frame: FrameLike, now: float, stale: float, hazards: list[Hazard]
-    ) -> bool:
-        """A sensor that re-sends the same pixels under new frame ids (a stuck readout) is a
-        frozen frame too: no two exposures of a real, noisy sensor are bit-identical."""
-        fingerprint = _pixel_fingerprint(frame.image)
-        if fingerprint is None:
-            return False
-        if self._pixel_print.get(name) != fingerprint:
-            self._pixel_print[name] = fingerprint
-            self._pixel_first_seen[name] = now
-            return False
-        repeated = now - self._pixel_first_seen[name]
-        if repeated <= stale:
-            return False
-        hazards.append(
-            Hazard(
-                "frozen_frame",
-                f"frozen frame from camera {name} (identical pixels for {repeated * 1e3:.0f} ms)",
-            )
-        )
-        return True
 
     def _separations(
         self, bodies: Mapping[str, Body], hazards: list[Hazard]
@@ -864,20 +815,6 @@ def _same_pose(a: Cylinder, b: Cylinder) -> bool:
     """Two cylinder poses equal to 1 nm and 1 nrad (a goal that does not move the body)."""
     same_base = np.allclose(a.base, b.base, rtol=0.0, atol=1e-9)
     return bool(same_base and np.allclose(a.axis, b.axis, rtol=0.0, atol=1e-9))
-
-
-#: Frames with fewer pixels than this (placeholders of the ground-truth sim cameras) carry no
-#: image to compare.
-_MIN_FINGERPRINT_PIXELS = 256
-
-
-def _pixel_fingerprint(image: ImageArray) -> int | None:
-    """A cheap hash of ~2000 pixels spread over the image (~10 us), or None without pixels."""
-    if not isinstance(image, np.ndarray) or image.size < _MIN_FINGERPRINT_PIXELS or image.ndim != 2:
-        return None
-    h, w = image.shape
-    step = max(1, int(math.sqrt(h * w / 2000.0)))
-    return hash(image[::step, ::step].tobytes())
 
 
 def _join(hazards: Sequence[Hazard]) -> str:
