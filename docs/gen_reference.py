@@ -35,6 +35,7 @@ SHIPPED_CONFIGS = ("daemon/default_config.toml", "deploy/microrig.toml")
 MESSAGE_SOURCES = (
     "daemon/runtime/loop.py",
     "daemon/runtime/frame_watchdog.py",  # frames not fit to measure
+    "daemon/runtime/pose_checks.py",  # stale poses, bodies lost, pose jumps
     "daemon/runtime/modes.py",
     "daemon/runtime/actuation.py",
     "daemon/runtime/control_adapter.py",  # posture goals refused

@@ -55,6 +55,7 @@ from daemon.runtime.actuation import HealthCheck, HealthSettings, RigAxes
 from daemon.runtime.frame_watchdog import FrameWatchdog
 from daemon.runtime.modes import Hazard, Mode, ModeError, ModeMachine, Transition
 from daemon.runtime.occlusion import ODOMETRY_HORIZON_S, OcclusionBridge
+from daemon.runtime.pose_checks import PoseChecks
 from daemon.runtime.snapshot import (
     ZERO5,
     BodyPose,
@@ -285,7 +286,7 @@ class ControlLoop:
         self._last_start: float | None = None
         self.frame_watchdog = FrameWatchdog(settings.stale_limit_s)
         self._measured_frames: dict[str, int] = {}
-        self._prev_bases: dict[str, FloatArray] = {}
+        self.pose_checks = PoseChecks(settings.stale_limit_s, settings.max_pose_jump_m)
         self._bodies: Mapping[str, Body] = {}
         self._positions: Mapping[str, float] = {}
         self._hazard_ids: frozenset[str] = frozenset()
@@ -406,7 +407,6 @@ class ControlLoop:
                           exc_info=err)
 
     def _measure(self, now: float, hazards: list[Hazard]) -> Measurement | None:
-        stale = self.settings.stale_limit_s
         frames: dict[str, FrameLike] = {}
         for name, cam in self.cameras.items():
             fault = cam.fault
@@ -433,22 +433,7 @@ class ControlLoop:
         for reason in m.rejected:
             hazards.append(Hazard("rejected", f"rejected measurement: {reason}"))
         m = self._carry_occluded(m, hazards)
-        age = now - m.timestamp
-        if age > stale:
-            hazards.append(Hazard("stale_pose", f"stale pose ({age * 1e3:.0f} ms old)"))
-        for name in self._prev_bases:
-            if name not in m.bodies:
-                hazards.append(Hazard("body_lost", f"body {name} not measured (out of view or occluded)"))
-        for name, body in m.bodies.items():
-            base = body.cylinders[0].base
-            prev = self._prev_bases.get(name)
-            if prev is not None:
-                jump = float(np.linalg.norm(base - prev))
-                if jump > self.settings.max_pose_jump_m:
-                    hazards.append(
-                        Hazard("pose_jump", f"pose jump of body {name}: {jump * 1e6:.0f} um in one cycle")
-                    )
-            self._prev_bases[name] = base
+        hazards.extend(self.pose_checks.check(m.bodies, m.timestamp, now).hazards)
         return m
 
     def _carry_occluded(self, m: Measurement, hazards: list[Hazard]) -> Measurement:
