@@ -58,6 +58,7 @@ from daemon.runtime.occlusion import ODOMETRY_HORIZON_S, OcclusionBridge
 from daemon.runtime.pose_checks import PoseChecks
 from daemon.runtime.snapshot import (
     ZERO5,
+    AxisSample,
     BodyPose,
     Command,
     CommandInbox,
@@ -196,6 +197,15 @@ class _PendingResume:
     leaving: Mode
 
 
+@dataclass(frozen=True)
+class _Drive:
+    """What a cycle sent the stages: the five forces (u_a, u_r, u_s, u_d, u; m/s, then rad/s)
+    and each axis' sample (its command, or idle)."""
+
+    forces: tuple[tuple[float, ...], ...]
+    axes: Mapping[str, AxisSample]
+
+
 class LoopSink(Protocol):
     """Where the loop hands its output (a :class:`~daemon.runtime.sinks.SinkDispatcher`; a
     list in tests). Both calls must return at once."""
@@ -306,13 +316,8 @@ class ControlLoop:
     def cycle(self) -> CycleSnapshot:
         """Run one cycle now and return its snapshot (also handed to the sink)."""
         start = self.clock()
-        if self._t0 is None:
-            self._t0 = start
-        period = self.settings.period_s if self._last_start is None else start - self._last_start
-        self._last_start = start
-
+        t, period = self._time_cycle(start)
         hazards: list[Hazard] = []
-        self._measured_frames = {}
         readout = self.axes.read(start)  # cached states; read first so occluded bodies can be carried
         measurement = self._measure(start, hazards)
         bodies = measurement.bodies if measurement is not None else {}
@@ -323,42 +328,86 @@ class ControlLoop:
         self._positions = readout.positions
 
         self._handle_commands(hazards)
+        self._update_mode(hazards, start)
+        drive = self._drive(bodies, raw_pairs, period, readout.positions, start)
+
+        compute = self.clock() - start
+        self._account(compute, period, min_distance)
+        snapshot = self._snapshot(t, period, compute, bodies, pairs, min_distance, drive, hazards)
+        self.last_snapshot = snapshot
+        self.sink.offer(snapshot)
+        self.inbox.post_status(self._status())
+        return snapshot
+
+    def _time_cycle(self, start: float) -> tuple[float, float]:
+        """The cycle starting at ``start`` (loop clock, s): its time since the first cycle and
+        its measured period (since the previous start; the nominal period for the first), s."""
+        if self._t0 is None:
+            self._t0 = start
+        period = self.settings.period_s if self._last_start is None else start - self._last_start
+        self._last_start = start
+        return start - self._t0, period
+
+    def _update_mode(self, hazards: list[Hazard], now: float) -> None:
+        """The mode this cycle's hazards call for, and an event for each change of either."""
         transition = self.modes.on_cycle(hazards)
         # An event is due when a hazard appears or clears, not when only its figures change:
         # a second camera going stale, or a fault beside a hold of the same kind, is news.
         hazard_ids = frozenset(h.identity for h in hazards) if hazards else frozenset()
         if transition is not None:
-            self._apply(transition, start)
+            self._apply(transition, now)
         elif hazard_ids != self._hazard_ids:
             reason = _join(hazards) if hazards else "faults cleared"
-            self._emit(self.modes.mode, self.modes.mode, reason, start)
+            self._emit(self.modes.mode, self.modes.mode, reason, now)
         self._hazard_ids = hazard_ids
         if not hazards and self.modes.mode is not Mode.FAULT:
-            self._logged.clear()
+            self._logged.clear()  # healthy again: the next failure is logged (see _log_once)
 
+    def _drive(
+        self,
+        bodies: Mapping[str, Body],
+        raw_pairs: Sequence[BodyPairSeparation],
+        period: float,
+        positions: Mapping[str, float],
+        now: float,
+    ) -> _Drive:
+        """While running toward a goal: one control step, its axis velocities commanded. A
+        refused command holds (latched), a failing step faults; then, as in any other mode,
+        the forces are zero and the axes' samples idle."""
         forces: tuple[tuple[float, ...], ...] = (ZERO5, ZERO5, ZERO5, ZERO5, ZERO5)
         samples = None
         if self.modes.mode is Mode.RUNNING and self.goal is not None:
             try:
-                step = self.control.step(bodies, raw_pairs, self.goal, period, readout.positions)
+                step = self.control.step(bodies, raw_pairs, self.goal, period, positions)
                 samples = self.axes.command(step.axis_velocities)
                 forces = tuple(
                     tuple(float(x) for x in f) for f in (step.u_a, step.u_r, step.u_s, step.u_d, step.u)
                 )
             except DeviceError as err:  # a controller refused the command: a latched hold
                 samples = None
-                self._apply(self.modes.on_stop(f"device refused the command: {err}"), start)
+                self._apply(self.modes.on_stop(f"device refused the command: {err}"), now)
             except Exception as err:  # a bug: stop everything, say why
                 self._log_once("control", "control step failed", err)
-                self._apply_fault(f"control step failed: {type(err).__name__}: {err}", start)
+                self._apply_fault(f"control step failed: {type(err).__name__}: {err}", now)
         if samples is None:
             samples = self.axes.idle_samples()
+        return _Drive(forces, samples)
 
-        end = self.clock()
-        compute = end - start
-        self._account(compute, period, min_distance)
-        snapshot = CycleSnapshot(
-            t=start - self._t0,
+    def _snapshot(
+        self,
+        t: float,
+        period: float,
+        compute: float,
+        bodies: Mapping[str, Body],
+        pairs: tuple[PairSeparation, ...],
+        min_distance: float | None,
+        drive: _Drive,
+        hazards: list[Hazard],
+    ) -> CycleSnapshot:
+        """The cycle's snapshot (``t``, ``period``, ``compute`` in s; bodies in the stage frame, m)."""
+        forces = drive.forces
+        return CycleSnapshot(
+            t=t,
             wall_time_ns=self.wall_clock_ns(),
             cycle=self.stats.cycles,
             mode=self.modes.mode.value,
@@ -373,13 +422,9 @@ class ControlLoop:
             u=forces[4],
             loop=LoopTiming(period, compute, self.stats.overruns),
             faults=tuple(h.message for h in hazards),
-            axes=samples,
+            axes=drive.axes,
             frames=self._measured_frames,
         )
-        self.last_snapshot = snapshot
-        self.sink.offer(snapshot)
-        self.inbox.post_status(self._status())
-        return snapshot
 
     def scheduled_cycle(self, deadline: float) -> float:
         """Run the cycle due at ``deadline`` as the loop's thread does: count the whole periods
@@ -407,6 +452,23 @@ class ControlLoop:
                           exc_info=err)
 
     def _measure(self, now: float, hazards: list[Hazard]) -> Measurement | None:
+        """This cycle's measurement: every camera's fit frame -> the vision -> bodies hidden in
+        some views carried -> the pose checks. ``None`` without one (a camera without a fit
+        frame, the vision failed); what was wrong is in ``hazards``."""
+        self._measured_frames = {}
+        frames = self._fit_frames(now, hazards)
+        self._trigger_next_exposures(hazards)
+        if len(frames) < len(self.cameras):
+            return None
+        m = self._estimate(frames, hazards)
+        if m is None:
+            return None
+        m = self._carry_occluded(m, hazards)
+        hazards.extend(self.pose_checks.check(m.bodies, m.timestamp, now).hazards)
+        return m
+
+    def _fit_frames(self, now: float, hazards: list[Hazard]) -> dict[str, FrameLike]:
+        """Each camera's newest frame that the watchdog finds fit to measure."""
         frames: dict[str, FrameLike] = {}
         for name, cam in self.cameras.items():
             fault = cam.fault
@@ -415,14 +477,19 @@ class ControlLoop:
             hazards.extend(verdict.hazards)
             if frame is not None and verdict.fit:
                 frames[name] = frame
+        return frames
+
+    def _trigger_next_exposures(self, hazards: list[Hazard]) -> None:
+        """Software-triggered cameras: expose the next cycle's frames now (see frame_trigger)."""
         if self.frame_trigger is not None:
             try:
-                self.frame_trigger()  # the next cycle's exposures
+                self.frame_trigger()
             except Exception as err:
                 self._log_once("trigger", "camera trigger failed", err)
                 hazards.append(Hazard("camera_fault", f"camera trigger failed: {type(err).__name__}: {err}"))
-        if len(frames) < len(self.cameras):
-            return None
+
+    def _estimate(self, frames: Mapping[str, FrameLike], hazards: list[Hazard]) -> Measurement | None:
+        """The vision on every camera's frame; its rejections are hazards (``None``: it failed)."""
         try:
             m = self.estimator.estimate(frames)
             self._measured_frames = {name: int(f.frame_id) for name, f in frames.items()}
@@ -432,8 +499,6 @@ class ControlLoop:
             return None
         for reason in m.rejected:
             hazards.append(Hazard("rejected", f"rejected measurement: {reason}"))
-        m = self._carry_occluded(m, hazards)
-        hazards.extend(self.pose_checks.check(m.bodies, m.timestamp, now).hazards)
         return m
 
     def _carry_occluded(self, m: Measurement, hazards: list[Hazard]) -> Measurement:
