@@ -22,7 +22,9 @@ is none: a ``status`` then waits for the loop, so an answer means the loop is ru
 Safety (see :mod:`daemon.runtime.modes`): any of a missing, stale (older than
 ``stale_after_s``, three periods by default) or frozen frame, a stale or rejected pose, a pose
 jump, a body out of view, a device fault or limit switch, or a separation below the hard
-minimum puts a running rig in hold within the same cycle, with an event saying why.
+minimum puts a running rig in hold within the same cycle, with an event saying why. The frames
+are judged by :mod:`daemon.runtime.frame_watchdog`, the measured poses by
+:mod:`daemon.runtime.pose_checks` (pure classes the loop composes).
 """
 
 from __future__ import annotations
@@ -339,93 +341,6 @@ class ControlLoop:
         self.inbox.post_status(self._status())
         return snapshot
 
-    def _time_cycle(self, start: float) -> tuple[float, float]:
-        """The cycle starting at ``start`` (loop clock, s): its time since the first cycle and
-        its measured period (since the previous start; the nominal period for the first), s."""
-        if self._t0 is None:
-            self._t0 = start
-        period = self.settings.period_s if self._last_start is None else start - self._last_start
-        self._last_start = start
-        return start - self._t0, period
-
-    def _update_mode(self, hazards: list[Hazard], now: float) -> None:
-        """The mode this cycle's hazards call for, and an event for each change of either."""
-        transition = self.modes.on_cycle(hazards)
-        # An event is due when a hazard appears or clears, not when only its figures change:
-        # a second camera going stale, or a fault beside a hold of the same kind, is news.
-        hazard_ids = frozenset(h.identity for h in hazards) if hazards else frozenset()
-        if transition is not None:
-            self._apply(transition, now)
-        elif hazard_ids != self._hazard_ids:
-            reason = _join(hazards) if hazards else "faults cleared"
-            self._emit(self.modes.mode, self.modes.mode, reason, now)
-        self._hazard_ids = hazard_ids
-        if not hazards and self.modes.mode is not Mode.FAULT:
-            self._logged.clear()  # healthy again: the next failure is logged (see _log_once)
-
-    def _drive(
-        self,
-        bodies: Mapping[str, Body],
-        raw_pairs: Sequence[BodyPairSeparation],
-        period: float,
-        positions: Mapping[str, float],
-        now: float,
-    ) -> _Drive:
-        """While running toward a goal: one control step, its axis velocities commanded. A
-        refused command holds (latched), a failing step faults; then, as in any other mode,
-        the forces are zero and the axes' samples idle."""
-        forces: tuple[tuple[float, ...], ...] = (ZERO5, ZERO5, ZERO5, ZERO5, ZERO5)
-        samples = None
-        if self.modes.mode is Mode.RUNNING and self.goal is not None:
-            try:
-                step = self.control.step(bodies, raw_pairs, self.goal, period, positions)
-                samples = self.axes.command(step.axis_velocities)
-                forces = tuple(
-                    tuple(float(x) for x in f) for f in (step.u_a, step.u_r, step.u_s, step.u_d, step.u)
-                )
-            except DeviceError as err:  # a controller refused the command: a latched hold
-                samples = None
-                self._apply(self.modes.on_stop(f"device refused the command: {err}"), now)
-            except Exception as err:  # a bug: stop everything, say why
-                self._log_once("control", "control step failed", err)
-                self._apply_fault(f"control step failed: {type(err).__name__}: {err}", now)
-        if samples is None:
-            samples = self.axes.idle_samples()
-        return _Drive(forces, samples)
-
-    def _snapshot(
-        self,
-        t: float,
-        period: float,
-        compute: float,
-        bodies: Mapping[str, Body],
-        pairs: tuple[PairSeparation, ...],
-        min_distance: float | None,
-        drive: _Drive,
-        hazards: list[Hazard],
-    ) -> CycleSnapshot:
-        """The cycle's snapshot (``t``, ``period``, ``compute`` in s; bodies in the stage frame, m)."""
-        forces = drive.forces
-        return CycleSnapshot(
-            t=t,
-            wall_time_ns=self.wall_clock_ns(),
-            cycle=self.stats.cycles,
-            mode=self.modes.mode.value,
-            goal=self.goal,
-            bodies={name: BodyPose.from_body(body, name in self._carried) for name, body in bodies.items()},
-            min_distance_m=min_distance,
-            separations=pairs,
-            u_a=forces[0],
-            u_r=forces[1],
-            u_s=forces[2],
-            u_d=forces[3],
-            u=forces[4],
-            loop=LoopTiming(period, compute, self.stats.overruns),
-            faults=tuple(h.message for h in hazards),
-            axes=drive.axes,
-            frames=self._measured_frames,
-        )
-
     def scheduled_cycle(self, deadline: float) -> float:
         """Run the cycle due at ``deadline`` as the loop's thread does: count the whole periods
         it missed as overruns, call ``on_cycle_alive`` if it shows the loop alive (the rule is in
@@ -450,6 +365,17 @@ class ControlLoop:
         if n == 1:
             _logger.error("%s hook failed (further failures counted, not logged): %s", hook, err,
                           exc_info=err)
+
+    # --- the steps of a cycle, in cycle()'s order --------------------------------------------
+
+    def _time_cycle(self, start: float) -> tuple[float, float]:
+        """The cycle starting at ``start`` (loop clock, s): its time since the first cycle and
+        its measured period (since the previous start; the nominal period for the first), s."""
+        if self._t0 is None:
+            self._t0 = start
+        period = self.settings.period_s if self._last_start is None else start - self._last_start
+        self._last_start = start
+        return start - self._t0, period
 
     def _measure(self, now: float, hazards: list[Hazard]) -> Measurement | None:
         """This cycle's measurement: every camera's fit frame -> the vision -> bodies hidden in
@@ -562,6 +488,84 @@ class ControlLoop:
                 )
             )
         return result, pairs, min_distance
+
+    def _update_mode(self, hazards: list[Hazard], now: float) -> None:
+        """The mode this cycle's hazards call for, and an event for each change of either."""
+        transition = self.modes.on_cycle(hazards)
+        # An event is due when a hazard appears or clears, not when only its figures change:
+        # a second camera going stale, or a fault beside a hold of the same kind, is news.
+        hazard_ids = frozenset(h.identity for h in hazards) if hazards else frozenset()
+        if transition is not None:
+            self._apply(transition, now)
+        elif hazard_ids != self._hazard_ids:
+            reason = _join(hazards) if hazards else "faults cleared"
+            self._emit(self.modes.mode, self.modes.mode, reason, now)
+        self._hazard_ids = hazard_ids
+        if not hazards and self.modes.mode is not Mode.FAULT:
+            self._logged.clear()  # healthy again: the next failure is logged (see _log_once)
+
+    def _drive(
+        self,
+        bodies: Mapping[str, Body],
+        raw_pairs: Sequence[BodyPairSeparation],
+        period: float,
+        positions: Mapping[str, float],
+        now: float,
+    ) -> _Drive:
+        """While running toward a goal: one control step, its axis velocities commanded. A
+        refused command holds (latched), a failing step faults; then, as in any other mode,
+        the forces are zero and the axes' samples idle."""
+        forces: tuple[tuple[float, ...], ...] = (ZERO5, ZERO5, ZERO5, ZERO5, ZERO5)
+        samples = None
+        if self.modes.mode is Mode.RUNNING and self.goal is not None:
+            try:
+                step = self.control.step(bodies, raw_pairs, self.goal, period, positions)
+                samples = self.axes.command(step.axis_velocities)
+                forces = tuple(
+                    tuple(float(x) for x in f) for f in (step.u_a, step.u_r, step.u_s, step.u_d, step.u)
+                )
+            except DeviceError as err:  # a controller refused the command: a latched hold
+                samples = None
+                self._apply(self.modes.on_stop(f"device refused the command: {err}"), now)
+            except Exception as err:  # a bug: stop everything, say why
+                self._log_once("control", "control step failed", err)
+                self._apply_fault(f"control step failed: {type(err).__name__}: {err}", now)
+        if samples is None:
+            samples = self.axes.idle_samples()
+        return _Drive(forces, samples)
+
+    def _snapshot(
+        self,
+        t: float,
+        period: float,
+        compute: float,
+        bodies: Mapping[str, Body],
+        pairs: tuple[PairSeparation, ...],
+        min_distance: float | None,
+        drive: _Drive,
+        hazards: list[Hazard],
+    ) -> CycleSnapshot:
+        """The cycle's snapshot (``t``, ``period``, ``compute`` in s; bodies in the stage frame, m)."""
+        forces = drive.forces
+        return CycleSnapshot(
+            t=t,
+            wall_time_ns=self.wall_clock_ns(),
+            cycle=self.stats.cycles,
+            mode=self.modes.mode.value,
+            goal=self.goal,
+            bodies={name: BodyPose.from_body(body, name in self._carried) for name, body in bodies.items()},
+            min_distance_m=min_distance,
+            separations=pairs,
+            u_a=forces[0],
+            u_r=forces[1],
+            u_s=forces[2],
+            u_d=forces[3],
+            u=forces[4],
+            loop=LoopTiming(period, compute, self.stats.overruns),
+            faults=tuple(h.message for h in hazards),
+            axes=drive.axes,
+            frames=self._measured_frames,
+        )
 
     def warm_up(self) -> bool:
         """Run vision, geometry and one control step once, commanding nothing, so that JIT
