@@ -137,7 +137,9 @@ class MicosCorvus(SerialStageController):
             if not 1 <= cfg.channel <= 3:
                 raise ValueError(f"{self.device}: axis {cfg.name} channel {cfg.channel} not in 1..3")
         self.servo_lead = servo_lead
-        self._set_servo_form("increment", servo_lead)  # a Corvus has no jog
+        # A Corvus has no jog. An increment is the bare relative move, left unmarked:
+        # ``_do_move_by`` raises the busy flag that holds back the next one.
+        self._set_servo_form("increment", servo_lead, free=self._free_axes, send=self._do_move_by)
         self.dim = 3
         self._range_nm: dict[int, tuple[float, float]] = {}
         self._controller_busy = False
@@ -230,21 +232,18 @@ class MicosCorvus(SerialStageController):
         self.link.send(f"{self._vector_um(vector)} rmove")
         self._controller_busy = True
 
-    def _do_velocity(self, velocities: Mapping[str, float], changed: bool, elapsed: float) -> None:
-        self._increments.add(velocities, elapsed)
-        if self._controller_busy:
-            return  # a move sent now would block the interpreter until the running one ends
-        send = self._increments.take(velocities)
-        if send:
-            self._do_move_by(send)
+    def _free_axes(self, axes: list[str]) -> list[str]:
+        # The servo form's Corvus part (drivers.servo): busy is controller-wide, and a move
+        # sent now would block the interpreter until the running one ends.
+        return [] if self._controller_busy else axes
 
     def _do_stop(self, axes: list[str]) -> None:
         self.link.send("abort")
-        self._increments.reset()
+        self._servo_form.reset()
 
     def _do_emergency_stop(self) -> None:
         self.link.send_raw(b"\x03")
-        self._increments.reset()
+        self._servo_form.reset()
 
     def _do_probe(self) -> None:
         self.link.send(f"1 {next(iter(self.axes.values())).channel} setunit")

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 from drivers.errors import GarbledReplyError, ProtocolError, WrongDeviceError
 from drivers.serial_link import SerialLink
 from drivers.serial_stage import SerialStageController
+from drivers.servo import JogServo
 from drivers.stage import AxisConfig, AxisReading
 
 DEVICE = "sigma-shot"
@@ -174,7 +175,13 @@ class SigmaShot(SerialStageController):
         **options: float,
     ) -> None:
         super().__init__(port, axes, **options)
-        self._set_servo_form(servo, servo_lead)
+        self._set_servo_form(
+            servo,
+            servo_lead,
+            free=self._free_axes,
+            send=self._send_increment,
+            jog=JogServo(start=self._start_jog, halt=self._stop_axis),
+        )
         if axis_count not in (2, 4):
             raise ValueError(f"{self.device}: axis_count must be 2 or 4, got {axis_count!r}")
         for cfg in self.axes.values():
@@ -294,35 +301,32 @@ class SigmaShot(SerialStageController):
     def _do_probe(self) -> None:
         self._cmd(f"L:{next(iter(self.axes.values())).channel}")
 
-    def _do_velocity(self, velocities: Mapping[str, float], changed: bool, elapsed: float) -> None:
-        if self.servo == "increment":
-            self._increments.add(velocities, elapsed)
-            if any(s.moving for s in self.state().axes.values()):
-                return  # busy is controller-wide: the next increment waits for this one
-            send = self._increments.take(velocities)
-            self._do_move_by(send)
-            self._mark_commanded(send)
-            return
-        if not changed:
-            return
-        for axis, v in velocities.items():
-            ch = self.axes[axis].channel
-            pps = round(abs(v))
-            if pps < 1:
-                self._cmd(f"L:{ch}")
-                continue
-            self._last_dir[axis] = 1 if v > 0 else -1
-            self._cmd(f"D:{ch}S{min(self.min_speed, pps)}F{pps}R{self.accel_ms}")
-            self._cmd(f"J:{ch}{'+' if v > 0 else '-'}")
-            self._cmd("G:")
+    # the servo form's SHOT part (drivers.servo) -----------------------------
+    def _free_axes(self, axes: list[str]) -> list[str]:
+        # Busy is controller-wide: the next increment waits for this one.
+        return [] if any(s.moving for s in self.state().axes.values()) else axes
+
+    def _send_increment(self, steps: Mapping[str, int]) -> None:
+        self._do_move_by(steps)
+        self._mark_commanded(steps)
+
+    def _start_jog(self, axis: str, pps: int, forward: bool) -> None:
+        ch = self.axes[axis].channel
+        self._last_dir[axis] = 1 if forward else -1
+        self._cmd(f"D:{ch}S{min(self.min_speed, pps)}F{pps}R{self.accel_ms}")
+        self._cmd(f"J:{ch}{'+' if forward else '-'}")
+        self._cmd("G:")
+
+    def _stop_axis(self, axis: str) -> None:
+        self._cmd(f"L:{self.axes[axis].channel}")
 
     def _do_stop(self, axes: list[str]) -> None:
-        self._increments.reset()
+        self._servo_form.reset()
         for axis in axes:
-            self._cmd(f"L:{self.axes[axis].channel}")
+            self._stop_axis(axis)
 
     def _do_emergency_stop(self) -> None:
-        self._increments.reset()
+        self._servo_form.reset()
         self._cmd("L:E")
 
     def _do_home(self, axes: list[str]) -> None:

@@ -55,6 +55,7 @@ from drivers.errors import (
 )
 from drivers.lifecycle import Lifecycle, LifecycleDevice
 from drivers.realtime import request_fifo
+from drivers.servo import ServoIncrements  # its home is drivers.servo; kept importable from here
 
 _logger = logging.getLogger(__name__)
 
@@ -950,45 +951,6 @@ class StageController(LifecycleDevice):
                 self._target_steps[n] = None
                 self._planned[n] = None  # the polled positions are the truth again
             self._publish_locked()
-
-
-class ServoIncrements:
-    """The "small incremental moves" servo form: integrates commanded velocities (steps/s)
-    into pending displacements that a driver sends as relative moves whenever the axis is
-    free. At most ``lead`` seconds of travel are kept pending, so a slow or busy link makes
-    the axis lag by a bounded amount instead of running away.
-
-    Safety bound: a driver sends one increment only when the axis is idle, and an increment
-    is at most ``|v| * lead`` (v = the velocity commanded when it was sent). A controller
-    that loses its link therefore finishes at most that one move and stops by itself: at
-    most ``max_velocity * lead`` of travel, over at most ``lead`` plus the stage's own ramps
-    (when the stage's speed is at least ``|v|``). A jog, in contrast, runs until a command
-    stops it."""
-
-    def __init__(self, axes: Iterable[str], lead: float) -> None:
-        if not lead > 0:
-            raise ValueError(f"servo lead must be > 0 s, got {lead!r}")
-        self.lead = lead
-        self._pending: dict[str, float] = dict.fromkeys(axes, 0.0)
-
-    def add(self, velocities: Mapping[str, float], elapsed: float) -> None:
-        for axis, v in velocities.items():
-            cap = abs(v) * self.lead
-            pending = self._pending[axis] + v * elapsed if v else 0.0
-            self._pending[axis] = max(-cap, min(cap, pending))
-
-    def take(self, axes: Iterable[str]) -> dict[str, int]:
-        """Whole steps ready to send for ``axes`` (removed from the pending amounts)."""
-        out = {}
-        for axis in axes:
-            steps = round(self._pending[axis])
-            if steps:
-                self._pending[axis] -= steps
-                out[axis] = steps
-        return out
-
-    def reset(self) -> None:
-        self._pending = dict.fromkeys(self._pending, 0.0)
 
 
 def axes_by_channel(axes: Mapping[str, AxisConfig]) -> dict[int, AxisConfig]:

@@ -42,6 +42,7 @@ from drivers.errors import (
 )
 from drivers.serial_link import SerialLink
 from drivers.serial_stage import SerialStageController
+from drivers.servo import JogServo
 from drivers.stage import AxisConfig, AxisReading
 
 DEVICE = "suruga-ds102"
@@ -131,8 +132,14 @@ class SurugaDs102(SerialStageController):
         **options: float,
     ) -> None:
         super().__init__(port, axes, **options)
-        # The next increment waits for this one to end and for its late busy bit.
-        self._set_servo_form(servo, servo_lead, extra_lag=self.busy_grace)
+        self._set_servo_form(
+            servo,
+            servo_lead,
+            free=self._settled_axes,
+            send=self._send_increment,
+            jog=JogServo(start=self._start_jog, halt=self._stop_axis),
+            extra_lag=self.busy_grace,  # the next increment also waits for its late busy bit
+        )
         for cfg in self.axes.values():
             if not 1 <= cfg.channel <= 6:
                 raise ValueError(f"{self.device}: axis {cfg.name} channel {cfg.channel} not in 1..6")
@@ -192,36 +199,33 @@ class SurugaDs102(SerialStageController):
                 direction = "CW" if steps > 0 else "CCW"
                 self.link.send(f"AXI{self._ch(axis)}:PULS {abs(int(steps))}:GO {direction}")
 
-    def _do_velocity(self, velocities: Mapping[str, float], changed: bool, elapsed: float) -> None:
-        if self.servo == "increment":
-            self._increments.add(velocities, elapsed)
-            # Only after a reading that is idle and later than the last GO plus its busy-bit
-            # grace: an older idle reading (round-robin polls) would stack increments.
-            send = self._increments.take(a for a in velocities if self._settled(a))
-            state = self.state().axes
-            self._do_move_by(send)
-            # Its busy bit, too, rises late. That idle reading is final, so the increment's end
-            # is known: an axis found idle elsewhere after the grace latches a stuck-axis fault.
-            self._mark_commanded(send, {a: state[a].position_steps + n for a, n in send.items()})
-            return
-        if not changed:
-            return  # a jog runs on by itself
-        for axis, v in velocities.items():
-            ch = self._ch(axis)
-            pps = round(abs(v))
-            if pps < 1:
-                self.link.send(f"AXI{ch}:STOP 1")
-            else:
-                self.link.send(f"AXI{ch}:F0 {pps}:GO {'CWJ' if v > 0 else 'CCWJ'}")
+    # the servo form's DS102 part (drivers.servo) ----------------------------
+    def _settled_axes(self, axes: list[str]) -> list[str]:
+        # Only after a reading that is idle and later than the last GO plus its busy-bit
+        # grace: an older idle reading (round-robin polls) would stack increments.
+        return [a for a in axes if self._settled(a)]
+
+    def _send_increment(self, steps: Mapping[str, int]) -> None:
+        state = self.state().axes
+        self._do_move_by(steps)
+        # Its busy bit, too, rises late. That idle reading is final, so the increment's end
+        # is known: an axis found idle elsewhere after the grace latches a stuck-axis fault.
+        self._mark_commanded(steps, {a: state[a].position_steps + n for a, n in steps.items()})
+
+    def _start_jog(self, axis: str, pps: int, forward: bool) -> None:
+        self.link.send(f"AXI{self._ch(axis)}:F0 {pps}:GO {'CWJ' if forward else 'CCWJ'}")
+
+    def _stop_axis(self, axis: str) -> None:
+        self.link.send(f"AXI{self._ch(axis)}:STOP 1")
 
     def _do_stop(self, axes: list[str]) -> None:
-        self._increments.reset()
+        self._servo_form.reset()
         for axis in axes:
-            self.link.send(f"AXI{self._ch(axis)}:STOP 1")
+            self._stop_axis(axis)
 
     def _do_emergency_stop(self) -> None:
         self.link.send("STOP 0")
-        self._increments.reset()
+        self._servo_form.reset()
 
     def _do_home(self, axes: list[str]) -> None:
         for axis in axes:
