@@ -26,6 +26,7 @@ from daemon.runtime.assemble import build_loop
 from daemon.runtime.snapshot import CommandInbox, CycleSnapshot, ModeEvent, Resume, SetGoal
 from sim_backends.render_worker import ProcessRenderer
 from tests.depth import cases, full
+from tests.reliability.load_conditions import frames_late, reused_frames
 
 ROOT = Path(__file__).resolve().parents[2]
 GOAL = (1619e-6, 1314e-6, -500e-6)
@@ -169,13 +170,6 @@ def _hold_cycles(snaps: list[CycleSnapshot]) -> list[CycleSnapshot]:
     return [s for s in snaps if s.mode != "running"]
 
 
-def _reused_frames(snaps: list[CycleSnapshot], camera: str) -> int:
-    """Cycles that measured the same frame of ``camera`` as the cycle before: its next frame was
-    not there in time (the renderer late on a busy machine), which ages the pair by a period."""
-    ids = [s.frames[camera] for s in snaps if camera in s.frames]
-    return sum(1 for a, b in zip(ids, ids[1:], strict=False) if b == a)
-
-
 def test_one_dropped_frame_in_three_never_holds_the_rig(rig: RenderedRig):
     """The docs' claim on dropped frames, with its rate: frames lost one at a time (here every
     third one of camera i) never hold a rig whose loop keeps its period.
@@ -224,8 +218,8 @@ def test_one_dropped_frame_in_three_never_holds_the_rig(rig: RenderedRig):
         )
         print(reason)
         pytest.skip(reason)
-    reused = _reused_frames(before, "i") + _reused_frames(after, "i")
-    if reused > 0.02 * (len(before) + len(after)):
+    if frames_late([*before, *after], "i"):
+        reused = reused_frames(before, "i") + reused_frames(after, "i")
         # The claim is about frames lost one at a time: a frame that is late (the camera's
         # renderer starved of CPU) next to a lost one is two missing periods, past the stale
         # limit of three (seen beside two CPU hogs and three other jobs: frames 61-74 ms old).

@@ -17,6 +17,7 @@ from daemon.cli.sim_rig_assembly import SimRig
 from daemon.config import load_config
 from daemon.runtime.assemble import build_loop
 from daemon.runtime.snapshot import CommandInbox, CycleSnapshot, Resume, SetGoal
+from tests.reliability.load_conditions import frames_late, reused_frames
 
 if TYPE_CHECKING:
     from tests.conftest import CaptureSink  # the shared `capture_sink` fixture
@@ -328,13 +329,28 @@ def test_fault_frozen_frame(rig: Rig) -> None:
 
 
 def test_fault_dropped_frames_are_tolerated_and_counted(rig: Rig) -> None:
+    """One frame in three lost: counted, and the rig goes on. That no cycle holds for it is a
+    claim about a loop that keeps its period and cameras that deliver on time (the newest frame
+    is then never older than 2 periods): on a machine that cannot give it those, a hold among
+    late cycles or late frames skips that part, saying so (tests/reliability/
+    test_camera_recovery.py tests the claim itself, against baselines of the same run)."""
     rig.start_moving()
     cam = rig.sim.cameras["i"]
-    cam.drop_every = 3  # one frame in three lost: the newest frame is never older than 2 periods
+    overruns, first = rig.loop.stats.overruns, len(rig.capture.snapshots)
+    cam.drop_every = 3
     time.sleep(1.0)
     assert cam.dropped_frames > 10
-    assert all(s.mode == "running" for s in rig.capture.snapshots[-40:])
+    window = rig.capture.snapshots[first:]
+    late_cycles = rig.loop.stats.overruns - overruns
+    held = [s for s in window[-40:] if s.mode != "running"]
     moves_on(rig)
+    if held and (late_cycles or frames_late(window, "j")):
+        pytest.skip(
+            f"machine too busy to test 'never holds': {len(held)} of the last 40 cycles held "
+            f"({sorted({f for s in held for f in s.faults})[:2]}), with {late_cycles} late cycles and "
+            f"{reused_frames(window, 'j')} of {len(window)} cycles reusing camera j's frame"
+        )
+    assert not held, [s.faults for s in held]
 
 
 def test_fault_pose_jump(rig: Rig) -> None:
