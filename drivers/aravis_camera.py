@@ -238,7 +238,7 @@ class AravisCamera(Camera):
     # ------------------------------------------------------------------ helpers
     def _gerror(self, err: Exception, doing: str) -> DeviceError:
         arv = aravis()
-        code = getattr(err, "code", None)
+        code = getattr(err, "code", None)  # a GLib.Error has code and message; others neither
         message = getattr(err, "message", None) or str(err)
         if code in (int(arv.DeviceError.NOT_CONNECTED), int(arv.DeviceError.NOT_FOUND)):
             return DisconnectedError(self.device_label, f"{doing}: {message}")

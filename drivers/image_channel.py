@@ -139,7 +139,7 @@ def _field(obj: dict[str, Any], key: str, kind: type | tuple[type, ...], where: 
         raise ImageMessageError(f"{where}: missing field {key!r}")
     value = obj[key]
     if not isinstance(value, kind) or isinstance(value, bool):
-        expected = getattr(kind, "__name__", kind)
+        expected = getattr(kind, "__name__", kind)  # a type, or a tuple of types
         raise ImageMessageError(f"{where}.{key}: expected {expected}, got {value!r:.40}")
     return value
 

@@ -136,7 +136,7 @@ def _describe(hint: Any) -> str:
             (item,) = (typing.get_args(member) + (Any,))[:1]
             parts.append(f"a list of {_describe(item)}")
         else:
-            parts.append(getattr(member, "__name__", str(member)))
+            parts.append(getattr(member, "__name__", str(member)))  # a class, or a typing form
     return " or ".join(parts) or "nothing"
 
 

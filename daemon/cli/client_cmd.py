@@ -207,6 +207,8 @@ def run_local_estop(args: argparse.Namespace) -> int:
 
 
 def run_simple(args: argparse.Namespace) -> int:
+    # Only estop has the local e-stop options (_local_estop_options); the other simple
+    # commands' namespaces lack them.
     if getattr(args, "local", False):
         return run_local_estop(args)
     if getattr(args, "socket", None) is not None:

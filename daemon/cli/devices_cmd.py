@@ -15,6 +15,7 @@ fails is an error at once), and any fault latched while they run ends them at on
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import signal
@@ -287,8 +288,7 @@ def _cameras(args: argparse.Namespace) -> int:
         raise CliError(_cause(err)) from None
     except Exception as err:  # noqa: BLE001 - GLib errors from discovery become one line
         raise CliError(f"camera discovery failed: {err}") from None
-    fields = ("vendor", "model", "serial", "protocol", "address", "device_id")
-    found = [{f: getattr(cam, f, "") for f in fields} for cam in cameras]
+    found = [dataclasses.asdict(cam) for cam in cameras]
     if args.json:
         print(json.dumps(found))
     elif not found:

@@ -212,6 +212,7 @@ def _report(command: str, err: Exception) -> int:
 
 
 def _types(names: tuple[tuple[str, str], ...]) -> tuple[type, ...]:
+    # Only the libraries already imported can have raised their errors: none is imported here.
     found = (getattr(sys.modules.get(module), name, None) for module, name in names)
     return tuple(t for t in found if isinstance(t, type))
 

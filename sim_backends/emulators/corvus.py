@@ -111,6 +111,7 @@ class CorvusEmulator(LineEmulator):
             self._stack.clear()
             self._errors.append(1001)
             return []
+        # Venus commands dispatch by name to the _w_<command> methods; None: unknown command.
         handler = getattr(self, "_w_" + _ALIASES.get(word, word), None) if word.isalpha() else None
         if handler is None:
             self._stack.clear()
