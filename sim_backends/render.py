@@ -37,7 +37,40 @@ from daemon.vision.camera_model import CameraModel
 Roi = tuple[int, int, int, int]
 
 _TILE = 8
-_NPARAM = 29  # per-cylinder parameter vector, see _cylinder_params
+
+# Slots of the per-cylinder parameter vector (_cylinder_params packs it, the kernels read it).
+# Image quantities are in ROI pixel coordinates (x = column, y = row, origin at the ROI's
+# top-left pixel); "unit" vectors are unit length in that frame.
+P_P0X = 0  #: near end-disk centre (the cylinder's base), x, px
+P_P0Y = 1  #: near end-disk centre, y, px
+P_P1X = 2  #: far end-disk centre (of the visible length), x, px
+P_P1Y = 3  #: far end-disk centre, y, px
+P_MAJX = 4  #: end ellipse's major-axis direction, unit vector, x
+P_MAJY = 5  #: end ellipse's major-axis direction, unit vector, y
+P_SEMI_A = 6  #: end ellipse's semi-major axis, px
+P_SEMI_B = 7  #: end ellipse's semi-minor axis, px (~0: the disk is seen edge-on)
+P_WX = 8  #: half-chord w (end-ellipse point farthest across the axis, from the centre), x, px
+P_WY = 9  #: half-chord w, y, px
+P_HAS_PAR = 10  #: 1.0 if the silhouette has a parallelogram between the end ellipses, else 0.0
+P_AXX = 11  #: projected axis direction, x, px per m along the 3-D axis
+P_AXY = 12  #: projected axis direction, y, px per m along the 3-D axis
+P_LENGTH = 13  #: visible length along the 3-D axis, m (the far end cut beyond the ROI)
+P_Z0 = 14  #: depth of the base from the focal plane along the view, m
+P_ZDIR = 15  #: depth change per metre along the axis (view direction . axis), m/m
+P_BAND = 16  #: half-width of the band around the outline computed analytically, px
+P_LOX = 17  #: bounding box of the silhouette plus the band, min x, px
+P_LOY = 18  #: bounding box, min y, px
+P_HIX = 19  #: bounding box, max x, px
+P_HIY = 20  #: bounding box, max y, px
+P_AXNORM = 21  #: length of the projected axis (P_AXX, P_AXY), px/m
+P_UX = 22  #: projected axis direction, unit vector, x
+P_UY = 23  #: projected axis direction, unit vector, y
+P_HALF = 24  #: half-width h of the parallelogram across the axis, px
+P_WT = 25  #: component of w along the axis (w . u), px
+P_LEN_PX = 26  #: projected visible length (P_AXNORM * P_LENGTH), px
+P_VX = 27  #: conjugate semi-diameter v of the end ellipse, pointing along the axis, x, px
+P_VY = 28  #: conjugate semi-diameter v, y, px
+_NPARAM = P_VY + 1  # length of the parameter vector: 29 floats
 
 
 @dataclass(frozen=True)
@@ -120,26 +153,26 @@ def _cylinder_params(cyl: Cylinder, cam: CameraModel, roi: Roi, p: RenderParams)
         vv = np.zeros(2)
         has_par = 0.0
     out = np.zeros(_NPARAM)
-    out[0:2] = p0
-    out[2:4] = p1
-    out[4:6] = U[:, 0]
-    out[6] = A
-    out[7] = B
-    out[8:10] = wv
-    out[10] = has_par
-    out[11:13] = ax2
-    out[13] = length
-    out[14] = z0
-    out[15] = zdir
-    out[16] = band
-    out[17:19] = lo
-    out[19:21] = hi
-    out[21] = ax2_norm
-    out[22:24] = u
-    out[24] = half
-    out[25] = float(wv @ u)
-    out[26] = ax2_norm * length
-    out[27:29] = vv
+    out[P_P0X], out[P_P0Y] = p0
+    out[P_P1X], out[P_P1Y] = p1
+    out[P_MAJX], out[P_MAJY] = U[:, 0]
+    out[P_SEMI_A] = A
+    out[P_SEMI_B] = B
+    out[P_WX], out[P_WY] = wv
+    out[P_HAS_PAR] = has_par
+    out[P_AXX], out[P_AXY] = ax2
+    out[P_LENGTH] = length
+    out[P_Z0] = z0
+    out[P_ZDIR] = zdir
+    out[P_BAND] = band
+    out[P_LOX], out[P_LOY] = lo
+    out[P_HIX], out[P_HIY] = hi
+    out[P_AXNORM] = ax2_norm
+    out[P_UX], out[P_UY] = u
+    out[P_HALF] = half
+    out[P_WT] = float(wv @ u)
+    out[P_LEN_PX] = ax2_norm * length
+    out[P_VX], out[P_VY] = vv
     return out
 
 
@@ -234,10 +267,10 @@ def _segment_distance(px: float, py: float, ax: float, ay: float, bx: float, by:
 @numba.njit(cache=True)
 def _parallelogram_sd_exact(px: float, py: float, c: np.ndarray) -> float:
     """Signed distance to the parallelogram p0 +- w, p1 +- w from its four edges."""
-    ax, ay = c[0] + c[8], c[1] + c[9]
-    bx, by = c[2] + c[8], c[3] + c[9]
-    cx, cy = c[2] - c[8], c[3] - c[9]
-    dx, dy = c[0] - c[8], c[1] - c[9]
+    ax, ay = c[P_P0X] + c[P_WX], c[P_P0Y] + c[P_WY]
+    bx, by = c[P_P1X] + c[P_WX], c[P_P1Y] + c[P_WY]
+    cx, cy = c[P_P1X] - c[P_WX], c[P_P1Y] - c[P_WY]
+    dx, dy = c[P_P0X] - c[P_WX], c[P_P0Y] - c[P_WY]
     dist = min(
         min(_segment_distance(px, py, ax, ay, bx, by), _segment_distance(px, py, bx, by, cx, cy)),
         min(_segment_distance(px, py, cx, cy, dx, dy), _segment_distance(px, py, dx, dy, ax, ay)),
@@ -259,15 +292,15 @@ def _parallelogram_sd(px: float, py: float, c: np.ndarray) -> float:
     parallelogram is 0 <= s <= L, |n| <= h. The common cases (inside, beside a side) are closed
     form; corners and the regions beyond the chords fall back to the four segment distances.
     """
-    if c[10] == 0.0:
+    if c[P_HAS_PAR] == 0.0:
         return 1e30
-    rx = px - c[0]
-    ry = py - c[1]
-    t = rx * c[22] + ry * c[23]
-    nn = -rx * c[23] + ry * c[22]
-    h = c[24]
-    wt = c[25]
-    length = c[26]
+    rx = px - c[P_P0X]
+    ry = py - c[P_P0Y]
+    t = rx * c[P_UX] + ry * c[P_UY]
+    nn = -rx * c[P_UY] + ry * c[P_UX]
+    h = c[P_HALF]
+    wt = c[P_WT]
+    length = c[P_LEN_PX]
     an = abs(nn)
     if an <= h:
         s = t - (wt / h) * nn
@@ -291,22 +324,22 @@ def _ellipse_sd_at(
     rx = px - cx
     ry = py - cy
     r = math.sqrt(rx * rx + ry * ry)
-    if r - c[6] > limit:
-        return r - c[6], False
-    if c[7] - r > limit:
-        return r - c[7], False
-    u0 = rx * c[4] + ry * c[5]
-    u1 = -rx * c[5] + ry * c[4]
-    sd, f0, f1 = _ellipse_foot(c[6], c[7], u0, u1)
-    if c[10] == 0.0:
+    if r - c[P_SEMI_A] > limit:
+        return r - c[P_SEMI_A], False
+    if c[P_SEMI_B] - r > limit:
+        return r - c[P_SEMI_B], False
+    u0 = rx * c[P_MAJX] + ry * c[P_MAJY]
+    u1 = -rx * c[P_MAJY] + ry * c[P_MAJX]
+    sd, f0, f1 = _ellipse_foot(c[P_SEMI_A], c[P_SEMI_B], u0, u1)
+    if c[P_HAS_PAR] == 0.0:
         return sd, True
     # Foot in the parallelogram's sheared coordinate s (0 at the near chord, L at the far one).
-    fx = cx + f0 * c[4] - f1 * c[5] - c[0]
-    fy = cy + f0 * c[5] + f1 * c[4] - c[1]
-    t = fx * c[22] + fy * c[23]
-    nn = -fx * c[23] + fy * c[22]
-    s = t - (c[25] / c[24]) * nn
-    outer = s >= c[26] - 1e-9 if far_end else s <= 1e-9
+    fx = cx + f0 * c[P_MAJX] - f1 * c[P_MAJY] - c[P_P0X]
+    fy = cy + f0 * c[P_MAJY] + f1 * c[P_MAJX] - c[P_P0Y]
+    t = fx * c[P_UX] + fy * c[P_UY]
+    nn = -fx * c[P_UY] + fy * c[P_UX]
+    s = t - (c[P_WT] / c[P_HALF]) * nn
+    outer = s >= c[P_LEN_PX] - 1e-9 if far_end else s <= 1e-9
     return sd, outer
 
 
@@ -318,8 +351,8 @@ def _outer_arc_distance(px: float, py: float, cx: float, cy: float, c: np.ndarra
     best = 1e300
     for k in range(17):
         f = math.pi * k / 16.0
-        ex = cx + math.cos(f) * c[8] + sv * math.sin(f) * c[27] - px
-        ey = cy + math.cos(f) * c[9] + sv * math.sin(f) * c[28] - py
+        ex = cx + math.cos(f) * c[P_WX] + sv * math.sin(f) * c[P_VX] - px
+        ey = cy + math.cos(f) * c[P_WY] + sv * math.sin(f) * c[P_VY] - py
         d2 = ex * ex + ey * ey
         if d2 < best:
             best = d2
@@ -330,11 +363,11 @@ def _outer_arc_distance(px: float, py: float, cx: float, cy: float, c: np.ndarra
     for _ in range(32):
         f1 = hi - gr * (hi - lo)
         f2 = lo + gr * (hi - lo)
-        ex = cx + math.cos(f1) * c[8] + sv * math.sin(f1) * c[27] - px
-        ey = cy + math.cos(f1) * c[9] + sv * math.sin(f1) * c[28] - py
+        ex = cx + math.cos(f1) * c[P_WX] + sv * math.sin(f1) * c[P_VX] - px
+        ey = cy + math.cos(f1) * c[P_WY] + sv * math.sin(f1) * c[P_VY] - py
         d1 = ex * ex + ey * ey
-        ex = cx + math.cos(f2) * c[8] + sv * math.sin(f2) * c[27] - px
-        ey = cy + math.cos(f2) * c[9] + sv * math.sin(f2) * c[28] - py
+        ex = cx + math.cos(f2) * c[P_WX] + sv * math.sin(f2) * c[P_VX] - px
+        ey = cy + math.cos(f2) * c[P_WY] + sv * math.sin(f2) * c[P_VY] - py
         d2 = ex * ex + ey * ey
         if d1 < d2:
             hi = f2
@@ -356,12 +389,12 @@ def _cyl_sd(px: float, py: float, c: np.ndarray, limit: float) -> float:
     sd_p = _parallelogram_sd(px, py, c)
     if sd_p < -limit:
         return sd_p
-    sd0, outer0 = _ellipse_sd_at(px, py, c[0], c[1], c, limit, False)
+    sd0, outer0 = _ellipse_sd_at(px, py, c[P_P0X], c[P_P0Y], c, limit, False)
     if sd0 < -limit:
         return sd0
     sd1, outer1 = 1e30, False
-    if c[13] > 0.0:
-        sd1, outer1 = _ellipse_sd_at(px, py, c[2], c[3], c, limit, True)
+    if c[P_LENGTH] > 0.0:
+        sd1, outer1 = _ellipse_sd_at(px, py, c[P_P1X], c[P_P1Y], c, limit, True)
         if sd1 < -limit:
             return sd1
     if sd_p >= 0.0 and sd0 >= 0.0 and sd1 >= 0.0:
@@ -371,10 +404,14 @@ def _cyl_sd(px: float, py: float, c: np.ndarray, limit: float) -> float:
         # from the chords and corners): the parallelogram's own depth is the outline's.
         return sd_p
     depth = 1e30
-    if c[10] != 0.0:
+    if c[P_HAS_PAR] != 0.0:
         depth = min(
-            _segment_distance(px, py, c[0] + c[8], c[1] + c[9], c[2] + c[8], c[3] + c[9]),
-            _segment_distance(px, py, c[0] - c[8], c[1] - c[9], c[2] - c[8], c[3] - c[9]),
+            _segment_distance(
+                px, py, c[P_P0X] + c[P_WX], c[P_P0Y] + c[P_WY], c[P_P1X] + c[P_WX], c[P_P1Y] + c[P_WY]
+            ),
+            _segment_distance(
+                px, py, c[P_P0X] - c[P_WX], c[P_P0Y] - c[P_WY], c[P_P1X] - c[P_WX], c[P_P1Y] - c[P_WY]
+            ),
         )
     # An inner-arc foot does not rule out a closer point on the outer arc (near the corners the
     # arc bends with radius b^2/a, ~1 px for a slightly tilted part): search the outer arc.
@@ -382,32 +419,32 @@ def _cyl_sd(px: float, py: float, c: np.ndarray, limit: float) -> float:
     # distance to them from below; depths beyond ``limit`` need no precision.
     s_p = 0.0
     k = 1.0
-    if c[10] != 0.0:
-        rx = px - c[0]
-        ry = py - c[1]
-        s_p = (rx * c[22] + ry * c[23]) - (c[25] / c[24]) * (-rx * c[23] + ry * c[22])
-        k = c[24] / math.sqrt(c[24] * c[24] + c[25] * c[25])
+    if c[P_HAS_PAR] != 0.0:
+        rx = px - c[P_P0X]
+        ry = py - c[P_P0Y]
+        s_p = (rx * c[P_UX] + ry * c[P_UY]) - (c[P_WT] / c[P_HALF]) * (-rx * c[P_UY] + ry * c[P_UX])
+        k = c[P_HALF] / math.sqrt(c[P_HALF] * c[P_HALF] + c[P_WT] * c[P_WT])
     cap = min(depth, limit)
     if sd0 < limit:
-        if outer0 or c[10] == 0.0:
+        if outer0 or c[P_HAS_PAR] == 0.0:
             depth = min(depth, abs(sd0))
         elif max(s_p, 0.0) * k < cap:
-            depth = min(depth, _outer_arc_distance(px, py, c[0], c[1], c, -1.0))
+            depth = min(depth, _outer_arc_distance(px, py, c[P_P0X], c[P_P0Y], c, -1.0))
     if sd1 < limit:
         if outer1:
             depth = min(depth, abs(sd1))
-        elif max(c[26] - s_p, 0.0) * k < cap:
-            depth = min(depth, _outer_arc_distance(px, py, c[2], c[3], c, 1.0))
+        elif max(c[P_LEN_PX] - s_p, 0.0) * k < cap:
+            depth = min(depth, _outer_arc_distance(px, py, c[P_P1X], c[P_P1Y], c, 1.0))
     return -depth
 
 
 @numba.njit(cache=True)
 def _sigma_at(px: float, py: float, c: np.ndarray, blur: float, defocus: float) -> float:
     t = 0.0
-    if c[21] > 1e-9:
-        t = ((px - c[0]) * c[11] + (py - c[1]) * c[12]) / (c[21] * c[21])
-        t = min(max(t, 0.0), c[13])
-    dz = c[14] + t * c[15]
+    if c[P_AXNORM] > 1e-9:
+        t = ((px - c[P_P0X]) * c[P_AXX] + (py - c[P_P0Y]) * c[P_AXY]) / (c[P_AXNORM] * c[P_AXNORM])
+        t = min(max(t, 0.0), c[P_LENGTH])
+    dz = c[P_Z0] + t * c[P_ZDIR]
     s = defocus * dz
     return math.sqrt(blur * blur + s * s + 1.0 / 12.0)
 
@@ -436,11 +473,11 @@ def _render_kernel(cyl, w, h, blur, defocus, level_bg, level_fg, sig_bg, sig_fg,
             for k in range(n):
                 near[k] = False
                 c = cyl[k]
-                if cxm + half_diag < c[17] or cym + half_diag < c[18]:
+                if cxm + half_diag < c[P_LOX] or cym + half_diag < c[P_LOY]:
                     continue
-                if cxm - half_diag > c[19] or cym - half_diag > c[20]:
+                if cxm - half_diag > c[P_HIX] or cym - half_diag > c[P_HIY]:
                     continue
-                lim = c[16] + half_diag
+                lim = c[P_BAND] + half_diag
                 sd = _cyl_sd(cxm, cym, c, lim)
                 if sd < -lim:
                     tile_cov = 1.0
@@ -473,11 +510,11 @@ def _render_kernel(cyl, w, h, blur, defocus, level_bg, level_fg, sig_bg, sig_fg,
                         if not near[k]:
                             continue
                         c = cyl[k]
-                        sd = _cyl_sd(float(xx), float(yy), c, c[16])
-                        if sd < -c[16]:
+                        sd = _cyl_sd(float(xx), float(yy), c, c[P_BAND])
+                        if sd < -c[P_BAND]:
                             total = 1.0
                             break
-                        if sd > c[16]:
+                        if sd > c[P_BAND]:
                             continue
                         sig = _sigma_at(float(xx), float(yy), c, blur, defocus)
                         total += _coverage(sd, sig)
