@@ -21,7 +21,18 @@ P_COS_PAR, P_STILL, P_WINDOW, P_PROGRESS, P_FAR, P_ON, P_OFF, P_DT = range(8, 16
 P_ROT_LEN = 16
 N_PARAMS = 17
 BARRIER_SWEEPS = 20
-OBS_WIDTH = 20  # floats per (run, obstacle) record of law_kernel's ``obs``
+
+# Slots of one (run, obstacle) record of law_kernel's ``obs``: the pair (obstacle k, body b) of
+# :class:`daemon.control.law.ObstacleArrays`, in the law's frame. A 3-vector takes 3 slots.
+O_DIST = 0  #: clearance >= 0, m
+O_PEN = 1  #: overlap depth >= 0, m (0 when apart)
+O_NORMAL = 2  #: 3 slots: unit vector along which b must move to get away from the obstacle
+O_POINT_B = 5  #: 3 slots: closest (or witness) point on b, m
+O_POINT_OBS = 8  #: 3 slots: closest (or witness) point on the obstacle, m
+O_AXIS = 11  #: 3 slots: the obstacle's main axis d_k, unit vector
+O_BASE = 14  #: 3 slots: the obstacle's end-disk centre C0_k, m
+O_VEL = 17  #: 3 slots: the obstacle's velocity, m/s
+OBS_WIDTH = O_VEL + 3  # floats per record: 20
 
 # Field codes written into ``error[0]``.
 FIELDS = (
@@ -91,15 +102,19 @@ def _omega(alpha, beta, ra, rb):
 
 @njit(cache=True)
 def law_kernel(x3, obs, valid, K_pp, K_pd, K_rs, K_rd, params, mem_stuck, mem_f, u, flags, new, error):
-    """x3 = (state, rate, goal) (3, M, 5); obs (M, K, 20) per pair: distance, penetration,
-    normal (3), point_b (3), point_obstacle (3), axis (3), base (3), velocity (3); mem_f =
+    """x3 = (state, rate, goal) (3, M, 5); obs (M, K, OBS_WIDTH) per pair: distance, penetration,
+    normal (3), point_b (3), point_obstacle (3), axis (3), base (3), velocity (3) (``O_*``); mem_f =
     (blocked, free, best, since) (4, M). Outputs: u = (u_a, u_r, u_s, u_d) (4, M, 5); flags =
     (repulsion, stuck, contact, new stuck) (4, M); new = new mem_f (4, M). (Packed: fewer
     arguments make the per-call dispatch cheap.)"""
     state, rate, goal = x3[0], x3[1], x3[2]
-    dist, pen = obs[:, :, 0], obs[:, :, 1]
-    normal, pb, po = obs[:, :, 2:5], obs[:, :, 5:8], obs[:, :, 8:11]
-    axis, base, vel = obs[:, :, 11:14], obs[:, :, 14:17], obs[:, :, 17:20]
+    dist, pen = obs[:, :, O_DIST], obs[:, :, O_PEN]
+    normal = obs[:, :, O_NORMAL : O_NORMAL + 3]
+    pb = obs[:, :, O_POINT_B : O_POINT_B + 3]
+    po = obs[:, :, O_POINT_OBS : O_POINT_OBS + 3]
+    axis = obs[:, :, O_AXIS : O_AXIS + 3]
+    base = obs[:, :, O_BASE : O_BASE + 3]
+    vel = obs[:, :, O_VEL : O_VEL + 3]
     mem_blocked, mem_free, mem_best, mem_since = mem_f[0], mem_f[1], mem_f[2], mem_f[3]
     u_a, u_r, u_s, u_d = u[0], u[1], u[2], u[3]
     f_rep, f_stuck, f_contact, n_stuck = flags[0], flags[1], flags[2], flags[3]

@@ -177,6 +177,13 @@ def _as(value: object, shape: tuple[int, ...], name: str, dtype: type = np.float
     return a
 
 
+#: The 3-vector fields of :class:`ObstacleArrays` and their first slot in a kernel record.
+_VECTOR_SLOTS = (
+    ("normal", _k.O_NORMAL), ("point_b", _k.O_POINT_B), ("point_obstacle", _k.O_POINT_OBS),
+    ("axis", _k.O_AXIS), ("base", _k.O_BASE), ("velocity", _k.O_VEL),
+)  # fmt: skip
+
+
 def control_batch(
     state: np.ndarray,
     rate: np.ndarray,
@@ -216,11 +223,11 @@ def control_batch(
     x3[1] = _as(rate, (M, 5), "rate")
     x3[2] = _as(goal, (M, 5), "goal")
     obs = np.empty((M, K, _k.OBS_WIDTH))
-    obs[:, :, 0] = dist
-    obs[:, :, 1] = _as(obstacles.penetration, (M, K), "obstacles.penetration")
+    obs[:, :, _k.O_DIST] = dist
+    obs[:, :, _k.O_PEN] = _as(obstacles.penetration, (M, K), "obstacles.penetration")
     valid = _as(obstacles.valid, (M, K), "obstacles.valid", np.bool_)
-    for i, f in enumerate(("normal", "point_b", "point_obstacle", "axis", "base", "velocity")):
-        obs[:, :, 2 + 3 * i : 5 + 3 * i] = _as(getattr(obstacles, f), (M, K, 3), f"obstacles.{f}")
+    for f, at in _VECTOR_SLOTS:
+        obs[:, :, at : at + 3] = _as(getattr(obstacles, f), (M, K, 3), f"obstacles.{f}")
     mem_stuck = _as(memory.stuck, (M,), "memory.stuck", np.bool_)
     mem_f = np.empty((4, M))
     for i, f in enumerate(("blocked_time", "free_time", "best_error", "since_progress")):
@@ -354,7 +361,7 @@ def control_step(
         raise ControlInputError(f"dt: expected a finite time > 0 s, got {dt!r}")
     K = len(obstacles)
     if K:
-        obs = np.array(
+        obs = np.array(  # records in slot order (_kernel.O_*)
             [
                 np.concatenate(
                     (

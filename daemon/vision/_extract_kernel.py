@@ -24,7 +24,21 @@ import math
 import numba
 import numpy as np
 
-from daemon.vision.edges import bilinear, falling_crossing, fit_erf_edges, fit_gap_edges, linear_crossing
+from daemon.vision.edges import (
+    ERF_BRIGHT,
+    ERF_DARK,
+    ERF_OK,
+    ERF_S,
+    ERF_X0,
+    GAP_OK,
+    GAP_S0,
+    GAP_X0,
+    bilinear,
+    falling_crossing,
+    fit_erf_edges,
+    fit_gap_edges,
+    linear_crossing,
+)
 
 # Status codes of one_pass (the wrapper maps them to RejectReason and today's messages).
 ST_OK = 0
@@ -608,7 +622,11 @@ def _fit_pass(
     n_ok = 0
     n_ok_pos = 0
     for i in range(n_in):
-        ok[i] = fit[i, 5] > 0 and good_lin[i] and (fit[i, 3] - fit[i, 2]) > 0.5 * min_contrast * scale
+        ok[i] = (
+            fit[i, ERF_OK] > 0
+            and good_lin[i]
+            and (fit[i, ERF_BRIGHT] - fit[i, ERF_DARK]) > 0.5 * min_contrast * scale
+        )
         if ok[i]:
             n_ok += 1
             if sg_in[i] == 1.0:
@@ -626,7 +644,7 @@ def _fit_pass(
             c = 0
             for i in range(n_in):
                 if good_lin[i]:
-                    blurs[c] = fit[i, 1]
+                    blurs[c] = fit[i, ERF_S]
                     c += 1
             fitted_blur = _median(blurs)
         if fitted_blur > max_blur:
@@ -649,14 +667,14 @@ def _fit_pass(
     c = 0
     for i in range(n_in):
         if ok[i]:
-            off = fit[i, 0] - W  # outward offset of the edge from the predicted hw
+            off = fit[i, ERF_X0] - W  # outward offset of the edge from the predicted hw
             cc = sg_in[i] * (hw + off)
             ex_pts[c] = (e0 + t_in[i] * a0) + cc * n0
             ey_pts[c] = (e1 + t_in[i] * a1) + cc * n1
             pos[c] = sg_in[i] == 1.0
-            f_dark[c] = fit[i, 2]
-            f_bright[c] = fit[i, 3]
-            f_blur[c] = fit[i, 1]
+            f_dark[c] = fit[i, ERF_DARK]
+            f_bright[c] = fit[i, ERF_BRIGHT]
+            f_blur[c] = fit[i, ERF_S]
             c += 1
     d0, d1, c_pos, c_neg, wts, res = _huber_parallel_lines(ex_pts, ey_pts, pos, a0, a1, 4)
     nn0, nn1 = -d1, d0
@@ -722,13 +740,13 @@ def _fit_pass(
         c = 0
         for i in range(n_end):
             if gap[i]:
-                fit_e[i, 0] = fg[c, 0]
-                fit_e[i, 1] = fg[c, 1]
-                fit_e[i, 5] = fg[c, 5]
+                fit_e[i, ERF_X0] = fg[c, GAP_X0]  # the gap fit's near edge (levels are fixed in both fits)
+                fit_e[i, ERF_S] = fg[c, GAP_S0]
+                fit_e[i, ERF_OK] = fg[c, GAP_OK]
                 c += 1
     n_ok_e = 0
     for i in range(n_end):
-        if fit_e[i, 5] > 0 and good_e[i]:
+        if fit_e[i, ERF_OK] > 0 and good_e[i]:
             n_ok_e += 1
     if n_ok_e < max(6, n_end // 2):
         info[0] = n_ok_e
@@ -743,8 +761,8 @@ def _fit_pass(
     root = np.empty(n_ok_e)
     c = 0
     for i in range(n_end):
-        if fit_e[i, 5] > 0 and good_e[i]:
-            xe = fit_e[i, 0] - W_in
+        if fit_e[i, ERF_OK] > 0 and good_e[i]:
+            xe = fit_e[i, ERF_X0] - W_in
             pu = base_e0[i] - xe * a0
             pv = base_e1[i] - xe * a1
             pts_u[c] = pu

@@ -17,6 +17,25 @@ import numpy as np
 SQRT2 = math.sqrt(2.0)
 INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 
+# Columns of a row of fit_erf_edges' result (one row per profile). Positions and sigmas are in
+# samples (1 px apart) from the profile's start; levels in the profile's grey levels.
+ERF_X0 = 0  #: edge position x0 (the 50 % point of the step), samples
+ERF_S = 1  #: blur sigma s, samples
+ERF_DARK = 2  #: dark level D (before the edge), grey levels
+ERF_BRIGHT = 3  #: bright level B (beyond the edge), grey levels
+ERF_RMS = 4  #: rms residual of the fit in its window, grey levels
+ERF_OK = 5  #: 1.0 if the fit did not fail and 0 <= x0 <= n - 1, s <= s_max, B > D; else 0.0
+ERF_COLS = ERF_OK + 1
+
+# Columns of a row of fit_gap_edges' result (units as above).
+GAP_X0 = 0  #: rising edge x0 (dark -> bright: the end of the part), samples
+GAP_S0 = 1  #: its blur sigma s0, samples
+GAP_X1 = 2  #: falling edge x1 (bright -> dark: the mating part), samples
+GAP_S1 = 3  #: its blur sigma s1, samples
+GAP_RMS = 4  #: rms residual of the fit in its window, grey levels
+GAP_OK = 5  #: 1.0 if the fit converged and 0 <= x0 < x1 <= n - 1, s0 <= s_max; else 0.0
+GAP_COLS = GAP_OK + 1
+
 
 @numba.njit(cache=True, nogil=True)
 def _solve(A: np.ndarray, b: np.ndarray, n: int) -> bool:
@@ -92,10 +111,10 @@ def fit_erf_edges(
         s_max: largest sigma accepted (samples).
 
     Returns:
-        (P, 6): x0, s, D, B, rms residual, ok (1.0/0.0).
+        (P, ERF_COLS): x0, s, D, B, rms residual, ok (1.0/0.0); columns ``ERF_*``.
     """
     P, n = profiles.shape
-    out = np.zeros((P, 6))
+    out = np.zeros((P, ERF_COLS))
     A = np.zeros((4, 4))
     g = np.zeros(4)
     for p in range(P):
@@ -162,12 +181,12 @@ def fit_erf_edges(
             ok = True
         if not (0.0 <= x0 <= n - 1) or s > s_max or (B - D) <= 0.0:
             ok = False
-        out[p, 0] = x0
-        out[p, 1] = s
-        out[p, 2] = D
-        out[p, 3] = B
-        out[p, 4] = rms
-        out[p, 5] = 1.0 if ok else 0.0
+        out[p, ERF_X0] = x0
+        out[p, ERF_S] = s
+        out[p, ERF_DARK] = D
+        out[p, ERF_BRIGHT] = B
+        out[p, ERF_RMS] = rms
+        out[p, ERF_OK] = 1.0 if ok else 0.0
     return out
 
 
@@ -183,9 +202,10 @@ def fit_gap_edges(
 ) -> np.ndarray:
     """Fit a bright gap between two dark parts, ``I = D + (B - D) (Phi((x-x0)/s0) - Phi((x-x1)/s1))``
     with fixed levels: the end of one part facing the end of the mating part a few pixels away,
-    where both blurred edges fall in one profile. Returns (P, 6): x0, s0, x1, s1, rms, ok."""
+    where both blurred edges fall in one profile. Returns (P, GAP_COLS): x0, s0, x1, s1, rms,
+    ok; columns ``GAP_*``."""
     P, n = profiles.shape
-    out = np.zeros((P, 6))
+    out = np.zeros((P, GAP_COLS))
     A = np.zeros((4, 4))
     g = np.zeros(4)
     for p in range(P):
@@ -250,12 +270,12 @@ def fit_gap_edges(
                 break
         if not (0.0 <= x0 < x1 <= n - 1) or s0 > s_max:
             ok = False
-        out[p, 0] = x0
-        out[p, 1] = s0
-        out[p, 2] = x1
-        out[p, 3] = s1
-        out[p, 4] = rms
-        out[p, 5] = 1.0 if ok else 0.0
+        out[p, GAP_X0] = x0
+        out[p, GAP_S0] = s0
+        out[p, GAP_X1] = x1
+        out[p, GAP_S1] = s1
+        out[p, GAP_RMS] = rms
+        out[p, GAP_OK] = 1.0 if ok else 0.0
     return out
 
 
