@@ -305,6 +305,7 @@ def test_lost_packets_count_as_dropped_frames(fake_process):
         with cam:
             cam.activate()
             first = cam.grab(GRAB_S).frame_id
+            counted_at_first = cam.frames_received + cam.dropped_frames  # (newer ones may be in)
             while cam.frames_received + cam.dropped_frames < 200:
                 cam.grab(GRAB_S)
             cam.deactivate()  # freeze the counters
@@ -314,11 +315,14 @@ def test_lost_packets_count_as_dropped_frames(fake_process):
     finally:
         lossy.stop()
     assert stats["n_missing_packets"] > 0 and stats["n_failures"] > 0
-    # Each incomplete buffer is one dropped frame, counted once (not again as an id gap); Aravis
-    # may have failed a few more buffers after our thread stopped popping them.
-    assert 1 <= dropped <= stats["n_failures"] + stats["n_missing_frames"] + stats["n_underruns"]
-    # Every exposure from the first grabbed frame to the last one is either received or dropped.
+    assert dropped >= 1
+    # Every exposure from the first grabbed frame to the last one is either received or dropped,
     assert received + dropped >= last - first + 1
+    # and each once: an incomplete buffer is not counted again as an id gap, so what was counted
+    # after the first grabbed frame never exceeds the ids after it (plus the few failed buffers
+    # newer than the last delivered frame, at most the pool). Aravis's own counters bound
+    # nothing: the ids may skip (seen on a busy machine: 137 dropped, 17 failed buffers).
+    assert received + dropped - counted_at_first <= last - first + cam.n_buffers
 
 
 def test_stopped_and_restarted_fake_camera_is_reopened(fake):
