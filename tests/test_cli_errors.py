@@ -238,7 +238,8 @@ def test_ctrl_c_on_run_is_quiet_and_blames_no_hold(tmp_path):
     blamed = [e for e in before if any(w in e for w in ("worker", "died", "acquisition", "SIGINT"))]
     assert not blamed, summary
     # The mode and holds are those of the moment of the stop, consistent with the events before it.
-    holds_before = [e for e in before if " -> hold: " in e]
+    # (Holds entered: "hold -> hold: faults cleared" says a held rig's faults went, not a new hold.)
+    holds_before = [e for e in before if " -> hold: " in e and " hold -> hold: " not in e]
     assert summary["events"] == len(before), summary  # 1.5 s: fewer than the 50 kept
     assert summary["holds"] == len(holds_before), summary
     last_mode = before[-1].split(" -> ", 1)[1].split(":", 1)[0] if before else "idle"
