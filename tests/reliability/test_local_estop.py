@@ -48,8 +48,11 @@ from tests.telemetry.fakes import AnsweringLoop, free_endpoint
 REPO = Path(__file__).resolve().parents[2]
 SECURITY = REPO / "deploy" / "zenoh" / "daemon.json5"
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
-FAST_PATH = ("import sys; from daemon.telemetry.local_estop import fast_estop_command; "
-             "sys.exit(fast_estop_command(sys.argv[1:]))")
+#: the fast path daemon/cli/main.py takes for `estop --local`, timing itself from its import to
+#: its exit (s, on stderr)
+FAST_PATH_TIMED = ("import sys, time; from daemon.telemetry.local_estop import fast_estop_command; "
+                   "t0 = time.perf_counter(); rc = fast_estop_command(sys.argv[1:]); "
+                   "print(f'ESTOP_S {time.perf_counter() - t0}', file=sys.stderr); sys.exit(rc)")
 GOAL = (1619e-6, 1314e-6, -500e-6)
 IDLE_CONNECTIONS = 300
 ESTOP_WITHIN_S = 0.200  # issue 19 §3
@@ -167,10 +170,15 @@ def test_default_paths():
 
 
 class _Events:
+    """A sink that keeps nothing (the Sink protocol: publish, on_event, close)."""
+
     def publish(self, snapshot) -> None:
         pass
 
     def on_event(self, event) -> None:
+        pass
+
+    def close(self) -> None:
         pass
 
 
@@ -263,31 +271,29 @@ def test_local_estop_within_200_ms_while_idle_connections_keep_zenoh_sessions_ou
                 assert mode is Mode.ESTOP
                 assert "mode estop" in capsys.readouterr().out
                 assert inbox.submit(Resume()).result(timeout=5)["ok"]
-            # The same as separate processes: the fast path main.py takes for `estop --local`
-            # (measured over the interpreter start with the same import), and the full CLI.
-            # Medians of 3 each: process start-up on a shared machine is noisy.
-            baseline = statistics.median(
-                _timed([sys.executable, "-c", "import daemon.telemetry.local_estop"])[0] for _ in range(3))
-            fast_runs = []
-            fast_cmd = [sys.executable, "-c", FAST_PATH, "estop", "--local", "--socket", str(path)]
+            # The same from separate processes: the fast path main.py takes for `estop --local`,
+            # timed inside the process from its import to its exit (the interpreter's start-up
+            # before it is the machine's, and varies by hundreds of ms on a shared one: seen
+            # 0.7-1.4 s), and the full CLI, timed whole, for the figures.
+            inner = []
             for _ in range(3):
                 _run_to_goal(loop, inbox)
-                seconds, done = _timed(fast_cmd)
+                seconds, done = _timed([sys.executable, "-c", FAST_PATH_TIMED, "estop", "--local",
+                                        "--socket", str(path)])
                 assert done.returncode == 0 and "mode estop" in done.stdout, done.stderr
                 assert loop.modes.mode is Mode.ESTOP
                 assert inbox.submit(Resume()).result(timeout=5)["ok"]
-                fast_runs.append(seconds)
-            fast = statistics.median(fast_runs)
+                inner.append((float(done.stderr.split("ESTOP_S ")[1].split()[0]), seconds))
             _run_to_goal(loop, inbox)
             full, done = _timed([sys.executable, "-m", "daemon", "estop", "--local", "--socket", str(path)])
             assert done.returncode == 0 and "mode estop" in done.stdout, done.stderr
             assert loop.modes.mode is Mode.ESTOP
             print(f"local e-stop with {IDLE_CONNECTIONS} idle connections: in-process "
-                  + ", ".join(f"{t * 1e3:.1f} ms" for t in took)
-                  + f"; fast-path process {fast * 1e3:.0f} ms (interpreter + import {baseline * 1e3:.0f} ms)"
-                  + f"; `python -m daemon estop --local` {full * 1e3:.0f} ms")
+                  + ", ".join(f"{t * 1e3:.1f} ms" for t in took) + "; fast-path process "
+                  + ", ".join(f"{t * 1e3:.1f} ms once started ({w * 1e3:.0f} ms whole)" for t, w in inner)
+                  + f"; `python -m daemon estop --local` {full * 1e3:.0f} ms whole")
             assert max(took) < ESTOP_WITHIN_S, took
-            assert fast - baseline < ESTOP_WITHIN_S, (fast, baseline)
+            assert statistics.median(t for t, _ in inner) < ESTOP_WITHIN_S, inner
             # A session opened before the flood keeps working through it.
             assert already_open.command("status", timeout_s=2)["mode"] == "estop"
         finally:
