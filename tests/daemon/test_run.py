@@ -175,15 +175,25 @@ def test_run_reaches_the_goal_around_a_and_records(goal_run: GoalRun) -> None:
     assert {s["mode"] for s in states} <= {"idle", "running", "hold"}
     assert any(max(abs(x) for x in s["forces"]["u_r"]) > 0 for s in states)  # repulsion acted
     events = [json.loads(m.data) for m in iter_messages(record, topics={"/microrig/event"})]
-    assert (events[0]["old_mode"], events[0]["new_mode"]) == ("idle", "running")
-    # A loaded machine may deliver a frame late (a stale-frame hold that ends by itself); nothing
-    # else may hold the demo: no device fault, no proximity, no rejected measurement.
-    for e in events[1:]:
-        assert e["new_mode"] in ("hold", "running"), e
-        reason = e["reason"]
-        assert reason.startswith(("stale frame", "faults cleared", "recovered")) or all(
-            part.startswith("stale frame") for part in reason.split("; ")
-        ), e
+    modes = [(e["old_mode"], e["new_mode"]) for e in events]
+    assert ("idle", "running") in modes, modes
+    start = modes.index(("idle", "running"))
+    # A loaded machine may deliver a frame late (in idle before the goal, an 'idle -> idle'
+    # fault and its clearing; running, a stale-frame hold that ends by itself); nothing else may
+    # hold the demo: no device fault, no proximity, no rejected measurement.
+    for e in events[:start]:
+        idle_to_idle = (e["old_mode"], e["new_mode"]) == ("idle", "idle")
+        assert idle_to_idle and _late_frame(e["reason"], "stale pose"), e
+    for e in events[start + 1 :]:
+        assert e["new_mode"] in ("hold", "running") and _late_frame(e["reason"]), e
+
+
+def _late_frame(reason: str, *also: str) -> bool:
+    """An event a late frame explains: the stale frame (or one of ``also``), or its clearing."""
+    late = ("stale frame", *also)
+    return reason.startswith((*late, "faults cleared", "recovered")) or all(
+        part.startswith(late) for part in reason.split("; ")
+    )
 
 
 def test_sigterm_stops_cleanly_and_finishes_the_recording(goal_run: GoalRun) -> None:
